@@ -1,0 +1,1 @@
+//! Pose-error metrics and AUC (implemented in the evaluation work package).

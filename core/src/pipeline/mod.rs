@@ -1,0 +1,1 @@
+//! Stage traits, config schema and the controller.

@@ -1,0 +1,1 @@
+//! Plugin host: ABI types, registry of built-ins, dynamic loader.

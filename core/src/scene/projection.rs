@@ -1,0 +1,2 @@
+//! Projection and unprojection for every camera model, with analytic Jacobians.
+//! (Implemented in the camera-models work package.)

@@ -1,0 +1,1 @@
+//! COLMAP database (implemented in the database work package).

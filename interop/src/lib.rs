@@ -1,0 +1,6 @@
+//! gluemap-interop: COLMAP sparse models (binary and text, 3.x and 4.x layouts),
+//! the COLMAP database, and PLY export. Depends on `gluemap-core`'s scene types only.
+
+pub mod database;
+pub mod model;
+pub mod ply;

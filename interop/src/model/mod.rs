@@ -1,0 +1,1 @@
+//! COLMAP sparse models (implemented in the model-IO work package).

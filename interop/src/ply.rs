@@ -1,0 +1,1 @@
+//! PLY export (implemented in the model-IO work package).

@@ -1,0 +1,89 @@
+//! Shared helpers for the workspace-level integration tests.
+//!
+//! * [`shared_data_dir`] finds `../shared/data` (override: `GLUEMAP_DATA`).
+//! * [`pycolmap_python`] finds a Python interpreter with pycolmap 4.2.1
+//!   (override: `GLUEMAP_PYTHON`; default: `<repo>/.venv/bin/python`, which `.ci/run` creates).
+//!   Tests that cross-check against pycolmap call [`require_pycolmap`]: outside CI a missing
+//!   pycolmap skips the test with a loud message; under CI (`CI=true`) it fails the test, so a
+//!   broken install can never turn the cross-checks into silent passes.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The repository root (the workspace directory).
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ has a parent").to_path_buf()
+}
+
+/// `../shared/data` next to the repository, or `$GLUEMAP_DATA`.
+pub fn shared_data_dir() -> PathBuf {
+    if let Ok(p) = std::env::var("GLUEMAP_DATA") {
+        return PathBuf::from(p);
+    }
+    repo_root().join("..").join("shared").join("data")
+}
+
+/// Scenes under the shared data dir that have a `gt/` model, sorted by name.
+pub fn gt_scenes() -> Vec<(String, PathBuf)> {
+    let mut out = Vec::new();
+    if let Ok(rd) = std::fs::read_dir(shared_data_dir()) {
+        for e in rd.flatten() {
+            let gt = e.path().join("gt");
+            if gt.join("cameras.txt").exists() || gt.join("cameras.bin").exists() {
+                out.push((e.file_name().to_string_lossy().into_owned(), gt));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// A Python interpreter that can `import pycolmap`, if there is one.
+pub fn pycolmap_python() -> Option<PathBuf> {
+    let candidates: Vec<PathBuf> = match std::env::var("GLUEMAP_PYTHON") {
+        Ok(p) => vec![PathBuf::from(p)],
+        Err(_) => vec![repo_root().join(".venv/bin/python")],
+    };
+    candidates.into_iter().find(|py| {
+        Command::new(py)
+            .args(["-c", "import pycolmap, numpy"])
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false)
+    })
+}
+
+/// The pycolmap interpreter, or None after printing why the test is skipped.
+/// Panics under CI (`CI=true`), where pycolmap must be installed by `.ci/run`.
+pub fn require_pycolmap(test: &str) -> Option<PathBuf> {
+    match pycolmap_python() {
+        Some(p) => Some(p),
+        None => {
+            if std::env::var("CI").map(|v| v == "true" || v == "1").unwrap_or(false) {
+                panic!("{test}: pycolmap is required under CI but no interpreter with it was found (GLUEMAP_PYTHON / .venv)");
+            }
+            eprintln!("SKIPPED {test}: no Python with pycolmap (run .ci/run once, or set GLUEMAP_PYTHON)");
+            None
+        }
+    }
+}
+
+/// Runs a Python script file with arguments; panics with its stderr on failure.
+pub fn run_python(python: &Path, script: &Path, args: &[&str]) -> String {
+    let out = Command::new(python).arg(script).args(args).output().expect("failed to start python");
+    if !out.status.success() {
+        panic!(
+            "python {} {:?} failed:\nstdout:\n{}\nstderr:\n{}",
+            script.display(),
+            args,
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Path of a committed helper script under `tests/python/`.
+pub fn python_script(name: &str) -> PathBuf {
+    repo_root().join("tests").join("python").join(name)
+}
