@@ -5,6 +5,7 @@
 //! `eval` and `plugin` depend on `scene` only.
 
 pub mod eval;
+pub mod optim;
 pub mod pipeline;
 pub mod plugin;
 pub mod scene;

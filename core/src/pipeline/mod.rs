@@ -1,1 +1,4 @@
-//! Stage traits, config schema and the controller.
+//! The pipeline: config schema, stage traits, and the controller that runs the stages.
+
+pub mod config;
+pub mod stages;

@@ -1,1 +1,199 @@
-//! Plugin host: ABI types, registry of built-ins, dynamic loader.
+//! The plugin host: kinds of plugins, a registry of built-ins by name, and dynamic `.so`
+//! plugins loaded through one versioned C entry symbol ([`abi`]).
+//!
+//! A dynamic plugin and a built-in one look the same to the pipeline: both come out of the
+//! [`PluginRegistry`] as trait objects (e.g. `Box<dyn RobustLoss>`).
+
+pub mod abi;
+pub mod dynamic;
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use crate::optim::loss::{BuiltinLoss, LossKind, RobustLoss, ALL_LOSS_KINDS};
+pub use dynamic::{load_plugin, DynamicLoss, LoadedPlugin};
+
+/// The pipeline slots a plugin can fill (ARCHITECTURE.md, "Plugins").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PluginKind {
+    RobustLoss,
+    FeatureExtractor,
+    Retriever,
+    PairScorer,
+    LocalReconstructor,
+    Tracker,
+}
+
+pub const ALL_PLUGIN_KINDS: [PluginKind; 6] = [
+    PluginKind::FeatureExtractor,
+    PluginKind::Retriever,
+    PluginKind::PairScorer,
+    PluginKind::LocalReconstructor,
+    PluginKind::Tracker,
+    PluginKind::RobustLoss,
+];
+
+impl PluginKind {
+    pub fn from_abi(v: u32) -> Option<Self> {
+        Some(match v {
+            abi::kind::ROBUST_LOSS => Self::RobustLoss,
+            abi::kind::FEATURE_EXTRACTOR => Self::FeatureExtractor,
+            abi::kind::RETRIEVER => Self::Retriever,
+            abi::kind::PAIR_SCORER => Self::PairScorer,
+            abi::kind::LOCAL_RECONSTRUCTOR => Self::LocalReconstructor,
+            abi::kind::TRACKER => Self::Tracker,
+            _ => return None,
+        })
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::RobustLoss => "robust-loss",
+            Self::FeatureExtractor => "feature-extractor",
+            Self::Retriever => "retriever",
+            Self::PairScorer => "pair-scorer",
+            Self::LocalReconstructor => "local-reconstructor",
+            Self::Tracker => "tracker",
+        }
+    }
+}
+
+impl fmt::Display for PluginKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PluginError {
+    #[error("plugin file {0} does not exist")]
+    NotFound(PathBuf),
+    #[error("cannot load plugin {path}: {message}")]
+    Load { path: PathBuf, message: String },
+    #[error("{path} is not a gluemap plugin: it does not export the symbol '{symbol}'")]
+    MissingSymbol { path: PathBuf, symbol: String },
+    #[error("plugin {path} was built for plugin ABI version {found}, this gluemap speaks version {expected}; rebuild the plugin against this gluemap")]
+    AbiMismatch { path: PathBuf, found: u32, expected: u32 },
+    #[error("plugin {path} is malformed: {message}")]
+    Invalid { path: PathBuf, message: String },
+    #[error("plugin '{name}' ({path}) is a {found} plugin, but a {expected} was asked for")]
+    WrongKind { path: PathBuf, name: String, found: PluginKind, expected: PluginKind },
+    #[error("plugin '{name}' refused its configuration: {message}")]
+    Create { name: String, message: String },
+    #[error("no {kind} named '{name}' (available: {available})")]
+    UnknownName { kind: PluginKind, name: String, available: String },
+    #[error("two plugins are named '{name}' ({first} and {second})")]
+    DuplicateName { name: String, first: String, second: String },
+    #[error("{0}")]
+    BadOption(String),
+}
+
+/// One row of `gluemap plugins list`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PluginInfo {
+    pub kind: PluginKind,
+    pub name: String,
+    pub description: String,
+    /// None for built-ins.
+    pub path: Option<PathBuf>,
+}
+
+/// Built-in plugins by name, plus the dynamic plugins a config loaded.
+#[derive(Debug, Default)]
+pub struct PluginRegistry {
+    dynamic: Vec<LoadedPlugin>,
+}
+
+impl PluginRegistry {
+    /// A registry with the built-ins only.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Loads each `.so` (paths relative to `base_dir` when not absolute).
+    pub fn with_dynamic(paths: &[PathBuf], base_dir: &Path) -> Result<Self, PluginError> {
+        let mut reg = Self::new();
+        for p in paths {
+            let full = if p.is_absolute() { p.clone() } else { base_dir.join(p) };
+            reg.load(&full)?;
+        }
+        Ok(reg)
+    }
+
+    /// Loads one dynamic plugin; its name must not clash with a built-in or another plugin.
+    pub fn load(&mut self, path: &Path) -> Result<&LoadedPlugin, PluginError> {
+        let plugin = load_plugin(path)?;
+        if let Some(other) = self.list().into_iter().find(|i| i.kind == plugin.kind && i.name == plugin.name) {
+            return Err(PluginError::DuplicateName {
+                name: plugin.name,
+                first: other.path.map(|p| p.display().to_string()).unwrap_or_else(|| "built-in".into()),
+                second: path.display().to_string(),
+            });
+        }
+        self.dynamic.push(plugin);
+        Ok(self.dynamic.last().expect("just pushed"))
+    }
+
+    /// Every plugin known, built-ins first.
+    pub fn list(&self) -> Vec<PluginInfo> {
+        let mut out: Vec<PluginInfo> = builtin_plugins();
+        out.extend(self.dynamic.iter().map(|p| PluginInfo {
+            kind: p.kind,
+            name: p.name.clone(),
+            description: p.description.clone(),
+            path: Some(p.path.clone()),
+        }));
+        out
+    }
+
+    /// A robust loss by name: a built-in (`trivial`, `huber`, …) or a loaded plugin.
+    /// `scale` is passed to built-ins and, as `scale = …`, to plugins (merged into `options`).
+    pub fn create_loss(&self, name: &str, scale: f64, options: &toml::Table) -> Result<Box<dyn RobustLoss>, PluginError> {
+        if let Ok(kind) = name.parse::<LossKind>() {
+            return BuiltinLoss::new(kind, scale).map(|l| Box::new(l) as Box<dyn RobustLoss>).map_err(PluginError::BadOption);
+        }
+        if let Some(p) = self.dynamic.iter().find(|p| p.name == name) {
+            let mut cfg = options.clone();
+            cfg.entry("scale").or_insert(toml::Value::Float(scale));
+            return p.create_loss(&cfg).map(|l| Box::new(l) as Box<dyn RobustLoss>);
+        }
+        let available: Vec<String> =
+            self.list().into_iter().filter(|i| i.kind == PluginKind::RobustLoss).map(|i| i.name).collect();
+        Err(PluginError::UnknownName { kind: PluginKind::RobustLoss, name: name.to_string(), available: available.join(", ") })
+    }
+}
+
+/// The built-in plugins of this build.
+pub fn builtin_plugins() -> Vec<PluginInfo> {
+    ALL_LOSS_KINDS
+        .iter()
+        .map(|k| PluginInfo {
+            kind: PluginKind::RobustLoss,
+            name: k.name().to_string(),
+            description: format!("built-in {} loss (Ceres semantics)", k.name()),
+            path: None,
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtin_losses_by_name() {
+        let reg = PluginRegistry::new();
+        let l = reg.create_loss("huber", 2.0, &toml::Table::new()).unwrap();
+        assert_eq!(l.evaluate(16.0).unwrap()[0], 2.0 * 2.0 * 4.0 - 4.0);
+        let Err(err) = reg.create_loss("nope", 1.0, &toml::Table::new()) else { panic!("unknown loss accepted") };
+        assert!(err.to_string().contains("huber"), "{err}");
+    }
+
+    #[test]
+    fn missing_file_and_non_plugin_library() {
+        let err = load_plugin(Path::new("/nonexistent/libx.so")).unwrap_err();
+        assert!(matches!(err, PluginError::NotFound(_)));
+        let err = load_plugin(Path::new("/tmp")).unwrap_err();
+        assert!(matches!(err, PluginError::Load { .. }), "{err}");
+    }
+}

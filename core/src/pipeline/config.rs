@@ -1,0 +1,524 @@
+//! The pipeline configuration: one TOML file, a section per stage, a documented default for
+//! every key ([`KEY_DOCS`]), unknown keys rejected with the file, line and column, and
+//! `section.key=value` overrides from the command line.
+//!
+//! Relative paths in the file are relative to the file's directory ([`PipelineConfig::base_dir`]).
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("{path}:{line}:{column}: {message}")]
+    Parse { path: PathBuf, line: usize, column: usize, message: String },
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+    #[error("bad override '--set {assignment}': {message}")]
+    Override { assignment: String, message: String },
+}
+
+/// `[run]`: what to reconstruct and where to write it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    pub images: PathBuf,
+    pub output: PathBuf,
+    pub database: PathBuf,
+    pub seed: u64,
+    pub threads: usize,
+    pub write_text: bool,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self { images: PathBuf::new(), output: PathBuf::new(), database: PathBuf::new(), seed: 0, threads: 0, write_text: false }
+    }
+}
+
+/// `[features]`: keypoints and descriptors (COLMAP's SIFT defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FeaturesConfig {
+    pub extractor: String,
+    pub max_image_size: u32,
+    pub max_num_features: u32,
+    pub first_octave: i32,
+    pub num_octave_levels: u32,
+    pub peak_threshold: f64,
+    pub edge_threshold: f64,
+    pub max_num_orientations: u32,
+    pub camera_model: String,
+    pub intrinsics_mode: String,
+}
+
+impl Default for FeaturesConfig {
+    fn default() -> Self {
+        Self {
+            extractor: "sift".into(),
+            max_image_size: 3200,
+            max_num_features: 8192,
+            first_octave: -1,
+            num_octave_levels: 3,
+            peak_threshold: 0.02 / 3.0,
+            edge_threshold: 10.0,
+            max_num_orientations: 2,
+            camera_model: "SIMPLE_RADIAL".into(),
+            intrinsics_mode: "shared".into(),
+        }
+    }
+}
+
+/// `[matching]`: descriptor matching and geometric verification.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MatchingConfig {
+    pub max_ratio: f64,
+    pub max_distance: f64,
+    pub cross_check: bool,
+    pub min_num_inliers: u32,
+}
+
+impl Default for MatchingConfig {
+    fn default() -> Self {
+        Self { max_ratio: 0.8, max_distance: 0.7, cross_check: true, min_num_inliers: 15 }
+    }
+}
+
+/// `[retrieval]`: candidate pairs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RetrievalConfig {
+    pub retriever: String,
+    pub exhaustive_max_images: u32,
+    pub num_neighbors: u32,
+    pub sequential: bool,
+    pub sequential_window: u32,
+}
+
+impl Default for RetrievalConfig {
+    fn default() -> Self {
+        Self { retriever: "auto".into(), exhaustive_max_images: 100, num_neighbors: 100, sequential: false, sequential_window: 30 }
+    }
+}
+
+/// `[pair_scoring]`: the Doppelganger filter and the dynamic threshold of the view graph (paper §3.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PairScoringConfig {
+    pub scorer: String,
+    pub weights: PathBuf,
+    pub initial_threshold: f64,
+    pub min_threshold: f64,
+    pub threshold_step: f64,
+}
+
+impl Default for PairScoringConfig {
+    fn default() -> Self {
+        Self { scorer: "geometric".into(), weights: PathBuf::new(), initial_threshold: 0.8, min_threshold: 0.2, threshold_step: 0.1 }
+    }
+}
+
+/// `[view_graph]`: stars.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ViewGraphConfig {
+    pub max_neighbors: u32,
+}
+
+impl Default for ViewGraphConfig {
+    fn default() -> Self {
+        Self { max_neighbors: 25 }
+    }
+}
+
+/// `[local]`: the local (star) reconstructor — the feedforward backend slot (paper §3.2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LocalConfig {
+    pub backend: String,
+    pub weights: PathBuf,
+    pub device: String,
+    pub tracker: String,
+    /// Backend-specific options, passed through to the plugin unchanged.
+    pub options: toml::Table,
+}
+
+impl Default for LocalConfig {
+    fn default() -> Self {
+        Self { backend: "classical".into(), weights: PathBuf::new(), device: "cpu".into(), tracker: "none".into(), options: toml::Table::new() }
+    }
+}
+
+/// `[motion_averaging]`: intrinsics, rotation and similarity averaging (paper §3.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotionAveragingConfig {
+    pub rotation_loss: String,
+    pub rotation_loss_scale: f64,
+    pub max_rotation_error_deg: f64,
+    pub similarity_loss: String,
+    pub similarity_loss_scale: f64,
+    pub min_triangulation_angle_deg: f64,
+}
+
+impl Default for MotionAveragingConfig {
+    fn default() -> Self {
+        Self {
+            rotation_loss: "huber".into(),
+            rotation_loss_scale: 0.01,
+            max_rotation_error_deg: 5.0,
+            similarity_loss: "huber".into(),
+            similarity_loss_scale: 0.01,
+            min_triangulation_angle_deg: 1.0,
+        }
+    }
+}
+
+/// `[bundle_adjustment]`: the augmented bundle adjustment (paper §3.4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BundleAdjustmentConfig {
+    pub loss: String,
+    pub loss_scale: f64,
+    pub virtual_tracks: bool,
+    pub virtual_loss: String,
+    pub virtual_loss_scale: f64,
+    pub virtual_min_angle_deg: f64,
+    pub max_iterations: u32,
+    pub refine_focal_length: bool,
+    pub refine_principal_point: bool,
+    pub refine_extra_params: bool,
+}
+
+impl Default for BundleAdjustmentConfig {
+    fn default() -> Self {
+        Self {
+            loss: "huber".into(),
+            loss_scale: 1.0,
+            virtual_tracks: true,
+            virtual_loss: "arctan".into(),
+            virtual_loss_scale: 5.0,
+            virtual_min_angle_deg: 5.0,
+            max_iterations: 200,
+            refine_focal_length: true,
+            refine_principal_point: false,
+            refine_extra_params: true,
+        }
+    }
+}
+
+/// `[plugins]`: dynamic plugin libraries to load.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PluginsConfig {
+    pub load: Vec<PathBuf>,
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineConfig {
+    pub run: RunConfig,
+    pub features: FeaturesConfig,
+    pub matching: MatchingConfig,
+    pub retrieval: RetrievalConfig,
+    pub pair_scoring: PairScoringConfig,
+    pub view_graph: ViewGraphConfig,
+    pub local: LocalConfig,
+    pub motion_averaging: MotionAveragingConfig,
+    pub bundle_adjustment: BundleAdjustmentConfig,
+    pub plugins: PluginsConfig,
+    /// Directory of the config file (for relative paths); not part of the file.
+    #[serde(skip)]
+    pub base_dir: PathBuf,
+}
+
+/// Documentation of every key, in file order: `(section, key, doc)`. `gluemap config
+/// --print-defaults` prints these; a test checks every key of the schema is documented here.
+pub const KEY_DOCS: &[(&str, &str, &str)] = &[
+    ("run", "", "What to reconstruct and where to write it."),
+    ("run", "images", "Folder of input images (searched recursively; names are paths relative to it)."),
+    ("run", "output", "Output folder: database.db, sparse/<k>/, cache/, report.json."),
+    ("run", "database", "Existing COLMAP database to import instead of extracting features (empty: extract)."),
+    ("run", "seed", "Seed of every random choice (RANSAC, sampling, noise)."),
+    ("run", "threads", "Worker threads; 0 = all cores."),
+    ("run", "write_text", "Also write the final models as COLMAP text files."),
+    ("features", "", "Keypoints and descriptors (defaults are COLMAP's SIFT defaults)."),
+    ("features", "extractor", "Feature-extractor plugin name."),
+    ("features", "max_image_size", "Images are downscaled so their longer side is at most this (keypoints stay in original pixels)."),
+    ("features", "max_num_features", "Keep at most this many features per image, by score."),
+    ("features", "first_octave", "First octave of the scale space (-1 = upsample the image 2x first)."),
+    ("features", "num_octave_levels", "Levels per octave."),
+    ("features", "peak_threshold", "Difference-of-Gaussians peak threshold (COLMAP: 0.02 / num_octave_levels)."),
+    ("features", "edge_threshold", "Edge-response threshold (ratio of principal curvatures)."),
+    ("features", "max_num_orientations", "Orientations per keypoint."),
+    ("features", "camera_model", "COLMAP camera model of new cameras (SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, ...)."),
+    ("features", "intrinsics_mode", "How images share cameras: shared | per-folder | per-image."),
+    ("matching", "", "Descriptor matching and geometric verification (COLMAP's defaults)."),
+    ("matching", "max_ratio", "Lowe's ratio test threshold."),
+    ("matching", "max_distance", "Maximum descriptor distance (normalized descriptors, angle-like)."),
+    ("matching", "cross_check", "Keep only mutual nearest neighbours."),
+    ("matching", "min_num_inliers", "Minimum inliers for a verified pair."),
+    ("retrieval", "", "Candidate image pairs."),
+    ("retrieval", "retriever", "Retriever plugin: auto (exhaustive up to exhaustive_max_images, else global-descriptor kNN), exhaustive, sequential, or a plugin name."),
+    ("retrieval", "exhaustive_max_images", "auto: match all pairs up to this many images."),
+    ("retrieval", "num_neighbors", "Nearest neighbours per image when retrieving."),
+    ("retrieval", "sequential", "Input is a video / sequence: add a sliding window of neighbours."),
+    ("retrieval", "sequential_window", "Sliding-window size for sequential input."),
+    ("pair_scoring", "", "Doppelganger filter and the view graph's dynamic threshold (paper Sec. 3.1)."),
+    ("pair_scoring", "scorer", "Pair-scorer plugin: geometric (CPU, no weights) or a learned one (e.g. doppelgangers++)."),
+    ("pair_scoring", "weights", "Weights file of a learned scorer (local path; nothing is downloaded)."),
+    ("pair_scoring", "initial_threshold", "Edges with a score above this form the initial view graph."),
+    ("pair_scoring", "min_threshold", "The threshold is lowered down to this to connect components."),
+    ("pair_scoring", "threshold_step", "Step by which the threshold is lowered."),
+    ("view_graph", "", "Stars: each image with its best neighbours."),
+    ("view_graph", "max_neighbors", "Neighbours per star (paper: 25)."),
+    ("local", "", "Local (star) reconstruction: the feedforward backend slot (paper Sec. 3.2)."),
+    ("local", "backend", "Local-reconstructor plugin: classical (CPU, no weights), pi3, vggt, mapanything, synthetic, or a plugin name."),
+    ("local", "weights", "Weights file of a learned backend (local path)."),
+    ("local", "device", "Device for learned backends: cpu, cuda, cuda:N."),
+    ("local", "tracker", "Deep-track plugin: none (SIFT tracks only) or e.g. vggsfm."),
+    ("local", "options", "Backend-specific options, passed to the plugin unchanged."),
+    ("motion_averaging", "", "Intrinsics, rotation and similarity averaging (paper Sec. 3.3)."),
+    ("motion_averaging", "rotation_loss", "Robust loss of rotation averaging (paper eq. 8: huber)."),
+    ("motion_averaging", "rotation_loss_scale", "Scale of the rotation loss (radians)."),
+    ("motion_averaging", "max_rotation_error_deg", "Relative rotations deviating more than this after averaging are dropped."),
+    ("motion_averaging", "similarity_loss", "Robust loss of similarity averaging (paper eq. 9)."),
+    ("motion_averaging", "similarity_loss_scale", "Scale of the similarity loss."),
+    ("motion_averaging", "min_triangulation_angle_deg", "Edges whose median triangulation angle is below this are skipped in similarity averaging."),
+    ("bundle_adjustment", "", "Augmented bundle adjustment (paper Sec. 3.4)."),
+    ("bundle_adjustment", "loss", "Robust loss of real (SIFT / deep) observations: a built-in or a loaded plugin's name."),
+    ("bundle_adjustment", "loss_scale", "Scale of that loss (pixels)."),
+    ("bundle_adjustment", "virtual_tracks", "Add virtual-track observations from the local reconstructions."),
+    ("bundle_adjustment", "virtual_loss", "Robust loss of virtual observations."),
+    ("bundle_adjustment", "virtual_loss_scale", "Scale of the virtual loss (pixels)."),
+    ("bundle_adjustment", "virtual_min_angle_deg", "Virtual observations whose ray is within this angle of the image plane are skipped."),
+    ("bundle_adjustment", "max_iterations", "Levenberg-Marquardt iterations per solve."),
+    ("bundle_adjustment", "refine_focal_length", "Refine focal lengths."),
+    ("bundle_adjustment", "refine_principal_point", "Refine principal points."),
+    ("bundle_adjustment", "refine_extra_params", "Refine distortion parameters."),
+    ("plugins", "", "Dynamic plugins."),
+    ("plugins", "load", "Plugin libraries (.so) to load; their names can then be used wherever a plugin is chosen."),
+];
+
+/// 1-based (line, column) of a byte offset.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let offset = offset.min(text.len());
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rfind('\n').map(|i| offset - i).unwrap_or(offset + 1);
+    (line, col)
+}
+
+/// Parses a `--set` value as a TOML value; bare words become strings.
+fn parse_override_value(raw: &str) -> toml::Value {
+    match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+impl PipelineConfig {
+    /// The defaults as a TOML table (sections → keys).
+    pub fn defaults_table() -> toml::Table {
+        toml::Table::try_from(PipelineConfig::default()).expect("the default config serializes")
+    }
+
+    /// Parses TOML text. `path` is used in error messages and to resolve relative paths.
+    pub fn from_toml_str(text: &str, path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| {
+            let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((0, 0));
+            ConfigError::Parse { path: path.to_path_buf(), line, column, message: e.message().to_string() }
+        })?;
+        // Validate the file's keys against the schema first, so an unknown key is reported
+        // with its line even when overrides are present.
+        Self::deserialize_table(&table, text, path)?;
+        if !overrides.is_empty() {
+            Self::apply_overrides(&mut table, overrides)?;
+        }
+        let mut cfg = Self::deserialize_table(&table, text, path)?;
+        cfg.base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Ok(cfg)
+    }
+
+    fn deserialize_table(table: &toml::Table, text: &str, path: &Path) -> Result<Self, ConfigError> {
+        // Re-parse from text for spans when the table is the file itself; otherwise from the table.
+        let rendered = toml::to_string(table).map_err(|e| ConfigError::Invalid { path: path.to_path_buf(), message: e.to_string() })?;
+        let source = if toml::from_str::<toml::Table>(text).ok().as_ref() == Some(table) { text } else { rendered.as_str() };
+        toml::from_str::<PipelineConfig>(source).map_err(|e| {
+            let (line, column) = e.span().map(|s| line_col(source, s.start)).unwrap_or((0, 0));
+            if std::ptr::eq(source, text) {
+                ConfigError::Parse { path: path.to_path_buf(), line, column, message: e.message().to_string() }
+            } else {
+                ConfigError::Invalid { path: path.to_path_buf(), message: format!("after --set overrides: {}", e.message()) }
+            }
+        })
+    }
+
+    /// Applies `section.key=value` assignments; the key must exist in the schema
+    /// (free-form tables such as `local.options.*` accept any key).
+    pub fn apply_overrides(table: &mut toml::Table, overrides: &[String]) -> Result<(), ConfigError> {
+        let defaults = Self::defaults_table();
+        for assignment in overrides {
+            let bad = |message: String| ConfigError::Override { assignment: assignment.clone(), message };
+            let (key, raw) = assignment.split_once('=').ok_or_else(|| bad("expected section.key=value".into()))?;
+            let parts: Vec<&str> = key.trim().split('.').collect();
+            if parts.len() < 2 || parts.iter().any(|p| p.is_empty()) {
+                return Err(bad("expected section.key=value".into()));
+            }
+            let section = parts[0];
+            let Some(toml::Value::Table(default_section)) = defaults.get(section) else {
+                return Err(bad(format!("unknown section '{section}'")));
+            };
+            let free_form = matches!(default_section.get(parts[1]), Some(toml::Value::Table(t)) if t.is_empty());
+            if !default_section.contains_key(parts[1]) || (parts.len() > 2 && !free_form) {
+                return Err(bad(format!("unknown key '{key}'")));
+            }
+            let mut value = parse_override_value(raw.trim());
+            // A string-typed key keeps the raw text (so `--set local.backend=1` is the string "1").
+            if let Some(toml::Value::String(_)) = default_section.get(parts[1]) {
+                if !matches!(value, toml::Value::String(_)) {
+                    value = toml::Value::String(raw.trim().to_string());
+                }
+            }
+            let mut node = &mut *table;
+            for p in &parts[..parts.len() - 1] {
+                let entry = node.entry(p.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                node = match entry {
+                    toml::Value::Table(t) => t,
+                    _ => return Err(bad(format!("'{p}' is not a table"))),
+                };
+            }
+            node.insert(parts[parts.len() - 1].to_string(), value);
+        }
+        Ok(())
+    }
+
+    /// Reads and parses a config file, then applies the overrides.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        Self::from_toml_str(&text, path, overrides)
+    }
+
+    /// The defaults with overrides applied (no file).
+    pub fn defaults_with(overrides: &[String]) -> Result<Self, ConfigError> {
+        let mut table = Self::defaults_table();
+        Self::apply_overrides(&mut table, overrides)?;
+        let text = toml::to_string(&table).map_err(|e| ConfigError::Invalid { path: "<defaults>".into(), message: e.to_string() })?;
+        Self::from_toml_str(&text, Path::new("<defaults>"), &[])
+    }
+
+    /// `path` resolved against the config file's directory (unchanged if absolute or empty).
+    pub fn resolve(&self, path: &Path) -> PathBuf {
+        if path.as_os_str().is_empty() || path.is_absolute() {
+            path.to_path_buf()
+        } else {
+            self.base_dir.join(path)
+        }
+    }
+
+    /// A complete, commented config file with every default.
+    pub fn print_defaults() -> String {
+        let defaults = Self::defaults_table();
+        let mut out = String::from(
+            "# gluemap pipeline configuration — every key with its default.\n# Run: gluemap --config pipeline.toml [--set section.key=value ...]\n",
+        );
+        let mut current = "";
+        for (section, key, doc) in KEY_DOCS {
+            if key.is_empty() {
+                out.push_str(&format!("\n# {doc}\n[{section}]\n"));
+                current = section;
+                continue;
+            }
+            debug_assert_eq!(*section, current);
+            let value = defaults.get(*section).and_then(|s| s.get(*key));
+            out.push_str(&format!("# {doc}\n"));
+            match value {
+                Some(toml::Value::Table(t)) if t.is_empty() => out.push_str(&format!("{key} = {{}}\n")),
+                Some(v) => out.push_str(&format!("{key} = {}\n", render_value(v))),
+                None => out.push_str(&format!("# {key} = (no default)\n")),
+            }
+        }
+        out
+    }
+}
+
+fn render_value(v: &toml::Value) -> String {
+    match v {
+        toml::Value::Float(f) if f.fract() == 0.0 && f.is_finite() => format!("{f:.1}"),
+        other => other.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_key_is_documented_and_every_doc_is_a_key() {
+        let defaults = PipelineConfig::defaults_table();
+        for (section, value) in &defaults {
+            let toml::Value::Table(keys) = value else { panic!("{section} is not a table") };
+            assert!(KEY_DOCS.iter().any(|(s, k, _)| s == section && k.is_empty()), "section {section} undocumented");
+            for key in keys.keys() {
+                assert!(KEY_DOCS.iter().any(|(s, k, _)| s == section && k == key), "{section}.{key} undocumented");
+            }
+        }
+        for (section, key, _) in KEY_DOCS {
+            if !key.is_empty() {
+                assert!(defaults.get(*section).and_then(|s| s.get(*key)).is_some(), "doc for missing key {section}.{key}");
+            }
+        }
+    }
+
+    #[test]
+    fn printed_defaults_parse_back_to_the_defaults() {
+        let text = PipelineConfig::print_defaults();
+        let cfg = PipelineConfig::from_toml_str(&text, Path::new("defaults.toml"), &[]).unwrap();
+        assert_eq!(PipelineConfig { base_dir: PathBuf::new(), ..cfg }, PipelineConfig::default());
+    }
+
+    #[test]
+    fn unknown_key_names_key_file_and_line() {
+        let text = "[run]\nseed = 3\n\n[bundle_adjustment]\nloss = \"cauchy\"\nlos_scale = 2.0\n";
+        let err = PipelineConfig::from_toml_str(text, Path::new("/x/pipeline.toml"), &[]).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("/x/pipeline.toml:6:"), "{msg}");
+        assert!(msg.contains("los_scale"), "{msg}");
+        let err = PipelineConfig::from_toml_str("[nonsense]\na = 1\n", Path::new("p.toml"), &[]).unwrap_err();
+        assert!(err.to_string().contains("p.toml:1:") && err.to_string().contains("nonsense"), "{err}");
+    }
+
+    #[test]
+    fn malformed_toml_and_wrong_types_are_located() {
+        let err = PipelineConfig::from_toml_str("[run]\nseed = \n", Path::new("p.toml"), &[]).unwrap_err();
+        assert!(err.to_string().starts_with("p.toml:2:"), "{err}");
+        let err = PipelineConfig::from_toml_str("[run]\nseed = \"three\"\n", Path::new("p.toml"), &[]).unwrap_err();
+        assert!(err.to_string().starts_with("p.toml:2:"), "{err}");
+    }
+
+    #[test]
+    fn overrides_apply_and_are_checked() {
+        let text = "[local]\nbackend = \"classical\"\n";
+        let cfg = PipelineConfig::from_toml_str(
+            text,
+            Path::new("/cfg/p.toml"),
+            &["local.backend=vggt".into(), "run.seed=42".into(), "bundle_adjustment.loss_scale=2.5".into(), "local.options.patch=14".into()],
+        )
+        .unwrap();
+        assert_eq!(cfg.local.backend, "vggt");
+        assert_eq!(cfg.run.seed, 42);
+        assert_eq!(cfg.bundle_adjustment.loss_scale, 2.5);
+        assert_eq!(cfg.local.options.get("patch"), Some(&toml::Value::Integer(14)));
+        assert_eq!(cfg.resolve(Path::new("imgs")), PathBuf::from("/cfg/imgs"));
+        for bad in ["local.backnd=x", "nosection.key=1", "run=3", "run.seed", "run.seed.x=1"] {
+            let err = PipelineConfig::from_toml_str(text, Path::new("p.toml"), &[bad.to_string()]).unwrap_err();
+            assert!(matches!(err, ConfigError::Override { .. }), "{bad}: {err}");
+        }
+        let err = PipelineConfig::from_toml_str(text, Path::new("p.toml"), &["run.seed=minus".into()]).unwrap_err();
+        assert!(err.to_string().contains("--set"), "{err}");
+    }
+}

@@ -1,0 +1,123 @@
+//! The plugin host end to end: the example Geman–McClure plugin (a real cdylib built with the
+//! workspace) is loaded by name from a TOML config and evaluated; ABI mismatch, missing symbol,
+//! wrong kind, refused config and a panic inside the plugin all come back as clear errors.
+
+use std::path::PathBuf;
+
+use gluemap_core::pipeline::config::PipelineConfig;
+use gluemap_core::plugin::{load_plugin, PluginError, PluginKind, PluginRegistry};
+
+/// The directory cargo put the workspace's cdylibs in (next to this test binary).
+fn cdylib(stem: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test binary path");
+    let deps = exe.parent().expect("deps dir");
+    let file = format!("lib{stem}.so");
+    for dir in [deps.to_path_buf(), deps.join("..")] {
+        if dir.join(&file).exists() {
+            return dir.join(&file);
+        }
+    }
+    panic!("{file} was not built next to {}", deps.display());
+}
+
+#[test]
+fn geman_mcclure_loaded_by_name_from_config() {
+    let so = cdylib("gluemap_plugin_geman_mcclure");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg_path = dir.path().join("pipeline.toml");
+    std::fs::write(
+        &cfg_path,
+        format!(
+            "[plugins]\nload = [\"{}\"]\n\n[bundle_adjustment]\nloss = \"geman_mcclure\"\nloss_scale = 2.0\n",
+            so.display()
+        ),
+    )
+    .unwrap();
+    let cfg = PipelineConfig::load(&cfg_path, &[]).unwrap();
+    let reg = PluginRegistry::with_dynamic(&cfg.plugins.load, dir.path()).unwrap();
+    let info: Vec<_> = reg.list().into_iter().filter(|i| i.path.is_some()).collect();
+    assert_eq!(info.len(), 1);
+    assert_eq!(info[0].name, "geman_mcclure");
+    assert_eq!(info[0].kind, PluginKind::RobustLoss);
+
+    let ba = &cfg.bundle_adjustment;
+    let loss = reg.create_loss(&ba.loss, ba.loss_scale, &toml::Table::new()).unwrap();
+    // ρ(s) = b s / (b + s) with b = a² = 4.
+    for &s in &[0.0, 0.5, 4.0, 100.0] {
+        let [rho, d1, d2] = loss.evaluate(s).unwrap();
+        let b = 4.0;
+        assert!((rho - b * s / (b + s)).abs() < 1e-15);
+        assert!((d1 - b * b / ((b + s) * (b + s))).abs() < 1e-15);
+        assert!((d2 + 2.0 * b * b / ((b + s) * (b + s) * (b + s))).abs() < 1e-15);
+    }
+    assert!(loss.describe().contains("plugin"));
+
+    // A panic inside the plugin (it asserts s >= 0) is an error; the host goes on.
+    let err = loss.evaluate(-1.0).unwrap_err();
+    assert!(err.message.contains("panicked"), "{err}");
+    assert!(loss.evaluate(1.0).is_ok(), "plugin unusable after a caught panic");
+
+    // Loading from several threads at once is fine (the loss is Sync).
+    std::thread::scope(|sc| {
+        for _ in 0..4 {
+            sc.spawn(|| {
+                for i in 0..1000 {
+                    loss.evaluate(i as f64).unwrap();
+                }
+            });
+        }
+    });
+}
+
+#[test]
+fn plugin_refusing_its_config_is_an_error() {
+    let p = load_plugin(&cdylib("gluemap_plugin_geman_mcclure")).unwrap();
+    let mut cfg = toml::Table::new();
+    cfg.insert("scale".into(), toml::Value::Float(-3.0));
+    let err = p.create_loss(&cfg).unwrap_err();
+    assert!(matches!(err, PluginError::Create { .. }));
+    assert!(err.to_string().contains("positive"), "{err}");
+    let mut cfg = toml::Table::new();
+    cfg.insert("colour".into(), toml::Value::String("blue".into()));
+    assert!(p.create_loss(&cfg).unwrap_err().to_string().contains("colour"));
+}
+
+#[test]
+fn abi_mismatch_is_refused() {
+    let err = load_plugin(&cdylib("gluemap_plugin_test_abi_mismatch")).unwrap_err();
+    match &err {
+        PluginError::AbiMismatch { found: 999, expected: 1, .. } => {}
+        other => panic!("expected an ABI mismatch, got {other}"),
+    }
+    assert!(err.to_string().contains("rebuild"), "{err}");
+}
+
+#[test]
+fn library_without_entry_symbol_is_refused() {
+    // Any shared library that is not a gluemap plugin: a proc-macro .so of this build.
+    let exe = std::env::current_exe().unwrap();
+    let deps = exe.parent().unwrap();
+    let other = std::fs::read_dir(deps)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("libthiserror_impl")) && p.extension().is_some_and(|e| e == "so"))
+        .expect("a non-plugin .so in deps");
+    let err = load_plugin(&other).unwrap_err();
+    assert!(matches!(err, PluginError::MissingSymbol { .. }), "{err}");
+    assert!(err.to_string().contains("gluemap_plugin_entry"));
+}
+
+#[test]
+fn wrong_kind_is_refused() {
+    let p = load_plugin(&cdylib("gluemap_plugin_geman_mcclure")).unwrap();
+    assert_eq!(p.kind, PluginKind::RobustLoss);
+    let err = p.expect_kind(PluginKind::Retriever).unwrap_err();
+    assert!(matches!(err, PluginError::WrongKind { found: PluginKind::RobustLoss, expected: PluginKind::Retriever, .. }));
+    assert!(err.to_string().contains("robust-loss plugin, but a retriever was asked for"), "{err}");
+    // Asking the registry for this name as a loss works; a name clash with a built-in does not.
+    let mut reg = PluginRegistry::new();
+    reg.load(&cdylib("gluemap_plugin_geman_mcclure")).unwrap();
+    let err = reg.load(&cdylib("gluemap_plugin_geman_mcclure")).unwrap_err();
+    assert!(matches!(err, PluginError::DuplicateName { .. }), "{err}");
+}
