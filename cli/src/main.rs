@@ -1,1 +1,101 @@
-fn main(){}
+//! `gluemap`: hybrid global Structure-from-Motion, COLMAP-compatible.
+//!
+//! Exit codes: 0 success, 1 failure (a stage failed or is not available), 2 bad usage or bad
+//! input (a file that does not exist or cannot be parsed, an invalid option).
+
+mod commands;
+mod exit;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+use exit::CliError;
+
+#[derive(Parser, Debug)]
+#[command(name = "gluemap", version, about = "Hybrid global Structure-from-Motion with COLMAP interop", long_about = None)]
+#[command(args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(flatten)]
+    run: RunArgs,
+    #[command(subcommand)]
+    command: Option<Command>,
+    /// More logging (-v debug, -vv trace). RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    /// Only warnings and errors.
+    #[arg(short, long, global = true)]
+    quiet: bool,
+}
+
+#[derive(Args, Debug)]
+struct RunArgs {
+    /// Run the pipeline described by this TOML file.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Override a config key, e.g. `--set local.backend=vggt` (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    set: Vec<String>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Inspect, convert, compare and export COLMAP sparse models.
+    #[command(subcommand)]
+    Model(commands::model::ModelCommand),
+    /// Inspect and import COLMAP databases.
+    #[command(subcommand)]
+    Db(commands::db::DbCommand),
+    /// Score a model against ground truth (relative-pose AUC, ATE).
+    Eval(commands::eval::EvalArgs),
+    /// Print or check pipeline configuration files.
+    Config(commands::config::ConfigArgs),
+    /// List built-in and loaded plugins.
+    #[command(subcommand)]
+    Plugins(commands::plugins::PluginsCommand),
+}
+
+fn init_logging(verbose: u8, quiet: bool) {
+    let level = if quiet {
+        "warn"
+    } else {
+        match verbose {
+            0 => "info",
+            1 => "debug",
+            _ => "trace",
+        }
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    init_logging(cli.verbose, cli.quiet);
+    let result: Result<(), CliError> = match cli.command {
+        Some(Command::Model(c)) => commands::model::run(c),
+        Some(Command::Db(c)) => commands::db::run(c),
+        Some(Command::Eval(a)) => commands::eval::run(a),
+        Some(Command::Config(a)) => commands::config::run(a),
+        Some(Command::Plugins(c)) => commands::plugins::run(c),
+        None => match cli.run.config {
+            Some(path) => commands::run::run(&path, &cli.run.set),
+            None => Err(CliError::usage("nothing to do: pass --config pipeline.toml or a subcommand (see --help)")),
+        },
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(e.code())
+        }
+    }
+}

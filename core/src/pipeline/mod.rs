@@ -1,4 +1,5 @@
 //! The pipeline: config schema, stage traits, and the controller that runs the stages.
 
 pub mod config;
+pub mod controller;
 pub mod stages;

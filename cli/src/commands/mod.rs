@@ -1,0 +1,6 @@
+pub mod config;
+pub mod db;
+pub mod eval;
+pub mod model;
+pub mod plugins;
+pub mod run;
