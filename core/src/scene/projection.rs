@@ -18,12 +18,12 @@
 //!    (the limit of `θ / r` is 1). Perspective models use `(ũ, ṽ) = (a, b)`.
 //! 3. **Distortion** (COLMAP's `Distortion`, an additive offset):
 //!    `(x_d, y_d) = (ũ + Δu, ṽ + Δv)` with `(Δu, Δv) = D(ũ, ṽ; extra params)`, see
-//!    [`distortion`] for each model's formula.
+//!    the private `distortion` function for each model's formula.
 //! 4. **Affine**: `x = f_x · x_d + c_x`, `y = f_y · y_d + c_y` (`f_x = f_y = f` for the
 //!    single-focal models).
 //!
 //! Unprojection ([`CameraModelId::cam_from_img`]) inverts step 4 in closed form, step 3 with
-//! COLMAP's trust-region Newton iteration ([`iterative_undistortion`]), and step 2 with
+//! COLMAP's trust-region Newton iteration (the private `iterative_undistortion`), and step 2 with
 //! COLMAP's `NormalFromFisheye`: `θ = √(ũ² + ṽ²)`, `(a, b) = (ũ, ṽ) · sin θ / (θ cos θ)`
 //! (i.e. `tan θ / θ`).
 //!
@@ -46,6 +46,16 @@
 //! COLMAP's parameter order, the first `num_params()` used, the rest exactly zero). Both
 //! are computed analytically by the chain rule through the four steps above, on the stack,
 //! without allocation.
+//!
+//! # Unprojection accuracy
+//!
+//! The Newton iteration is COLMAP's, constants and all, so results agree with pycolmap 4.2.1
+//! to ~1e-12 (`tests/tests/camera_models_pycolmap.rs`). Its stopping rule (a step shorter
+//! than 1e-5, after which the step is applied) leaves an error of order 1e-11 in the
+//! undistorted coordinates for realistic lenses. For fisheye models that is an error in the
+//! angle θ; the normalized coordinates `tan θ` amplify it by `1 + tan² θ`, i.e. to ~1e-9 at
+//! 80° off the axis. Callers needing rays far off a fisheye's axis should work with
+//! [`CameraModelId::cam_ray_from_img`]'s bearing (whose error is the angular one).
 //!
 //! # Deliberate strictness beyond COLMAP
 //!
@@ -74,8 +84,8 @@ pub type ParamJacobian = SMatrix<f64, 2, MAX_NUM_PARAMS>;
 /// COLMAP's `std::numeric_limits<double>::epsilon()` guards.
 const EPS: f64 = f64::EPSILON;
 
-/// COLMAP's `IterativeUndistortion` constants (identical in every 4.x release that has the
-/// trust-region variant, which pycolmap 4.2.1 uses).
+/// COLMAP's `IterativeUndistortion` constants (its trust-region Newton variant; pycolmap
+/// 4.2.1 agrees with this implementation to ~1e-12, and fails on the same pixels).
 const UNDISTORT_MAX_ITERATIONS: usize = 100;
 /// Convergence when the squared norm of the Newton step is below this (step < 1e-5).
 const UNDISTORT_MIN_STEP_SQUARED_NORM: f64 = 1e-10;
@@ -435,7 +445,7 @@ fn solve2_partial_piv(j: &Matrix2<f64>, rhs: &Vector2<f64>) -> Vector2<f64> {
     Vector2::new(s0, s1)
 }
 
-/// Outcome of [`iterative_undistortion`] when it does not converge.
+/// Outcome of `iterative_undistortion` when it does not converge.
 struct NotConverged {
     iterations: usize,
     last_step_norm: f64,
@@ -449,7 +459,7 @@ struct NotConverged {
 /// stops successfully right after a step with `‖s‖² < 1e-10` (that step is applied). Thanks
 /// to quadratic convergence the remaining error is then `O(‖s‖²)`, typically far below
 /// 1e-10 in normalized units. COLMAP computes `∂D/∂x` with `ceres::Jet`; this uses the
-/// analytic derivative of [`distortion`], which is the same value. A non-finite step
+/// analytic derivative of `distortion`, which is the same value. A non-finite step
 /// (singular Jacobian, overflow) ends the iteration early as a failure, which is what
 /// COLMAP's loop ends in as well (a NaN step never passes the convergence test).
 #[inline]
@@ -634,7 +644,7 @@ impl CameraModelId {
     /// The affine step is inverted in closed form; the distortion with COLMAP's trust-region
     /// Newton iteration (at most 100 iterations, step clamped to `max(0.1‖x‖, 0.1)`,
     /// converged once a step is shorter than 1e-5 in normalized units — see
-    /// [`iterative_undistortion`]); for fisheye models the angle `θ` then becomes
+    /// the module docs); for fisheye models the angle `θ` then becomes
     /// `tan θ / θ`-scaled normalized coordinates.
     ///
     /// Errors (never a silent NaN or garbage value):

@@ -306,7 +306,8 @@ fn cheirality_checked_and_unchecked() {
             assert_eq!(model.img_from_cam(&params, &behind), None, "{model}");
             assert_eq!(model.img_from_cam_with_jacobians(&params, &behind), None, "{model}");
             let mirrored = model.img_from_cam_unchecked(&params, &behind).unwrap();
-            assert!((mirrored - front).norm() <= 1e-9 * front.norm(), "{model}: {mirrored:?} vs {front:?}");
+            // (−u)/(−w) == u/w exactly in IEEE arithmetic, so the mirror image is bit-identical.
+            assert_eq!(mirrored, front, "{model}");
         }
         // On the camera plane (|w| < ε) neither variant projects; just above ε both do.
         for w in [0.0, -0.0, 1e-17, -1e-17] {
