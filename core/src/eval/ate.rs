@@ -70,7 +70,11 @@ mod tests {
 
     #[test]
     fn similarity_of_the_gt_has_zero_ate() {
-        let s = Sim3 { scale: 0.2, rotation: UnitQuaternion::from_euler_angles(0.4, 1.1, -0.3), translation: Vector3::new(5.0, 1.0, -2.0) };
+        let s = Sim3 {
+            scale: 0.2,
+            rotation: UnitQuaternion::from_euler_angles(0.4, 1.1, -0.3),
+            translation: Vector3::new(5.0, 1.0, -2.0),
+        };
         let poses: Vec<_> = cameras().into_iter().map(|g| (g, s.transform_cam_from_world(&g))).collect();
         let ate = compute_ate(&poses).unwrap();
         assert_eq!(ate.n_images, 8);

@@ -19,7 +19,9 @@ impl std::fmt::Display for Model {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EvalError {
     /// Images are matched by name, so a name must not occur twice in one model.
-    #[error("{model}: image name '{name}' occurs twice (image ids {first_id} and {second_id}); images are matched by name")]
+    #[error(
+        "{model}: image name '{name}' occurs twice (image ids {first_id} and {second_id}); images are matched by name"
+    )]
     DuplicateImageName { model: Model, name: String, first_id: u32, second_id: u32 },
     #[error("{model}: image {image_id} ('{name}') has a non-finite pose")]
     NonFinitePose { model: Model, image_id: u32, name: String },

@@ -30,6 +30,9 @@
 //!   `N²` ordered pairs including the `N` self pairs (error 0) — so every pair is counted twice
 //!   and the self pairs inflate the AUC for small `N` —, the error formulas of
 //!   [`pose_error::gluemap_ref_pair_error`] and the trapezoidal AUC of [`auc::auc_trapezoid`].
+//!   The rotation error of `(j, i)` is taken from `(i, j)` (they are equal in exact
+//!   arithmetic), because the trapezoidal rule jumps at ties and rounding would otherwise
+//!   split them.
 //!   Fewer than 2 common images → no errors, AUC 0.
 //!
 //! # ATE
@@ -75,7 +78,12 @@ fn names(rec: &Reconstruction, model: Model) -> Result<HashMap<&str, u32>, EvalE
     let mut out: HashMap<&str, u32> = HashMap::with_capacity(rec.images.len());
     for image in rec.images.values() {
         if let Some(&first_id) = out.get(image.name.as_str()) {
-            return Err(EvalError::DuplicateImageName { model, name: image.name.clone(), first_id, second_id: image.image_id });
+            return Err(EvalError::DuplicateImageName {
+                model,
+                name: image.name.clone(),
+                first_id,
+                second_id: image.image_id,
+            });
         }
         out.insert(image.name.as_str(), image.image_id);
     }
@@ -148,10 +156,20 @@ fn pair_errors(protocol: Protocol, matched: &[Matched]) -> Vec<PairError> {
             }
         }
         Protocol::GluemapRef => {
-            if common.len() >= 2 {
+            let n = common.len();
+            if n >= 2 {
                 for (gi, ei) in &common {
                     for (gj, ej) in &common {
                         out.push(pose_error::gluemap_ref_pair_error(gi, gj, ei, ej));
+                    }
+                }
+                // The rotation errors of (i, j) and (j, i) are equal (‖Aᵀ − Bᵀ‖_F = ‖A − B‖_F),
+                // but not always bit for bit in floating point. The trapezoidal AUC is
+                // discontinuous at ties (a 1-ulp split moves it by up to gap / (2 N² t)), so the
+                // value of the upper triangle is used for both, keeping the exact ties.
+                for i in 0..n {
+                    for j in 0..i {
+                        out[i * n + j].rotation_deg = out[j * n + i].rotation_deg;
                     }
                 }
             }

@@ -102,7 +102,10 @@ const VGGT_DEFAULT_ERR_RAD: f64 = 1e6;
 ///   product already makes the angle sign-invariant (≤ 90°), so an antipodal baseline scores 0°.
 ///
 /// A zero baseline (either side) gives `t̂ = 0`, hence `loss = 1` and 90°: VGGT's behaviour,
-/// kept as is.
+/// kept as is. A baseline that is zero only up to rounding (two identical camera centres, as
+/// templeSparseRing's GT has once) is not exactly zero, and `t / (‖t‖ + 1e-15)` turns its
+/// rounding noise into an arbitrary direction — so such a pair can fail even for a perfect
+/// estimate, exactly as it would in VGGT's code.
 pub fn vggt_pair_error(gt_i1: &Rigid3, gt_i2: &Rigid3, est_i1: &Rigid3, est_i2: &Rigid3) -> PairError {
     // i1_from_i2 = T_i1 · T_i2⁻¹ = relative_pose(a = i2, b = i1).
     let rel_gt = relative_pose(gt_i2, gt_i1);
@@ -228,7 +231,11 @@ mod tests {
         // Rotate camera b about its own optical centre by 5°: the relative rotation changes by 5°.
         let d = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 5f64.to_radians());
         let b2 = at(d * b.rotation, b.center());
-        for e in [colmap_pair_error(&a, &b, &a, &b2), vggt_pair_error(&a, &b, &a, &b2), gluemap_ref_pair_error(&a, &b, &a, &b2)] {
+        for e in [
+            colmap_pair_error(&a, &b, &a, &b2),
+            vggt_pair_error(&a, &b, &a, &b2),
+            gluemap_ref_pair_error(&a, &b, &a, &b2),
+        ] {
             assert!((e.rotation_deg - 5.0).abs() < 1e-6, "{e:?}");
         }
     }
@@ -252,7 +259,11 @@ mod tests {
         assert!((e.translation_deg - 180.0).abs() < 1e-5, "{e:?}");
         // A 90° turn of the baseline is 90° in every protocol.
         let est_j = at(r, c1 + Vector3::new(0.5, -1.0, 0.0));
-        for e in [colmap_pair_error(&gt_i, &gt_j, &gt_i, &est_j), vggt_pair_error(&gt_i, &gt_j, &gt_i, &est_j), gluemap_ref_pair_error(&gt_i, &gt_j, &gt_i, &est_j)] {
+        for e in [
+            colmap_pair_error(&gt_i, &gt_j, &gt_i, &est_j),
+            vggt_pair_error(&gt_i, &gt_j, &gt_i, &est_j),
+            gluemap_ref_pair_error(&gt_i, &gt_j, &gt_i, &est_j),
+        ] {
             assert!((e.translation_deg - 90.0).abs() < 1e-6, "{e:?}");
         }
     }

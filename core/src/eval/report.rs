@@ -117,19 +117,29 @@ impl EvalReport {
             .map(|&(t, a)| format!("{}:{}", Value::String(threshold_key(t)), num(a)))
             .collect::<Vec<_>>()
             .join(",");
-        let body = self
-            .fields()
-            .into_iter()
-            .map(|(k, v)| if k == "auc" { format!("\"auc\":{{{auc}}}") } else { format!("{}:{}", Value::String(k.into()), v) })
-            .collect::<Vec<_>>()
-            .join(",");
+        let body =
+            self.fields()
+                .into_iter()
+                .map(|(k, v)| {
+                    if k == "auc" {
+                        format!("\"auc\":{{{auc}}}")
+                    } else {
+                        format!("{}:{}", Value::String(k.into()), v)
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join(",");
         format!("{{{body}}}")
     }
 }
 
 impl fmt::Display for EvalReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        writeln!(f, "protocol {}: {}/{} images registered, {} pairs", self.protocol, self.registered, self.total, self.n_pairs)?;
+        writeln!(
+            f,
+            "protocol {}: {}/{} images registered, {} pairs",
+            self.protocol, self.registered, self.total, self.n_pairs
+        )?;
         let aucs: Vec<String> = self.auc.iter().map(|&(t, a)| format!("AUC@{}° {:.2}", threshold_key(t), a)).collect();
         writeln!(f, "  {}", if aucs.is_empty() { "no thresholds".to_string() } else { aucs.join("  ") })?;
         match (self.median_rotation_error_deg, self.median_translation_error_deg) {

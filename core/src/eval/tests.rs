@@ -11,7 +11,8 @@ fn model(poses: &[(String, Option<Rigid3>)], first_id: u32) -> Reconstruction {
     let mut rec = Reconstruction::new();
     rec.cameras.insert(1, Camera::new(1, CameraModelId::Pinhole, 500.0, 640, 480));
     for (k, (name, pose)) in poses.iter().enumerate() {
-        let image = Image { image_id: first_id + k as u32, name: name.clone(), camera_id: 1, frame_id: 0, points2d: vec![] };
+        let image =
+            Image { image_id: first_id + k as u32, name: name.clone(), camera_id: 1, frame_id: 0, points2d: vec![] };
         rec.add_image_with_trivial_frame(image, *pose);
     }
     rec
@@ -52,9 +53,14 @@ fn gt_against_itself_is_perfect_for_every_protocol() {
 #[test]
 fn a_similarity_transformed_estimate_with_other_ids_is_perfect() {
     let gt = model(&spiral(6), 1);
-    let s = Sim3 { scale: 0.03, rotation: UnitQuaternion::from_euler_angles(2.0, -0.7, 0.3), translation: Vector3::new(100.0, -5.0, 7.0) };
+    let s = Sim3 {
+        scale: 0.03,
+        rotation: UnitQuaternion::from_euler_angles(2.0, -0.7, 0.3),
+        translation: Vector3::new(100.0, -5.0, 7.0),
+    };
     // Reversed order and different ids: matching is by name.
-    let mut poses: Vec<_> = spiral(6).into_iter().map(|(n, p)| (n, p.map(|p| s.transform_cam_from_world(&p)))).collect();
+    let mut poses: Vec<_> =
+        spiral(6).into_iter().map(|(n, p)| (n, p.map(|p| s.transform_cam_from_world(&p)))).collect();
     poses.reverse();
     let est = model(&poses, 100);
     for p in Protocol::ALL {
@@ -137,10 +143,22 @@ fn one_rotated_camera_gives_the_expected_aucs() {
 #[test]
 fn invalid_inputs_are_errors() {
     let gt = model(&spiral(4), 1);
-    assert_eq!(evaluate(&gt, &gt, Protocol::Colmap, &[1.0, 0.0]).unwrap_err(), EvalError::InvalidThreshold { index: 1, value: 0.0 });
-    assert!(matches!(evaluate(&gt, &gt, Protocol::Colmap, &[f64::NAN]), Err(EvalError::InvalidThreshold { index: 0, .. })));
-    assert_eq!(evaluate(&gt, &gt, Protocol::Colmap, &[3.0, 3.0]).unwrap_err(), EvalError::DuplicateThreshold { index: 1, value: 3.0 });
-    assert_eq!(evaluate(&gt, &gt, Protocol::Vggt, &[2.5]).unwrap_err(), EvalError::NonIntegerThreshold { index: 0, value: 2.5 });
+    assert_eq!(
+        evaluate(&gt, &gt, Protocol::Colmap, &[1.0, 0.0]).unwrap_err(),
+        EvalError::InvalidThreshold { index: 1, value: 0.0 }
+    );
+    assert!(matches!(
+        evaluate(&gt, &gt, Protocol::Colmap, &[f64::NAN]),
+        Err(EvalError::InvalidThreshold { index: 0, .. })
+    ));
+    assert_eq!(
+        evaluate(&gt, &gt, Protocol::Colmap, &[3.0, 3.0]).unwrap_err(),
+        EvalError::DuplicateThreshold { index: 1, value: 3.0 }
+    );
+    assert_eq!(
+        evaluate(&gt, &gt, Protocol::Vggt, &[2.5]).unwrap_err(),
+        EvalError::NonIntegerThreshold { index: 0, value: 2.5 }
+    );
     // 2.5° is fine for the other protocols.
     assert!(evaluate(&gt, &gt, Protocol::Colmap, &[2.5]).is_ok());
     assert!(evaluate(&gt, &gt, Protocol::GluemapRef, &[2.5]).is_ok());
@@ -152,15 +170,24 @@ fn invalid_inputs_are_errors() {
         evaluate(&gt, &est, Protocol::Colmap, &[1.0]).unwrap_err(),
         EvalError::DuplicateImageName { model: Model::Estimate, name: "img_01.jpg".into(), first_id: 2, second_id: 4 }
     );
-    assert!(matches!(evaluate(&est, &gt, Protocol::Colmap, &[1.0]), Err(EvalError::DuplicateImageName { model: Model::GroundTruth, .. })));
+    assert!(matches!(
+        evaluate(&est, &gt, Protocol::Colmap, &[1.0]),
+        Err(EvalError::DuplicateImageName { model: Model::GroundTruth, .. })
+    ));
 
     let one = model(&spiral(1), 1);
-    assert_eq!(evaluate(&one, &one, Protocol::Colmap, &[1.0]).unwrap_err(), EvalError::TooFewGroundTruthImages { registered: 1 });
+    assert_eq!(
+        evaluate(&one, &one, Protocol::Colmap, &[1.0]).unwrap_err(),
+        EvalError::TooFewGroundTruthImages { registered: 1 }
+    );
 
     let mut nan = spiral(4);
     nan[2].1.as_mut().unwrap().translation.x = f64::NAN;
     let est = model(&nan, 1);
-    assert!(matches!(evaluate(&gt, &est, Protocol::Vggt, &[1.0]), Err(EvalError::NonFinitePose { model: Model::Estimate, image_id: 3, .. })));
+    assert!(matches!(
+        evaluate(&gt, &est, Protocol::Vggt, &[1.0]),
+        Err(EvalError::NonFinitePose { model: Model::Estimate, image_id: 3, .. })
+    ));
 }
 
 #[test]

@@ -63,7 +63,8 @@ pub fn umeyama(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Result<Sim3, Umeya
     let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else { return Err(UmeyamaError::SvdFailed) };
     // `try_new` sorts the singular values in descending order.
     let d = svd.singular_values;
-    if var_x <= 0.0 || !(d[0] > 0.0) || d[1] <= COLLINEAR_REL_TOL * d[0] {
+    // `d[0]` is finite (finite input), so `d[0] <= 0` covers coincident points.
+    if var_x <= 0.0 || d[0] <= 0.0 || d[1] <= COLLINEAR_REL_TOL * d[0] {
         return Err(UmeyamaError::Degenerate { d1: d[0], d2: d[1] });
     }
     let mut s_diag = Vector3::new(1.0, 1.0, 1.0);
@@ -84,7 +85,11 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     fn random_points(rng: &mut ChaCha8Rng, n: usize) -> Vec<Vector3<f64>> {
-        (0..n).map(|_| Vector3::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0))).collect()
+        (0..n)
+            .map(|_| {
+                Vector3::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0))
+            })
+            .collect()
     }
 
     fn known() -> Sim3 {
@@ -99,8 +104,17 @@ mod tests {
         let dst: Vec<_> = src.iter().map(|x| truth.transform_point(x)).collect();
         let est = umeyama(src, &dst).unwrap();
         assert!((est.scale - truth.scale).abs() < 1e-12, "scale {} vs {}", est.scale, truth.scale);
-        assert!(est.rotation.angle_to(&truth.rotation) < 1e-12, "rotation off by {}", est.rotation.angle_to(&truth.rotation));
-        assert!((est.translation - truth.translation).norm() < 1e-11, "translation {} vs {}", est.translation, truth.translation);
+        assert!(
+            est.rotation.angle_to(&truth.rotation) < 1e-12,
+            "rotation off by {}",
+            est.rotation.angle_to(&truth.rotation)
+        );
+        assert!(
+            (est.translation - truth.translation).norm() < 1e-11,
+            "translation {} vs {}",
+            est.translation,
+            truth.translation
+        );
     }
 
     #[test]
@@ -117,10 +131,12 @@ mod tests {
     #[test]
     fn recovers_from_coplanar_points() {
         // Cameras on a ring (templeSparseRing): coplanar, rank-2 cross-covariance.
-        let src: Vec<_> = (0..16).map(|k| {
-            let a = k as f64 * std::f64::consts::TAU / 16.0;
-            Vector3::new(a.cos(), a.sin(), 0.0)
-        }).collect();
+        let src: Vec<_> = (0..16)
+            .map(|k| {
+                let a = k as f64 * std::f64::consts::TAU / 16.0;
+                Vector3::new(a.cos(), a.sin(), 0.0)
+            })
+            .collect();
         assert_recovers(&src, &known());
     }
 
@@ -149,7 +165,12 @@ mod tests {
         assert!(residual > 1.0);
         // Coplanar points mirrored in x = 0: a proper rotation (180° about y) maps them exactly,
         // and the correction must find it rather than the reflection.
-        let src = vec![Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 2.0, 0.0), Vector3::new(-1.5, -1.0, 0.0), Vector3::new(3.0, 1.0, 0.0)];
+        let src = vec![
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(0.0, 2.0, 0.0),
+            Vector3::new(-1.5, -1.0, 0.0),
+            Vector3::new(3.0, 1.0, 0.0),
+        ];
         let dst: Vec<_> = src.iter().map(|p| Vector3::new(-p.x, p.y, p.z)).collect();
         let est = umeyama(&src, &dst).unwrap();
         assert!((est.rotation.to_rotation_matrix().matrix().determinant() - 1.0).abs() < 1e-12);
@@ -164,7 +185,17 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let src = random_points(&mut rng, 200);
         let truth = known();
-        let dst: Vec<_> = src.iter().map(|x| truth.transform_point(x) + Vector3::new(rng.random_range(-0.01..0.01), rng.random_range(-0.01..0.01), rng.random_range(-0.01..0.01))).collect();
+        let dst: Vec<_> = src
+            .iter()
+            .map(|x| {
+                truth.transform_point(x)
+                    + Vector3::new(
+                        rng.random_range(-0.01..0.01),
+                        rng.random_range(-0.01..0.01),
+                        rng.random_range(-0.01..0.01),
+                    )
+            })
+            .collect();
         let est = umeyama(&src, &dst).unwrap();
         assert!((est.scale - truth.scale).abs() < 1e-3);
         assert!(est.rotation.angle_to(&truth.rotation) < 1e-3);
