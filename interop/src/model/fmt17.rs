@@ -69,9 +69,9 @@ pub fn push_g17(out: &mut String, v: f64) {
     }
     if (-4..17).contains(&exp) {
         if exp >= 0 {
-            let int_len = exp as usize + 1;
-            for i in 0..int_len {
-                out.push(if i < sig { digits[i] as char } else { '0' });
+            let int_len = exp as usize + 1; // ≤ 17 = digits.len()
+            for (i, &d) in digits.iter().enumerate().take(int_len) {
+                out.push(if i < sig { d as char } else { '0' });
             }
             if sig > int_len {
                 out.push('.');
@@ -132,6 +132,7 @@ impl std::fmt::Write for SliceWriter<'_> {
 }
 
 #[cfg(test)]
+#[allow(clippy::excessive_precision)]
 mod tests {
     use super::g17;
 

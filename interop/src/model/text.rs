@@ -365,7 +365,7 @@ fn parse_images(text: &[u8]) -> TResult<Vec<ImageRecord>> {
         };
         let ps = as_str(pno, pl)?;
         let toks: Vec<&str> = ps.split_ascii_whitespace().collect();
-        if toks.len() % 3 != 0 {
+        if !toks.len().is_multiple_of(3) {
             return Err(TErr {
                 line: pno,
                 kind: ErrorKind::WrongFieldCount { what: "POINTS2D (X Y POINT3D_ID triples)", expected: "a multiple of 3".into(), got: toks.len() },
@@ -421,7 +421,7 @@ fn parse_points3d(text: &[u8]) -> TResult<Vec<(Point3DId, Point3D)>> {
         if f.toks.len() < 8 {
             return Err(f.err(ErrorKind::TooFewFields { what, expected: 8, got: f.toks.len() }));
         }
-        if (f.toks.len() - 8) % 2 != 0 {
+        if !(f.toks.len() - 8).is_multiple_of(2) {
             return Err(f.err(ErrorKind::WrongFieldCount {
                 what,
                 expected: "8 + 2 × track length".into(),
