@@ -1,1 +1,0 @@
-//! COLMAP database (implemented in the database work package).
