@@ -35,6 +35,11 @@ pub fn relative_pose(a_from_world: &Rigid3, b_from_world: &Rigid3) -> Rigid3 {
 /// `2 · atan2(‖v‖, |w|)` of the normalised quaternion `q_a⁻¹ q_b = (w, v)`, which is accurate
 /// near 0° and 180° (unlike `acos` of a trace).
 pub fn rotation_angle_deg(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
+    // Identical rotations are exactly 0° (the product below would leave ~1e-16 of rounding,
+    // and a model scored against itself must give AUC 100, not 99.9999999999999).
+    if a == b {
+        return 0.0;
+    }
     let q = (a.inverse() * b).into_inner();
     let n = q.norm();
     if n == 0.0 || !n.is_finite() {

@@ -1,0 +1,164 @@
+//! The `gluemap` binary end to end: outputs, exit codes (0 ok, 1 failure, 2 bad input) and
+//! error messages that name the file and the problem.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn gluemap(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_gluemap")).args(args).output().expect("run gluemap")
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+fn example(sub: &str) -> String {
+    repo().join("examples/fountain-P11").join(sub).display().to_string()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[track_caller]
+fn assert_code(o: &Output, code: i32) {
+    assert_eq!(o.status.code(), Some(code), "stdout:\n{}\nstderr:\n{}", stdout(o), stderr(o));
+}
+
+#[test]
+fn eval_json_has_the_documented_shape() {
+    let o = gluemap(&["eval", "--gt", &example("gt"), "--model", &example("colmap-incremental"), "--json"]);
+    assert_code(&o, 0);
+    let text = stdout(&o);
+    assert!(text.starts_with("{\"registered\":11,\"total\":11,\"auc\":{\"1\":"), "{text}");
+    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    assert_eq!(v["protocol"], "colmap");
+    let auc3 = v["auc"]["3"].as_f64().unwrap();
+    assert!(auc3 > 50.0 && auc3 < 100.0, "COLMAP on fountain-P11: AUC@3 {auc3}");
+
+    let o = gluemap(&["eval", "--gt", &example("gt"), "--model", &example("gt"), "--json", "--thresholds", "1,2.5"]);
+    assert_code(&o, 0);
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    assert_eq!(v["auc"]["1"].as_f64().unwrap(), 100.0);
+    assert_eq!(v["auc"]["2.5"].as_f64().unwrap(), 100.0);
+
+    let o = gluemap(&["eval", "--gt", &example("gt"), "--model", &example("gt")]);
+    assert_code(&o, 0);
+    assert!(stdout(&o).contains("11/11 images registered"), "{}", stdout(&o));
+}
+
+#[test]
+fn bad_paths_and_options_exit_2_naming_the_problem() {
+    let o = gluemap(&["eval", "--gt", "/nonexistent/gt", "--model", &example("gt")]);
+    assert_code(&o, 2);
+    assert!(stderr(&o).contains("/nonexistent/gt"), "{}", stderr(&o));
+    let o = gluemap(&["eval", "--gt", &example("gt"), "--model", &example("gt"), "--protocol", "nope"]);
+    assert_code(&o, 2);
+    let o = gluemap(&["eval", "--gt", &example("gt"), "--model", &example("gt"), "--thresholds", "-1"]);
+    assert_code(&o, 2);
+    let o = gluemap(&["model", "info"]);
+    assert_code(&o, 2);
+    let o = gluemap(&[]);
+    assert_code(&o, 2);
+    let o = gluemap(&["db", "info", "--database", "/nonexistent.db"]);
+    assert_code(&o, 2);
+    let dir = tempfile::tempdir().unwrap();
+    let not_db = dir.path().join("not.db");
+    std::fs::write(&not_db, "hello, I am not a database").unwrap();
+    let o = gluemap(&["db", "info", "--database", not_db.to_str().unwrap()]);
+    assert_code(&o, 2);
+    assert!(stderr(&o).contains("not.db"), "{}", stderr(&o));
+}
+
+#[test]
+fn corrupt_model_exits_2_and_convert_never_touches_the_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model");
+    let o = gluemap(&["model", "convert", "--input", &example("colmap-incremental"), "--output", model.to_str().unwrap(), "--format", "bin"]);
+    assert_code(&o, 0);
+    let points = model.join("points3D.bin");
+    let bytes = std::fs::read(&points).unwrap();
+    std::fs::write(&points, &bytes[..bytes.len() / 2]).unwrap();
+    let out = dir.path().join("out");
+    let o = gluemap(&["model", "convert", "--input", model.to_str().unwrap(), "--output", out.to_str().unwrap(), "--format", "txt"]);
+    assert_code(&o, 2);
+    assert!(stderr(&o).contains("points3D.bin"), "{}", stderr(&o));
+    assert!(!out.exists(), "a failed conversion wrote output");
+    assert_eq!(std::fs::read(&points).unwrap().len(), bytes.len() / 2, "input modified");
+}
+
+#[test]
+fn convert_roundtrip_info_and_ply() {
+    let dir = tempfile::tempdir().unwrap();
+    let txt = dir.path().join("txt");
+    let bin = dir.path().join("bin");
+    assert_code(&gluemap(&["model", "convert", "--input", &example("colmap-incremental"), "--output", txt.to_str().unwrap(), "--format", "txt"]), 0);
+    assert!(txt.join("points3D.txt").exists() && txt.join("frames.txt").exists());
+    assert_code(&gluemap(&["model", "convert", "--input", txt.to_str().unwrap(), "--output", bin.to_str().unwrap(), "--format", "bin"]), 0);
+    // pycolmap writes images in hash-map order, we write them by id: compare our bin -> bin
+    // with our bin -> txt -> bin byte for byte (the text path must lose nothing).
+    let direct = dir.path().join("direct");
+    assert_code(&gluemap(&["model", "convert", "--input", &example("colmap-incremental"), "--output", direct.to_str().unwrap(), "--format", "bin"]), 0);
+    for f in ["cameras.bin", "images.bin", "points3D.bin", "rigs.bin", "frames.bin"] {
+        let a = std::fs::read(direct.join(f)).unwrap();
+        let b = std::fs::read(bin.join(f)).unwrap();
+        assert!(a == b, "{f} differs after bin -> txt -> bin");
+    }
+    let o = gluemap(&["model", "info", "--input", bin.to_str().unwrap()]);
+    assert_code(&o, 0);
+    assert!(stdout(&o).contains("images: 11 (11 registered)"), "{}", stdout(&o));
+    let ply = dir.path().join("points.ply");
+    let o = gluemap(&["model", "export-ply", "--input", bin.to_str().unwrap(), "--output", ply.to_str().unwrap()]);
+    assert_code(&o, 0);
+    let head = std::fs::read(&ply).unwrap();
+    assert!(head.starts_with(b"ply\n"));
+    let o = gluemap(&["model", "compare", "--reference", &example("gt"), "--input", bin.to_str().unwrap(), "--json"]);
+    assert_code(&o, 0);
+    assert!(stdout(&o).contains("\"registered\":11"));
+}
+
+#[test]
+fn config_errors_name_file_and_line_and_missing_stages_fail_plainly() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("pipeline.toml");
+    std::fs::write(&cfg, "[run]\nimages = \"imgs\"\noutput = \"out\"\n[local]\nbackend = \"pi3\"\nbackbone = 2\n").unwrap();
+    let o = gluemap(&["--config", cfg.to_str().unwrap()]);
+    assert_code(&o, 2);
+    let err = stderr(&o);
+    assert!(err.contains("pipeline.toml:6:") && err.contains("backbone"), "{err}");
+
+    std::fs::create_dir(dir.path().join("imgs")).unwrap();
+    std::fs::write(&cfg, "[run]\nimages = \"imgs\"\noutput = \"out\"\n").unwrap();
+    let o = gluemap(&["--config", cfg.to_str().unwrap()]);
+    assert_code(&o, 1);
+    assert!(stderr(&o).contains("not available in this build"), "{}", stderr(&o));
+    assert!(!dir.path().join("out").exists(), "a run that cannot happen wrote output");
+
+    let o = gluemap(&["--config", cfg.to_str().unwrap(), "--set", "bundle_adjustment.loss=nope"]);
+    assert_code(&o, 2);
+    let o = gluemap(&["--config", cfg.to_str().unwrap(), "--set", "bundle_adjustment.nokey=1"]);
+    assert_code(&o, 2);
+    assert!(stderr(&o).contains("nokey"), "{}", stderr(&o));
+
+    let o = gluemap(&["config", "--print-defaults"]);
+    assert_code(&o, 0);
+    let printed = dir.path().join("defaults.toml");
+    std::fs::write(&printed, stdout(&o)).unwrap();
+    assert_code(&gluemap(&["config", "--check", printed.to_str().unwrap()]), 0);
+}
+
+#[test]
+fn plugins_list_shows_builtins() {
+    let o = gluemap(&["plugins", "list"]);
+    assert_code(&o, 0);
+    let out = stdout(&o);
+    for name in ["trivial", "huber", "cauchy", "soft_l1", "arctan", "tukey"] {
+        assert!(out.contains(name), "{out}");
+    }
+    let o = gluemap(&["plugins", "list", "--load", "/nonexistent/libp.so"]);
+    assert_code(&o, 2);
+}
