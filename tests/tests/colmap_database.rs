@@ -116,11 +116,12 @@ fn sensor_json(s: SensorId) -> Value {
     serde_json::json!([s.sensor_type as i64, s.id])
 }
 
-/// A stored optional f64 blob against pycolmap's value; pycolmap shows NULL as NaN.
+/// A stored optional f64 blob against pycolmap's value; COLMAP reads a NULL pose-prior blob
+/// as zeros (`ReadStaticMatrixBlob`), we read it as None.
 fn opt_vec_matches(ours: Option<Vec<u64>>, d: &Value, what: &str) {
     match ours {
         Some(b) => assert_eq!(Some(b), bits(d), "{what}"),
-        None => assert!(bits(d).unwrap().iter().all(|b| f64::from_bits(*b).is_nan()), "{what}: NULL vs {d}"),
+        None => assert!(bits(d).unwrap().iter().all(|b| f64::from_bits(*b) == 0.0), "{what}: NULL vs {d}"),
     }
 }
 
@@ -390,6 +391,9 @@ fn pycolmap_sift_database_reads_identically_and_import_reconstructs() {
     let s = import_database(&src, &dst).unwrap();
     eprintln!("import_database: {:.2} s ({s:?})", t.elapsed().as_secs_f64());
     assert!(std::fs::read(&src).unwrap() == before, "import_database modified its source");
+    for side in ["pycolmap.db-wal", "pycolmap.db-shm", "pycolmap.db-journal"] {
+        assert!(!tmp.path().join(side).exists(), "reading the source left {side} next to it");
+    }
     assert_eq!((s.images, s.cameras, s.keypoints, s.descriptors, s.matches, s.two_view_geometries), (11, 11, 11, 11, 55, 55));
     assert_eq!((s.created_rigs, s.created_frames), (0, 0));
     let d2 = dump(&py, &dst, &tmp.path().join("dump_ours"), false);

@@ -75,6 +75,8 @@ pub enum DbError {
     NoSuchRow { path: PathBuf, table: &'static str, key: String },
     #[error("{}: SQLite error while {context}: {source}", path.display())]
     Sqlite { path: PathBuf, context: String, source: rusqlite::Error },
+    #[error("{}: cannot write table '{table}': the database was opened read-only", path.display())]
+    ReadOnly { path: PathBuf, table: &'static str },
     #[error("{}: already exists (refusing to overwrite it)", path.display())]
     AlreadyExists { path: PathBuf },
     #[error("{}: {context}: {source}", path.display())]
@@ -96,6 +98,7 @@ impl DbError {
             | DbError::InvalidInput { path, .. }
             | DbError::NoSuchRow { path, .. }
             | DbError::Sqlite { path, .. }
+            | DbError::ReadOnly { path, .. }
             | DbError::AlreadyExists { path }
             | DbError::Io { path, .. }
             | DbError::SameFile { path } => path,

@@ -105,6 +105,13 @@ pub fn import_database(src: &Path, dst: &Path) -> Result<ImportSummary, DbError>
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
+    if !dir.is_dir() {
+        return Err(DbError::Io {
+            path: dst.to_path_buf(),
+            context: "the destination's directory does not exist",
+            source: std::io::Error::from(std::io::ErrorKind::NotFound),
+        });
+    }
     let temp = TempFile { path: dir.join(format!(".{file_name}.gluemap-import-{}.tmp", std::process::id())), keep: false };
     for p in std::iter::once(temp.path.clone()).chain(temp.side_files()) {
         if p.exists() {

@@ -149,10 +149,10 @@ impl Database {
 
     fn configure(&self) -> Result<(), DbError> {
         self.conn.set_prepared_statement_cache_capacity(64);
+        self.conn.busy_timeout(std::time::Duration::from_secs(5)).map_err(|e| self.sql_err("setting the busy timeout", e))?;
         if !self.read_only {
             // COLMAP enables foreign keys on every connection.
             self.conn.execute_batch("PRAGMA foreign_keys = ON;").map_err(|e| self.sql_err("enabling foreign keys", e))?;
-            self.conn.busy_timeout(std::time::Duration::from_secs(5)).map_err(|e| self.sql_err("setting the busy timeout", e))?;
         }
         Ok(())
     }

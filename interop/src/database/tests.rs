@@ -230,6 +230,7 @@ fn create_write_read_roundtrip_every_table() {
     check_fixture(&Database::open(&path).unwrap(), &fx);
     let ro = Database::open_read_only(&path).unwrap();
     check_fixture(&ro, &fx);
+    assert!(matches!(ro.insert_camera(&camera(9, CameraModelId::Pinhole)), Err(DbError::ReadOnly { .. })));
     assert_eq!(ro.schema().user_version, COLMAP_USER_VERSION);
 }
 

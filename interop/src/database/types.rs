@@ -1,6 +1,7 @@
 //! Typed rows of the COLMAP database tables.
 //!
-//! Cameras, rigs and frames are the scene types ([`Camera`], [`Rig`], [`Frame`]); the other
+//! Cameras, rigs and frames are the scene types ([`Camera`], [`Rig`](gluemap_core::scene::Rig),
+//! [`Frame`](gluemap_core::scene::Frame)); the other
 //! tables have their own row types here. Unset values that COLMAP stores as NULL are `None`.
 
 use std::fmt;
@@ -341,7 +342,8 @@ impl PosePriorCoordinateSystem {
 
 /// A row of `pose_priors` (4.x layout). `position` and `gravity` are 3 × f64,
 /// `position_covariance` 9 × f64 **column-major** (Eigen's storage, as COLMAP writes it).
-/// COLMAP writes NaN values (not NULL) for unset priors; NULL reads as `None`.
+/// COLMAP writes NaN values (not NULL) for unset priors. NULL reads as `None` here (COLMAP
+/// itself reads a NULL blob as zeros) and `None` is written as NULL.
 ///
 /// 3.x databases key priors by image; they read as COLMAP's migration writes them:
 /// `pose_prior_id = corr_data_id = image_id`, sensor = the image's camera, gravity = NaN,

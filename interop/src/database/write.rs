@@ -34,10 +34,7 @@ fn sensor_type_value(t: SensorType) -> Value {
 impl Database {
     fn require_writable(&self, table: &'static str) -> Result<(), DbError> {
         if self.read_only {
-            return Err(DbError::UnsupportedSchema {
-                path: self.path.clone(),
-                detail: format!("cannot write table '{table}': the database was opened read-only"),
-            });
+            return Err(DbError::ReadOnly { path: self.path.clone(), table });
         }
         if !self.schema.is_current() {
             return Err(DbError::UnsupportedSchema {
