@@ -82,7 +82,8 @@ impl Keypoints {
         if i >= self.rows || self.cols == 0 {
             return None;
         }
-        self.data.get(i * self.cols..(i + 1) * self.cols)
+        let start = i.checked_mul(self.cols)?;
+        self.data.get(start..start.checked_add(self.cols)?)
     }
 
     /// Position `(x, y)` of keypoint `i`, None when out of range.
@@ -190,7 +191,8 @@ impl Descriptors {
         if i >= self.rows {
             return None;
         }
-        self.data.get(i * self.cols..(i + 1) * self.cols)
+        let start = i.checked_mul(self.cols)?;
+        self.data.get(start..start.checked_add(self.cols)?)
     }
 
     pub fn descriptor_type(&self) -> Option<DescriptorType> {
