@@ -80,7 +80,11 @@ pub fn write_points_ply(rec: &Reconstruction, path: &Path) -> Result<(), PlyErro
 /// Reads a PLY in exactly the layout [`write_points_ply`] (and COLMAP) writes.
 pub fn read_points_ply(path: &Path) -> Result<Vec<PlyPoint>, PlyError> {
     let bytes = std::fs::read(path).map_err(|source| PlyError::Io { path: path.to_path_buf(), source })?;
-    points_ply_from_bytes(&bytes).map_err(|(offset, problem)| PlyError::Format { path: path.to_path_buf(), offset, problem })
+    points_ply_from_bytes(&bytes).map_err(|(offset, problem)| PlyError::Format {
+        path: path.to_path_buf(),
+        offset,
+        problem,
+    })
 }
 
 /// Parses the bytes of a points PLY; errors are `(byte offset, problem)`.
@@ -110,7 +114,10 @@ pub fn points_ply_from_bytes(bytes: &[u8]) -> Result<Vec<PlyPoint>, (u64, String
     }
     let body = &bytes[end..];
     if Some(body.len() as u64) != n.checked_mul(15) {
-        return Err((end as u64, format!("{n} vertices need {} bytes, the file has {}", n.saturating_mul(15), body.len())));
+        return Err((
+            end as u64,
+            format!("{n} vertices need {} bytes, the file has {}", n.saturating_mul(15), body.len()),
+        ));
     }
     let (chunks, _) = body.as_chunks::<15>();
     Ok(chunks
@@ -132,7 +139,10 @@ mod tests {
     fn roundtrip_and_errors() {
         let mut rec = Reconstruction::new();
         for (id, x) in [(3u64, 0.1f64), (1, -2.5e10), (2, 1.0 / 3.0)] {
-            rec.points3d.insert(id, Point3D { xyz: Vector3::new(x, 2.0 * x, -x), color: [id as u8, 7, 255], error: 0.0, track: vec![] });
+            rec.points3d.insert(
+                id,
+                Point3D { xyz: Vector3::new(x, 2.0 * x, -x), color: [id as u8, 7, 255], error: 0.0, track: vec![] },
+            );
         }
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("points.ply");

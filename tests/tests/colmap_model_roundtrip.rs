@@ -15,7 +15,9 @@ use gluemap_core::scene::{
     Camera, CameraModelId, DataId, Frame, Image, Point2D, Point3D, Reconstruction, Rig, Rigid3, SensorId, SensorType,
     TrackElement, ALL_CAMERA_MODELS,
 };
-use gluemap_interop::model::{self, colmap_cam_from_world, read_model, read_model_binary, read_model_text, write_model, ModelFormat};
+use gluemap_interop::model::{
+    self, colmap_cam_from_world, read_model, read_model_binary, read_model_text, write_model, ModelFormat,
+};
 use gluemap_interop::ply;
 use gluemap_tests::{gt_scenes, python_script, require_pycolmap, run_python};
 use nalgebra::{Vector2, Vector3};
@@ -29,7 +31,9 @@ const TXT: [&str; 5] = ["cameras.txt", "images.txt", "points3D.txt", "rigs.txt",
 fn pose_json(p: Option<Rigid3>) -> Value {
     match p {
         None => Value::Null,
-        Some(p) => Value::from(p.quat_wxyz().iter().chain(p.translation_array().iter()).map(|v| v.to_bits()).collect::<Vec<_>>()),
+        Some(p) => Value::from(
+            p.quat_wxyz().iter().chain(p.translation_array().iter()).map(|v| v.to_bits()).collect::<Vec<_>>(),
+        ),
     }
 }
 
@@ -52,7 +56,8 @@ fn dump_ours(rec: &Reconstruction) -> Value {
         .map(|r| {
             let mut s = r.non_ref_sensors.clone();
             s.sort_by_key(|(s, _)| sensor_key(s));
-            let sensors: Vec<Value> = s.iter().map(|(s, p)| json!([s.sensor_type.name(), s.id, pose_json(*p)])).collect();
+            let sensors: Vec<Value> =
+                s.iter().map(|(s, p)| json!([s.sensor_type.name(), s.id, pose_json(*p)])).collect();
             json!({"id": r.rig_id, "ref": [r.ref_sensor_id.sensor_type.name(), r.ref_sensor_id.id], "sensors": sensors})
         })
         .collect();
@@ -62,7 +67,8 @@ fn dump_ours(rec: &Reconstruction) -> Value {
         .map(|f| {
             let mut d = f.data_ids.clone();
             d.sort_by_key(|d| (sensor_key(&d.sensor_id), d.id));
-            let data: Vec<Value> = d.iter().map(|d| json!([d.sensor_id.sensor_type.name(), d.sensor_id.id, d.id])).collect();
+            let data: Vec<Value> =
+                d.iter().map(|d| json!([d.sensor_id.sensor_type.name(), d.sensor_id.id, d.id])).collect();
             json!({"id": f.frame_id, "rig": f.rig_id, "pose": pose_json(f.rig_from_world), "data": data})
         })
         .collect();
@@ -109,7 +115,10 @@ fn pose_of(v: &Value) -> Option<Rigid3> {
     Some(Rigid3::from_colmap([f[0], f[1], f[2], f[3]], [f[4], f[5], f[6]]))
 }
 fn sensor_of(ty: &Value, id: &Value) -> SensorId {
-    SensorId { sensor_type: SensorType::from_name(ty.as_str().unwrap_or("")).expect("sensor type"), id: u64_of(id) as u32 }
+    SensorId {
+        sensor_type: SensorType::from_name(ty.as_str().unwrap_or("")).expect("sensor type"),
+        id: u64_of(id) as u32,
+    }
 }
 
 /// The in-memory model a dump describes (used for pycolmap's in-memory synthetic model,
@@ -139,9 +148,16 @@ fn rec_from_dump(d: &Value) -> Reconstruction {
     }
     for f in d["frames"].as_array().unwrap() {
         let id = u64_of(&f["id"]) as u32;
-        let data_ids =
-            f["data"].as_array().unwrap().iter().map(|x| DataId { sensor_id: sensor_of(&x[0], &x[1]), id: u64_of(&x[2]) }).collect();
-        rec.frames.insert(id, Frame { frame_id: id, rig_id: u64_of(&f["rig"]) as u32, rig_from_world: pose_of(&f["pose"]), data_ids });
+        let data_ids = f["data"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| DataId { sensor_id: sensor_of(&x[0], &x[1]), id: u64_of(&x[2]) })
+            .collect();
+        rec.frames.insert(
+            id,
+            Frame { frame_id: id, rig_id: u64_of(&f["rig"]) as u32, rig_from_world: pose_of(&f["pose"]), data_ids },
+        );
     }
     for im in d["images"].as_array().unwrap() {
         let id = u64_of(&im["id"]) as u32;
@@ -173,7 +189,12 @@ fn rec_from_dump(d: &Value) -> Reconstruction {
             .collect();
         rec.points3d.insert(
             u64_of(&p["id"]),
-            Point3D { xyz: Vector3::new(xyz[0], xyz[1], xyz[2]), color: [c[0], c[1], c[2]], error: f64_of(&p["error"]), track },
+            Point3D {
+                xyz: Vector3::new(xyz[0], xyz[1], xyz[2]),
+                color: [c[0], c[1], c[2]],
+                error: f64_of(&p["error"]),
+                track,
+            },
         );
     }
     rec
@@ -269,7 +290,15 @@ fn gt_scenes_roundtrip_with_pycolmap() {
     let t = tmp.path();
     let jobs: Vec<Value> = scenes
         .iter()
-        .map(|(name, gt)| json!(["convert", s(gt), s(&t.join(name).join("py_bin")), s(&t.join(name).join("py_txt")), s(&t.join(name).join("py.json"))]))
+        .map(|(name, gt)| {
+            json!([
+                "convert",
+                s(gt),
+                s(&t.join(name).join("py_bin")),
+                s(&t.join(name).join("py_txt")),
+                s(&t.join(name).join("py.json"))
+            ])
+        })
         .collect();
     run_jobs(&py, t, "a", &jobs);
 
@@ -300,7 +329,11 @@ fn gt_scenes_roundtrip_with_pycolmap() {
         let d = t.join(name);
         let want = load_json(&d.join("py.json"));
         for f in ["bin", "txt"] {
-            assert_same_dump(&load_json(&d.join(format!("our_{f}.json"))), &want, &format!("{name}: pycolmap reading our {f}"));
+            assert_same_dump(
+                &load_json(&d.join(format!("our_{f}.json"))),
+                &want,
+                &format!("{name}: pycolmap reading our {f}"),
+            );
         }
     }
 }
@@ -333,7 +366,9 @@ fn synthetic_every_camera_model_roundtrip_with_pycolmap() {
     let models: Vec<CameraModelId> = rec.cameras.values().map(|c| c.model).collect();
     assert_eq!(models, ALL_CAMERA_MODELS.to_vec(), "one camera of every model, in id order");
     assert!(
-        rec.rigs.values().any(|r| r.non_ref_sensors.iter().any(|(_, p)| p.is_some_and(|p| p.translation.norm() > 1e-3))),
+        rec.rigs
+            .values()
+            .any(|r| r.non_ref_sensors.iter().any(|(_, p)| p.is_some_and(|p| p.translation.norm() > 1e-3))),
         "a multi-camera rig with a non-trivial sensor_from_rig"
     );
     assert!(rec.points3d.values().any(|p| p.track.is_empty()) && rec.points3d.values().any(|p| p.error == -1.0));
@@ -377,7 +412,12 @@ fn legacy_3x_layout_matches_pycolmap() {
     let t = tmp.path();
     // Sources: the synthetic model (multi-camera rigs, so images.bin poses are composed) and every GT scene.
     let mut sources: Vec<String> = vec!["synthetic".into()];
-    let mut jobs = vec![json!(["synth", s(&t.join("synthetic/mem.json")), s(&t.join("synthetic/py_bin")), s(&t.join("synthetic/py_txt"))])];
+    let mut jobs = vec![json!([
+        "synth",
+        s(&t.join("synthetic/mem.json")),
+        s(&t.join("synthetic/py_bin")),
+        s(&t.join("synthetic/py_txt"))
+    ])];
     for (name, gt) in gt_scenes() {
         let d = t.join(&name);
         jobs.push(json!(["convert", s(&gt), s(&d.join("py_bin")), s(&d.join("py_txt")), s(&d.join("py.json"))]));
@@ -396,10 +436,19 @@ fn legacy_3x_layout_matches_pycolmap() {
             // Trivial rigs per camera, frames per image with ids as COLMAP assigns them.
             assert_eq!(rec.rigs.len(), rec.cameras.len());
             assert_eq!(rec.frames.len(), rec.images.len());
-            assert!(rec.images.values().all(|im| im.frame_id == im.image_id && rec.frames[&im.frame_id].rig_id == im.camera_id));
+            assert!(rec
+                .images
+                .values()
+                .all(|im| im.frame_id == im.image_id && rec.frames[&im.frame_id].rig_id == im.camera_id));
             let format = if ext == "bin" { ModelFormat::Binary } else { ModelFormat::Text };
             write_model(&rec, &d.join(format!("legacy_our_{ext}")), format).unwrap();
-            jobs_b.push(json!(["convert", s(&leg), s(&d.join(format!("legacy_py_{ext}_bin"))), s(&d.join(format!("legacy_py_{ext}_txt"))), s(&d.join(format!("legacy_{ext}.json")))]));
+            jobs_b.push(json!([
+                "convert",
+                s(&leg),
+                s(&d.join(format!("legacy_py_{ext}_bin"))),
+                s(&d.join(format!("legacy_py_{ext}_txt"))),
+                s(&d.join(format!("legacy_{ext}.json")))
+            ]));
             ours.insert(format!("{name}/{ext}"), rec);
         }
     }
@@ -408,10 +457,19 @@ fn legacy_3x_layout_matches_pycolmap() {
         let d = t.join(name);
         for ext in ["bin", "txt"] {
             let rec = &ours[&format!("{name}/{ext}")];
-            assert_same_dump(&dump_ours(rec), &load_json(&d.join(format!("legacy_{ext}.json"))), &format!("{name} 3.x {ext}"));
+            assert_same_dump(
+                &dump_ours(rec),
+                &load_json(&d.join(format!("legacy_{ext}.json"))),
+                &format!("{name} 3.x {ext}"),
+            );
             let (names, py_out): (&[&str], PathBuf) =
                 if ext == "bin" { (&BIN, d.join("legacy_py_bin_bin")) } else { (&TXT, d.join("legacy_py_txt_txt")) };
-            assert_bytes_identical(&d.join(format!("legacy_our_{ext}")), &py_out, names, &format!("{name} 3.x {ext} rewritten"));
+            assert_bytes_identical(
+                &d.join(format!("legacy_our_{ext}")),
+                &py_out,
+                names,
+                &format!("{name} 3.x {ext} rewritten"),
+            );
         }
     }
 }
@@ -464,12 +522,14 @@ fn mutated_model_files_never_panic() {
     // Give it observations and points so every file has content.
     let ids: Vec<u32> = rec.images.keys().copied().collect();
     for (n, pid) in (1..=20u64).enumerate() {
-        let track: Vec<TrackElement> = ids.iter().take(3).map(|&i| TrackElement { image_id: i, point2d_idx: n as u32 }).collect();
+        let track: Vec<TrackElement> =
+            ids.iter().take(3).map(|&i| TrackElement { image_id: i, point2d_idx: n as u32 }).collect();
         for t in &track {
             let im = rec.images.get_mut(&t.image_id).unwrap();
             im.points2d.push(Point2D { xy: Vector2::new(n as f64 + 0.5, 2.0), point3d_id: Some(pid) });
         }
-        rec.points3d.insert(pid, Point3D { xyz: Vector3::new(n as f64, 1.0, 2.0), color: [1, 2, 3], error: 0.5, track });
+        rec.points3d
+            .insert(pid, Point3D { xyz: Vector3::new(n as f64, 1.0, 2.0), color: [1, 2, 3], error: 0.5, track });
     }
     rec.check_consistency().unwrap();
     let tmp = tempdir();

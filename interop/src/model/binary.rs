@@ -28,8 +28,8 @@ use std::io::{self, BufWriter, Read, Write};
 use std::path::PathBuf;
 
 use gluemap_core::scene::{
-    Camera, CameraModelId, DataId, Frame, Point2D, Point3D, Point3DId, Reconstruction, Rig, Rigid3, SensorId, SensorType,
-    TrackElement,
+    Camera, CameraModelId, DataId, Frame, Point2D, Point3D, Point3DId, Reconstruction, Rig, Rigid3, SensorId,
+    SensorType, TrackElement,
 };
 use nalgebra::{Vector2, Vector3};
 
@@ -355,9 +355,8 @@ fn parse_images(bytes: &[u8]) -> PResult<Vec<ImageRecord>> {
         let Some(len) = c.buf[name_at..].iter().position(|&b| b == 0) else {
             return Err(c.err(ErrorKind::UnterminatedName));
         };
-        let name = std::str::from_utf8(&c.buf[name_at..name_at + len])
-            .map_err(|_| c.err(ErrorKind::NameNotUtf8))?
-            .to_owned();
+        let name =
+            std::str::from_utf8(&c.buf[name_at..name_at + len]).map_err(|_| c.err(ErrorKind::NameNotUtf8))?.to_owned();
         c.pos += len + 1;
         let np = c.count("points2D", POINT2D)?;
         let start = c.pos;

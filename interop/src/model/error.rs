@@ -119,7 +119,9 @@ impl ModelError {
     /// The record-level problem, if this error has one.
     pub fn kind(&self) -> Option<&ErrorKind> {
         match self {
-            ModelError::Binary { kind, .. } | ModelError::Text { kind, .. } | ModelError::Reference { kind, .. } => Some(kind),
+            ModelError::Binary { kind, .. } | ModelError::Text { kind, .. } | ModelError::Reference { kind, .. } => {
+                Some(kind)
+            }
             _ => None,
         }
     }

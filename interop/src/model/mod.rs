@@ -9,12 +9,18 @@
 //!   and `CreateFrameForImage` do.
 //! * After assembling, [`Reconstruction::check_consistency`] runs; problems become
 //!   [`ModelError::Inconsistent`].
-//! * [`write_model`] writes all five files of the 4.x layout. Like COLMAP it writes only
-//!   frames that have a pose and only the images of those frames; an image's stored pose is
-//!   `cam_from_world` computed bit-for-bit as COLMAP does ([`pose`]). Each file goes to a
-//!   temporary file in the target directory first; the renames happen only after all five
-//!   were written, so a failed write never touches existing files. (No fsync: the renames
-//!   protect against partial files from errors, not against power loss.)
+//! * [`write_model`] validates the model (the same problems `check_consistency` finds, via a
+//!   faster equivalent proof, plus what COLMAP's format cannot hold), then writes all five
+//!   files of the 4.x layout. Like COLMAP it writes only frames that have a pose and only the
+//!   images of those frames, images in COLMAP's order (frames by id, then sorted data ids);
+//!   an image's stored pose is `cam_from_world` computed bit-for-bit as COLMAP does
+//!   ([`pose`]). Output is byte-identical to pycolmap's `write_binary`/`write_text` for the
+//!   same model whenever pycolmap registered the frames in ascending id order, which is the
+//!   case for every model it read from files it wrote.
+//! * Writes are atomic per file: each file goes to a temporary file in the target directory;
+//!   the renames start only after all five were written, so a failed validation or write
+//!   leaves existing files untouched, and even a failing rename leaves only complete files
+//!   (old or new). No fsync: this protects against errors, not against power loss.
 //!   Files of the other format already in the directory are left alone (pycolmap does the
 //!   same); [`read_model`] prefers `cameras.bin`.
 //!
@@ -228,7 +234,13 @@ fn assemble(parts: Parts, dir: &Path, format: ModelFormat) -> Result<Reconstruct
             ));
             im.push((
                 r.image_id,
-                Image { image_id: r.image_id, name: r.name, camera_id: r.camera_id, frame_id: r.image_id, points2d: r.points2d },
+                Image {
+                    image_id: r.image_id,
+                    name: r.name,
+                    camera_id: r.camera_id,
+                    frame_id: r.image_id,
+                    points2d: r.points2d,
+                },
             ));
         }
         frames = fr.into_iter().collect();
@@ -258,7 +270,11 @@ fn assemble(parts: Parts, dir: &Path, format: ModelFormat) -> Result<Reconstruct
                     file: images_file,
                     kind: ErrorKind::ImageWithoutFrame {
                         image_id: r.image_id,
-                        hint: if frames_missing { " (the frames file is missing; a 4.x model needs rigs and frames)" } else { "" },
+                        hint: if frames_missing {
+                            " (the frames file is missing; a 4.x model needs rigs and frames)"
+                        } else {
+                            ""
+                        },
                     },
                 });
             };
@@ -273,7 +289,10 @@ fn assemble(parts: Parts, dir: &Path, format: ModelFormat) -> Result<Reconstruct
                     },
                 });
             }
-            im.push((r.image_id, Image { image_id: r.image_id, name: r.name, camera_id: r.camera_id, frame_id, points2d: r.points2d }));
+            im.push((
+                r.image_id,
+                Image { image_id: r.image_id, name: r.name, camera_id: r.camera_id, frame_id, points2d: r.points2d },
+            ));
         }
         frames = frame_list.into_iter().map(|f| (f.frame_id, f)).collect();
         images = im.into_iter().collect();
@@ -302,8 +321,12 @@ pub(crate) fn registered_images(rec: &Reconstruction) -> Result<Vec<(&Image, Rig
         if f.rig_from_world.is_none() {
             continue;
         }
-        let rig = rec.rigs.get(&f.rig_id).ok_or_else(|| format!("frame {} refers to missing rig {}", f.frame_id, f.rig_id))?;
-        let mut ids: Vec<&DataId> = f.data_ids.iter().filter(|d| d.sensor_id.sensor_type == SensorType::Camera).collect();
+        let rig = rec
+            .rigs
+            .get(&f.rig_id)
+            .ok_or_else(|| format!("frame {} refers to missing rig {}", f.frame_id, f.rig_id))?;
+        let mut ids: Vec<&DataId> =
+            f.data_ids.iter().filter(|d| d.sensor_id.sensor_type == SensorType::Camera).collect();
         ids.sort();
         for d in ids {
             let im = u32::try_from(d.id)
@@ -322,10 +345,105 @@ pub(crate) fn registered_images(rec: &Reconstruction) -> Result<Vec<(&Image, Rig
     Ok(out)
 }
 
+/// Proves, in one pass over the observations and without map lookups, that every
+/// point2D ↔ track link of `rec` is consistent and every 2D/3D coordinate is finite; false
+/// means "not proven" (then [`Reconstruction::check_consistency`] gives the details).
+///
+/// Argument: every track element `(image, idx)` of point `p` is checked to exist with
+/// `points2d[idx] == p`, and no track lists an element twice, so the track elements are
+/// distinct linked points2D (two points cannot share one). If their number equals the
+/// number of linked points2D, they are all of them: every linked point2D is in the track of
+/// the point it names, so no point2D dangles or lacks its reciprocal track element.
+fn links_consistent_fast(rec: &Reconstruction) -> bool {
+    let max_id = rec.images.keys().next_back().copied().unwrap_or(0) as usize;
+    let dense: Option<Vec<Option<&Image>>> = (max_id <= 4 * rec.images.len() + 1024).then(|| {
+        let mut t = vec![None; max_id + 1];
+        for (&id, im) in &rec.images {
+            t[id as usize] = Some(im);
+        }
+        t
+    });
+    let image = |id: ImageId| match &dense {
+        Some(t) => t.get(id as usize).copied().flatten(),
+        None => rec.images.get(&id),
+    };
+    let mut linked = 0usize;
+    for im in rec.images.values() {
+        for p in &im.points2d {
+            if !(p.xy.x.is_finite() && p.xy.y.is_finite()) {
+                return false;
+            }
+            linked += p.point3d_id.is_some() as usize;
+        }
+    }
+    let mut elements = 0usize;
+    let mut sorted = Vec::new();
+    for (&pid, p) in &rec.points3d {
+        if !(p.xyz.x.is_finite() && p.xyz.y.is_finite() && p.xyz.z.is_finite()) {
+            return false;
+        }
+        for t in &p.track {
+            let ok = image(t.image_id)
+                .and_then(|im| im.points2d.get(t.point2d_idx as usize))
+                .is_some_and(|p2| p2.point3d_id == Some(pid));
+            if !ok {
+                return false;
+            }
+        }
+        let dup = if p.track.len() <= 32 {
+            p.track.iter().enumerate().any(|(k, t)| p.track[..k].contains(t))
+        } else {
+            sorted.clear();
+            sorted.extend_from_slice(&p.track);
+            sorted.sort_unstable();
+            sorted.windows(2).any(|w| w[0] == w[1])
+        };
+        if dup {
+            return false;
+        }
+        elements += p.track.len();
+    }
+    elements == linked
+}
+
+/// `check_consistency` with the result of the full check, but fast for big consistent models:
+/// the point2D/track part is proven by [`links_consistent_fast`], the rest is checked by
+/// `check_consistency` on a copy without observations and points; anything unproven goes
+/// through the full `check_consistency`.
+fn check_consistency_fast(rec: &Reconstruction) -> Result<(), Vec<gluemap_core::scene::ConsistencyError>> {
+    let light = Reconstruction {
+        cameras: rec.cameras.clone(),
+        rigs: rec.rigs.clone(),
+        frames: rec.frames.clone(),
+        images: rec
+            .images
+            .iter()
+            .map(|(&id, im)| {
+                (
+                    id,
+                    Image {
+                        image_id: im.image_id,
+                        name: String::new(),
+                        camera_id: im.camera_id,
+                        frame_id: im.frame_id,
+                        points2d: Vec::new(),
+                    },
+                )
+            })
+            .collect(),
+        points3d: BTreeMap::new(),
+    };
+    if light.check_consistency().is_ok() && links_consistent_fast(rec) {
+        Ok(())
+    } else {
+        rec.check_consistency()
+    }
+}
+
 /// Checks that `rec` can be written in COLMAP's format and read back unchanged.
 fn validate_for_write(rec: &Reconstruction, format: ModelFormat, dir: &Path) -> Result<(), ModelError> {
     let unwritable = |problem: String| ModelError::Unwritable { dir: dir.to_path_buf(), problem };
-    rec.check_consistency().map_err(|errors| ModelError::Inconsistent { dir: dir.to_path_buf(), errors })?;
+    check_consistency_fast(rec).map_err(|errors| ModelError::Inconsistent { dir: dir.to_path_buf(), errors })?;
     // Frames and images must agree on membership (COLMAP derives an image's frame from the
     // frames' data ids).
     let mut image_to_frame: HashMap<ImageId, (FrameId, u32)> = HashMap::with_capacity(rec.images.len());
@@ -347,7 +465,10 @@ fn validate_for_write(rec: &Reconstruction, format: ModelFormat, dir: &Path) -> 
                 )))
             }
             None => {
-                return Err(unwritable(format!("image {}'s frame {} does not list it in its data ids", im.image_id, im.frame_id)))
+                return Err(unwritable(format!(
+                    "image {}'s frame {} does not list it in its data ids",
+                    im.image_id, im.frame_id
+                )))
             }
         }
         let registered = rec.frames.get(&im.frame_id).is_some_and(|f| f.is_registered());
@@ -366,10 +487,7 @@ fn validate_for_write(rec: &Reconstruction, format: ModelFormat, dir: &Path) -> 
                 return Err(unwritable(format!("image {} name contains a NUL byte", im.image_id)));
             }
             ModelFormat::Text
-                if im.name.is_empty()
-                    || im.name.contains(['\n', '\r'])
-                    || im.name.trim_ascii() != im.name
-                    || im.name.starts_with('#') =>
+                if im.name.is_empty() || im.name.contains(['\n', '\r']) || im.name.trim_ascii() != im.name =>
             {
                 return Err(unwritable(format!(
                     "image {} name {:?} cannot be stored in images.txt (empty, line break, or leading/trailing space)",

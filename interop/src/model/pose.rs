@@ -39,11 +39,8 @@ pub fn compose_colmap(c_from_b: &Rigid3, b_from_a: &Rigid3) -> Rigid3 {
     };
     let rotation = UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z));
     let rb = rotate_colmap(&c_from_b.rotation, &b_from_a.translation);
-    let translation = Vector3::new(
-        c_from_b.translation.x + rb.x,
-        c_from_b.translation.y + rb.y,
-        c_from_b.translation.z + rb.z,
-    );
+    let translation =
+        Vector3::new(c_from_b.translation.x + rb.x, c_from_b.translation.y + rb.y, c_from_b.translation.z + rb.z);
     Rigid3 { rotation, translation }
 }
 
@@ -52,7 +49,8 @@ pub fn rotate_colmap(q: &UnitQuaternion<f64>, v: &Vector3<f64>) -> Vector3<f64> 
     let q = q.quaternion();
     let u = [q.i, q.j, q.k];
     let v = [v.x, v.y, v.z];
-    let cross = |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let cross =
+        |a: [f64; 3], b: [f64; 3]| [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
     let mut uv = cross(u, v);
     for c in &mut uv {
         *c += *c;

@@ -13,12 +13,23 @@ fn sample() -> Reconstruction {
     rec.cameras.insert(1, Camera::new(1, CameraModelId::OpenCv, 500.0, 640, 480));
     rec.cameras.insert(2, Camera::new(2, CameraModelId::SimpleRadial, 400.0, 320, 240));
     rec.cameras.insert(3, Camera::new(3, CameraModelId::Pinhole, 300.0, 100, 100));
-    let sensor_from_rig = Rigid3::new(UnitQuaternion::from_euler_angles(0.01, 0.2, -0.05), Vector3::new(0.1, 0.0, 0.02));
-    rec.rigs.insert(1, Rig { rig_id: 1, ref_sensor_id: SensorId::camera(1), non_ref_sensors: vec![(SensorId::camera(2), Some(sensor_from_rig))] });
+    let sensor_from_rig =
+        Rigid3::new(UnitQuaternion::from_euler_angles(0.01, 0.2, -0.05), Vector3::new(0.1, 0.0, 0.02));
+    rec.rigs.insert(
+        1,
+        Rig {
+            rig_id: 1,
+            ref_sensor_id: SensorId::camera(1),
+            non_ref_sensors: vec![(SensorId::camera(2), Some(sensor_from_rig))],
+        },
+    );
     rec.rigs.insert(3, Rig::trivial(3, 3));
     let mut next_image = 1;
     for fid in 1..=2u32 {
-        let pose = Rigid3::new(UnitQuaternion::from_euler_angles(0.1 * fid as f64, -0.3, 0.7), Vector3::new(fid as f64, 0.5, 3.0));
+        let pose = Rigid3::new(
+            UnitQuaternion::from_euler_angles(0.1 * fid as f64, -0.3, 0.7),
+            Vector3::new(fid as f64, 0.5, 3.0),
+        );
         let mut data_ids = Vec::new();
         for cam in [2u32, 1] {
             let image_id = next_image;
@@ -40,7 +51,15 @@ fn sample() -> Reconstruction {
         }
         rec.frames.insert(fid, Frame { frame_id: fid, rig_id: 1, rig_from_world: Some(pose), data_ids });
     }
-    rec.frames.insert(9, Frame { frame_id: 9, rig_id: 3, rig_from_world: None, data_ids: vec![DataId { sensor_id: SensorId::camera(3), id: 9 }] });
+    rec.frames.insert(
+        9,
+        Frame {
+            frame_id: 9,
+            rig_id: 3,
+            rig_from_world: None,
+            data_ids: vec![DataId { sensor_id: SensorId::camera(3), id: 9 }],
+        },
+    );
     rec.images.insert(9, Image { image_id: 9, name: "unreg.png".into(), camera_id: 3, frame_id: 9, points2d: vec![] });
     for (pid, obs) in [(5u64, vec![(1u32, 1u32), (2, 1), (4, 0)]), (8, vec![(3, 0), (1, 0)])] {
         let track: Vec<TrackElement> = obs.iter().map(|&(i, k)| TrackElement { image_id: i, point2d_idx: k }).collect();
@@ -79,7 +98,8 @@ fn binary_and_text_roundtrip() {
         let back = read_model(&out).unwrap();
         assert_eq!(back, expected_after_roundtrip(&rec), "{format:?}");
         // No temporaries left behind.
-        let names: Vec<String> = std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        let names: Vec<String> =
+            std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
         assert_eq!(names.len(), 5, "{names:?}");
         assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
     }
@@ -113,7 +133,10 @@ fn legacy_layout_creates_trivial_rigs_and_frames() {
         let back = read_model(dir.path()).unwrap();
         // One rig per camera (also the unused camera 3), rig id = camera id.
         assert_eq!(back.rigs.keys().copied().collect::<Vec<_>>(), vec![1, 2, 3]);
-        assert!(back.rigs.values().all(|r| r.non_ref_sensors.is_empty() && r.ref_sensor_id == SensorId::camera(r.rig_id)));
+        assert!(back
+            .rigs
+            .values()
+            .all(|r| r.non_ref_sensors.is_empty() && r.ref_sensor_id == SensorId::camera(r.rig_id)));
         // One frame per registered image, frame id = image id, pose = stored cam_from_world.
         assert_eq!(back.frames.keys().copied().collect::<Vec<_>>(), vec![1, 2, 3, 4]);
         for (id, im) in &back.images {
@@ -146,7 +169,10 @@ fn directory_errors() {
     assert!(matches!(read_model(&file), Err(ModelError::NotADir(_))));
     std::fs::write(dir.path().join("cameras.bin"), 0u64.to_le_bytes()).unwrap();
     let e = read_model(dir.path()).unwrap_err();
-    assert!(matches!(&e, ModelError::MissingFile(p) if p.ends_with("images.bin") || p.ends_with("points3D.bin")), "{e}");
+    assert!(
+        matches!(&e, ModelError::MissingFile(p) if p.ends_with("images.bin") || p.ends_with("points3D.bin")),
+        "{e}"
+    );
 }
 
 #[test]
@@ -213,7 +239,9 @@ fn dangling_references_are_inconsistent() {
     // An image in two frames.
     write_model(&rec, dir.path(), ModelFormat::Text).unwrap();
     let p = dir.path().join("frames.txt");
-    let s = std::fs::read_to_string(&p).unwrap().replace(" 2 CAMERA 1 4 CAMERA 2 3\n", " 3 CAMERA 1 4 CAMERA 2 3 CAMERA 1 1\n");
+    let s = std::fs::read_to_string(&p)
+        .unwrap()
+        .replace(" 2 CAMERA 1 4 CAMERA 2 3\n", " 3 CAMERA 1 4 CAMERA 2 3 CAMERA 1 1\n");
     std::fs::write(&p, s).unwrap();
     let e = read_model(dir.path()).unwrap_err();
     assert!(matches!(e.kind(), Some(ErrorKind::ImageInTwoFrames { image_id: 1, .. })), "{e:?}");
@@ -272,4 +300,83 @@ fn io_failure_midway_keeps_old_files() {
         .filter(|n| n.starts_with('.'))
         .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn fast_consistency_check_agrees_with_check_consistency() {
+    let base = sample();
+    let mut cases: Vec<(&str, Reconstruction)> = vec![("consistent", base.clone())];
+    let mut r = base.clone();
+    r.images.get_mut(&2).unwrap().points2d[0].point3d_id = Some(8); // linked, but not in 8's track
+    cases.push(("point2D without track element", r));
+    let mut r = base.clone();
+    r.images.get_mut(&2).unwrap().points2d[0].point3d_id = Some(999); // dangling
+    cases.push(("dangling point3D", r));
+    let mut r = base.clone();
+    r.points3d.get_mut(&8).unwrap().track.push(TrackElement { image_id: 2, point2d_idx: 0 });
+    cases.push(("track element without link", r));
+    let mut r = base.clone();
+    r.points3d.get_mut(&8).unwrap().track.push(TrackElement { image_id: 3, point2d_idx: 9 });
+    cases.push(("track index out of range", r));
+    let mut r = base.clone();
+    let t = r.points3d[&5].track[0];
+    r.points3d.get_mut(&5).unwrap().track.push(t);
+    cases.push(("duplicate track element (accepted by check_consistency)", r));
+    let mut r = base.clone();
+    r.images.get_mut(&4).unwrap().points2d[1].xy.x = f64::NAN;
+    cases.push(("NaN point2D", r));
+    let mut r = base.clone();
+    r.points3d.get_mut(&11).unwrap().xyz.z = f64::INFINITY;
+    cases.push(("inf point3D", r));
+    let mut r = base.clone();
+    r.images.get_mut(&1).unwrap().camera_id = 77;
+    cases.push(("missing camera", r));
+    let mut r = base.clone();
+    r.frames.get_mut(&1).unwrap().rig_id = 42;
+    cases.push(("missing rig", r));
+    // Sparse image ids exercise the map-lookup path instead of the dense table.
+    let mut r = Reconstruction::new();
+    r.cameras = base.cameras.clone();
+    r.rigs.insert(3, Rig::trivial(3, 3));
+    let id = 4_000_000_000u32;
+    r.images.insert(
+        id,
+        Image {
+            image_id: id,
+            name: "x".into(),
+            camera_id: 3,
+            frame_id: 1,
+            points2d: vec![Point2D { xy: Vector2::new(1.0, 1.0), point3d_id: Some(1) }],
+        },
+    );
+    r.frames.insert(
+        1,
+        Frame {
+            frame_id: 1,
+            rig_id: 3,
+            rig_from_world: Some(Rigid3::identity()),
+            data_ids: vec![DataId { sensor_id: SensorId::camera(3), id: id as u64 }],
+        },
+    );
+    r.points3d.insert(
+        1,
+        Point3D {
+            xyz: Vector3::zeros(),
+            color: [0; 3],
+            error: 0.0,
+            track: vec![TrackElement { image_id: id, point2d_idx: 0 }],
+        },
+    );
+    cases.push(("sparse ids", r));
+    for (what, rec) in &cases {
+        assert_eq!(check_consistency_fast(rec), rec.check_consistency(), "{what}");
+    }
+    // The fast proof succeeds on consistent models (so the full check is not needed) ...
+    assert!(links_consistent_fast(&cases[0].1));
+    assert!(links_consistent_fast(&cases.last().unwrap().1));
+    // ... and never on the broken ones.
+    for (what, rec) in &cases[1..cases.len() - 3] {
+        assert!(!links_consistent_fast(rec), "{what}");
+    }
+    assert!(cases.iter().filter(|(_, r)| r.check_consistency().is_err()).count() >= 8);
 }

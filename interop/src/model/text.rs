@@ -26,8 +26,8 @@ use std::io::{self, Read, Write};
 use std::path::PathBuf;
 
 use gluemap_core::scene::{
-    Camera, CameraModelId, DataId, Frame, Point2D, Point3D, Point3DId, Reconstruction, Rig, Rigid3, SensorId, SensorType,
-    TrackElement,
+    Camera, CameraModelId, DataId, Frame, Point2D, Point3D, Point3DId, Reconstruction, Rig, Rigid3, SensorId,
+    SensorType, TrackElement,
 };
 use nalgebra::{Vector2, Vector3};
 
@@ -122,7 +122,9 @@ impl<'a> Fields<'a> {
                 self.pos += 1;
                 Ok(t)
             }
-            None => Err(self.err(ErrorKind::TooFewFields { what: self.what, expected: self.pos + 1, got: self.toks.len() })),
+            None => {
+                Err(self.err(ErrorKind::TooFewFields { what: self.what, expected: self.pos + 1, got: self.toks.len() }))
+            }
         }
     }
 
@@ -201,7 +203,12 @@ fn parse_cameras(text: &[u8]) -> TResult<Vec<Camera>> {
         let height: u64 = f.num("HEIGHT")?;
         let got = f.left();
         if got != model.num_params() {
-            return Err(f.err(ErrorKind::WrongParamCount { camera_id, model: model.name(), expected: model.num_params(), got }));
+            return Err(f.err(ErrorKind::WrongParamCount {
+                camera_id,
+                model: model.name(),
+                expected: model.num_params(),
+                got,
+            }));
         }
         let mut params = Vec::with_capacity(got);
         for _ in 0..got {
@@ -259,7 +266,9 @@ fn parse_rigs(text: &[u8]) -> TResult<Vec<Rig>> {
         let mut all: Vec<SensorId> = non_ref_sensors.iter().map(|(s, _)| *s).collect();
         all.push(ref_sensor_id);
         if let Some(s) = has_duplicate(&all) {
-            return Err(f.err(ErrorKind::DuplicateSensor { rig_id, sensor: format!("{} {}", s.sensor_type.name(), s.id) }));
+            return Err(
+                f.err(ErrorKind::DuplicateSensor { rig_id, sensor: format!("{} {}", s.sensor_type.name(), s.id) })
+            );
         }
         out.push(Rig { rig_id, ref_sensor_id, non_ref_sensors });
     }
@@ -368,13 +377,19 @@ fn parse_images(text: &[u8]) -> TResult<Vec<ImageRecord>> {
         if !toks.len().is_multiple_of(3) {
             return Err(TErr {
                 line: pno,
-                kind: ErrorKind::WrongFieldCount { what: "POINTS2D (X Y POINT3D_ID triples)", expected: "a multiple of 3".into(), got: toks.len() },
+                kind: ErrorKind::WrongFieldCount {
+                    what: "POINTS2D (X Y POINT3D_ID triples)",
+                    expected: "a multiple of 3".into(),
+                    got: toks.len(),
+                },
             });
         }
         let mut points2d = Vec::with_capacity(toks.len() / 3);
         for t in toks.chunks_exact(3) {
             let num = |tok: &str, what: &'static str| -> TResult<f64> {
-                let v: f64 = tok.parse().map_err(|_| TErr { line: pno, kind: ErrorKind::BadNumber { what, token: tok.to_string() } })?;
+                let v: f64 = tok
+                    .parse()
+                    .map_err(|_| TErr { line: pno, kind: ErrorKind::BadNumber { what, token: tok.to_string() } })?;
                 if !v.is_finite() {
                     return Err(TErr { line: pno, kind: ErrorKind::NonFinite { what, value: v } });
                 }
@@ -385,9 +400,10 @@ fn parse_images(text: &[u8]) -> TResult<Vec<ImageRecord>> {
             let point3d_id = if t[2] == "-1" {
                 None
             } else {
-                let id: u64 = t[2]
-                    .parse()
-                    .map_err(|_| TErr { line: pno, kind: ErrorKind::BadNumber { what: "POINT3D_ID", token: t[2].to_string() } })?;
+                let id: u64 = t[2].parse().map_err(|_| TErr {
+                    line: pno,
+                    kind: ErrorKind::BadNumber { what: "POINT3D_ID", token: t[2].to_string() },
+                })?;
                 if id == u64::MAX {
                     None
                 } else {
@@ -501,7 +517,14 @@ pub fn write_rigs<W: Write>(rec: &Reconstruction, w: &mut W) -> io::Result<()> {
     let _ = writeln!(buf, "# Number of rigs: {}", rec.rigs.len());
     for (&id, rig) in &rec.rigs {
         let start = buf.len();
-        let _ = write!(buf, "{} {} {} {} ", id, rig.num_sensors(), rig.ref_sensor_id.sensor_type.name(), rig.ref_sensor_id.id);
+        let _ = write!(
+            buf,
+            "{} {} {} {} ",
+            id,
+            rig.num_sensors(),
+            rig.ref_sensor_id.sensor_type.name(),
+            rig.ref_sensor_id.id
+        );
         for (s, pose) in super::sorted_sensors(rig) {
             let _ = write!(buf, "{} {} ", s.sensor_type.name(), s.id);
             match pose {
@@ -643,16 +666,34 @@ mod tests {
         let (line, k) = kind(&cameras_from_bytes(b"1 PINHOLE 640\n").unwrap_err());
         assert_eq!(line, 1);
         assert!(matches!(k, ErrorKind::TooFewFields { .. }));
-        assert!(matches!(kind(&cameras_from_bytes(b"1 FOV 640 480 1 2 3 4 5\n").unwrap_err()).1, ErrorKind::CameraModel(_)));
-        assert!(matches!(kind(&cameras_from_bytes(b"1 PINHOLE 640 480 500 x 320 240\n").unwrap_err()).1, ErrorKind::BadNumber { .. }));
-        assert!(matches!(kind(&cameras_from_bytes(b"1 PINHOLE 640 480 500 nan 320 240\n").unwrap_err()).1, ErrorKind::NonFinite { .. }));
-        assert!(matches!(kind(&cameras_from_bytes(b"1 PINHOLE 640 480 500 inf 320 240\n").unwrap_err()).1, ErrorKind::NonFinite { .. }));
-        assert!(matches!(kind(&cameras_from_bytes(b"-1 PINHOLE 640 480 500 1 320 240\n").unwrap_err()).1, ErrorKind::BadNumber { .. }));
+        assert!(matches!(
+            kind(&cameras_from_bytes(b"1 FOV 640 480 1 2 3 4 5\n").unwrap_err()).1,
+            ErrorKind::CameraModel(_)
+        ));
+        assert!(matches!(
+            kind(&cameras_from_bytes(b"1 PINHOLE 640 480 500 x 320 240\n").unwrap_err()).1,
+            ErrorKind::BadNumber { .. }
+        ));
+        assert!(matches!(
+            kind(&cameras_from_bytes(b"1 PINHOLE 640 480 500 nan 320 240\n").unwrap_err()).1,
+            ErrorKind::NonFinite { .. }
+        ));
+        assert!(matches!(
+            kind(&cameras_from_bytes(b"1 PINHOLE 640 480 500 inf 320 240\n").unwrap_err()).1,
+            ErrorKind::NonFinite { .. }
+        ));
+        assert!(matches!(
+            kind(&cameras_from_bytes(b"-1 PINHOLE 640 480 500 1 320 240\n").unwrap_err()).1,
+            ErrorKind::BadNumber { .. }
+        ));
         assert!(matches!(
             kind(&cameras_from_bytes(b"1 SIMPLE_PINHOLE 1 1 1 1 1\n1 SIMPLE_PINHOLE 1 1 1 1 1\n").unwrap_err()),
             (2, ErrorKind::DuplicateId { id: 1, .. })
         ));
-        assert!(matches!(kind(&cameras_from_bytes(b"1 SIMPLE_PINHOLE 1 1 1 1 \xff\n").unwrap_err()).1, ErrorKind::LineNotUtf8));
+        assert!(matches!(
+            kind(&cameras_from_bytes(b"1 SIMPLE_PINHOLE 1 1 1 1 \xff\n").unwrap_err()).1,
+            ErrorKind::LineNotUtf8
+        ));
     }
 
     #[test]
@@ -671,10 +712,22 @@ mod tests {
         let (line, k) = kind(&images_from_bytes(b"1 1 0 0 0 0 0 0 2 a.png\n1 2\n").unwrap_err());
         assert_eq!(line, 2);
         assert!(matches!(k, ErrorKind::WrongFieldCount { .. }));
-        assert!(matches!(kind(&images_from_bytes(b"1 1 0 0 0 0 0 0 a.png\n\n").unwrap_err()).1, ErrorKind::TooFewFields { .. }));
-        assert!(matches!(kind(&images_from_bytes(b"1 1 0 0 0 0 0 0 2 a.png\n1 2 -2\n").unwrap_err()).1, ErrorKind::BadNumber { .. }));
-        assert!(matches!(kind(&images_from_bytes(b"1 1 0 0 0 0 0 0 2 a.png\n1 NaN -1\n").unwrap_err()).1, ErrorKind::NonFinite { .. }));
-        assert!(matches!(kind(&images_from_bytes(b"1 1 0 0 inf 0 0 0 2 a.png\n\n").unwrap_err()).1, ErrorKind::NonFinite { .. }));
+        assert!(matches!(
+            kind(&images_from_bytes(b"1 1 0 0 0 0 0 0 a.png\n\n").unwrap_err()).1,
+            ErrorKind::TooFewFields { .. }
+        ));
+        assert!(matches!(
+            kind(&images_from_bytes(b"1 1 0 0 0 0 0 0 2 a.png\n1 2 -2\n").unwrap_err()).1,
+            ErrorKind::BadNumber { .. }
+        ));
+        assert!(matches!(
+            kind(&images_from_bytes(b"1 1 0 0 0 0 0 0 2 a.png\n1 NaN -1\n").unwrap_err()).1,
+            ErrorKind::NonFinite { .. }
+        ));
+        assert!(matches!(
+            kind(&images_from_bytes(b"1 1 0 0 inf 0 0 0 2 a.png\n\n").unwrap_err()).1,
+            ErrorKind::NonFinite { .. }
+        ));
     }
 
     #[test]
@@ -683,16 +736,34 @@ mod tests {
         assert_eq!(rigs[0].non_ref_sensors.len(), 2);
         assert_eq!(rigs[1].ref_sensor_id.sensor_type, SensorType::Imu);
         assert!(matches!(kind(&rigs_from_bytes(b"1 2 CAMERA 1 CAMERA 2 2\n").unwrap_err()).1, ErrorKind::BadFlag(_)));
-        assert!(matches!(kind(&rigs_from_bytes(b"1 2 CAMERA 1 LIDAR 2 0\n").unwrap_err()).1, ErrorKind::UnknownSensorType(_)));
-        assert!(matches!(kind(&rigs_from_bytes(b"1 9999999999 CAMERA 1\n").unwrap_err()).1, ErrorKind::TooFewFields { .. }));
-        assert!(matches!(kind(&rigs_from_bytes(b"1 1 CAMERA 1 CAMERA 2 0\n").unwrap_err()).1, ErrorKind::WrongFieldCount { .. }));
-        assert!(matches!(kind(&rigs_from_bytes(b"1 2 CAMERA 1 CAMERA 1 0\n").unwrap_err()).1, ErrorKind::DuplicateSensor { .. }));
+        assert!(matches!(
+            kind(&rigs_from_bytes(b"1 2 CAMERA 1 LIDAR 2 0\n").unwrap_err()).1,
+            ErrorKind::UnknownSensorType(_)
+        ));
+        assert!(matches!(
+            kind(&rigs_from_bytes(b"1 9999999999 CAMERA 1\n").unwrap_err()).1,
+            ErrorKind::TooFewFields { .. }
+        ));
+        assert!(matches!(
+            kind(&rigs_from_bytes(b"1 1 CAMERA 1 CAMERA 2 0\n").unwrap_err()).1,
+            ErrorKind::WrongFieldCount { .. }
+        ));
+        assert!(matches!(
+            kind(&rigs_from_bytes(b"1 2 CAMERA 1 CAMERA 1 0\n").unwrap_err()).1,
+            ErrorKind::DuplicateSensor { .. }
+        ));
         assert!(matches!(kind(&rigs_from_bytes(b"1 0\n").unwrap_err()).1, ErrorKind::EmptyRig(1)));
 
         let frames = frames_from_bytes(b"1 1 1 0 0 0 0 0 0 2 CAMERA 1 1 CAMERA 2 2\n").unwrap();
         assert_eq!(frames[0].data_ids.len(), 2);
-        assert!(matches!(kind(&frames_from_bytes(b"1 1 1 0 0 0 0 0 0 3 CAMERA 1 1\n").unwrap_err()).1, ErrorKind::WrongFieldCount { .. }));
-        assert!(matches!(kind(&frames_from_bytes(b"1 1 1 0 0 0 0 0\n").unwrap_err()).1, ErrorKind::TooFewFields { .. }));
+        assert!(matches!(
+            kind(&frames_from_bytes(b"1 1 1 0 0 0 0 0 0 3 CAMERA 1 1\n").unwrap_err()).1,
+            ErrorKind::WrongFieldCount { .. }
+        ));
+        assert!(matches!(
+            kind(&frames_from_bytes(b"1 1 1 0 0 0 0 0\n").unwrap_err()).1,
+            ErrorKind::TooFewFields { .. }
+        ));
         assert!(matches!(
             kind(&frames_from_bytes(b"1 1 1 0 0 0 0 0 0 2 CAMERA 1 1 CAMERA 1 1\n").unwrap_err()).1,
             ErrorKind::DuplicateDataId { .. }
@@ -701,10 +772,22 @@ mod tests {
         let pts = points3d_from_bytes(b"5 1 2 3 10 20 30 0.5 1 0 2 3\n6 1 2 3 0 0 0 -1\n").unwrap();
         assert_eq!(pts[0].1.track.len(), 2);
         assert!(pts[1].1.track.is_empty());
-        assert!(matches!(kind(&points3d_from_bytes(b"5 1 2 3 10 20 30 0.5 1\n").unwrap_err()).1, ErrorKind::WrongFieldCount { .. }));
-        assert!(matches!(kind(&points3d_from_bytes(b"5 1 2 3 256 20 30 0.5\n").unwrap_err()).1, ErrorKind::BadColor(_)));
-        assert!(matches!(kind(&points3d_from_bytes(b"5 1 2 3 1 20 30\n").unwrap_err()).1, ErrorKind::TooFewFields { .. }));
-        assert!(matches!(kind(&points3d_from_bytes(b"5 1 2 -inf 1 20 30 1\n").unwrap_err()).1, ErrorKind::NonFinite { .. }));
+        assert!(matches!(
+            kind(&points3d_from_bytes(b"5 1 2 3 10 20 30 0.5 1\n").unwrap_err()).1,
+            ErrorKind::WrongFieldCount { .. }
+        ));
+        assert!(matches!(
+            kind(&points3d_from_bytes(b"5 1 2 3 256 20 30 0.5\n").unwrap_err()).1,
+            ErrorKind::BadColor(_)
+        ));
+        assert!(matches!(
+            kind(&points3d_from_bytes(b"5 1 2 3 1 20 30\n").unwrap_err()).1,
+            ErrorKind::TooFewFields { .. }
+        ));
+        assert!(matches!(
+            kind(&points3d_from_bytes(b"5 1 2 -inf 1 20 30 1\n").unwrap_err()).1,
+            ErrorKind::NonFinite { .. }
+        ));
     }
 
     #[test]
