@@ -42,6 +42,8 @@ pub enum ConsistencyError {
     TrackLinkMismatch { point3d_id: Point3DId, image_id: ImageId, point2d_idx: u32 },
     #[error("image {image_id} point2D {point2d_idx} refers to missing point3D {point3d_id}")]
     DanglingPoint3D { image_id: ImageId, point2d_idx: u32, point3d_id: Point3DId },
+    #[error("point3D {point3d_id} lists image {image_id} point2D {point2d_idx} more than once")]
+    DuplicateTrackElement { point3d_id: Point3DId, image_id: ImageId, point2d_idx: u32 },
     #[error("point3D {0} has a non-finite coordinate")]
     NonFinitePoint(Point3DId),
     #[error("frame {0} has a non-finite pose")]
@@ -148,8 +150,25 @@ impl Reconstruction {
     }
 
     /// Checks every cross-reference and every value; returns all problems found.
+    ///
+    /// The point2D ↔ track links (the bulk of the work on a large model) are first proven in
+    /// one pass by [`Self::observation_links_consistent`]; only when that proof fails is the
+    /// slower per-observation diagnosis run to list the problems.
     pub fn check_consistency(&self) -> Result<(), Vec<ConsistencyError>> {
         let mut errs = Vec::new();
+        self.check_structure(&mut errs);
+        if !self.observation_links_consistent() {
+            self.diagnose_observation_links(&mut errs);
+        }
+        if errs.is_empty() {
+            Ok(())
+        } else {
+            Err(errs)
+        }
+    }
+
+    /// Cameras, rigs, frames and image → camera/frame references (no per-observation work).
+    fn check_structure(&self, errs: &mut Vec<ConsistencyError>) {
         for cam in self.cameras.values() {
             if let Err(e) = cam.validate() {
                 errs.push(ConsistencyError::InvalidCamera(cam.camera_id, e));
@@ -188,6 +207,69 @@ impl Reconstruction {
                     }
                 }
             }
+        }
+    }
+
+    /// One-pass proof that all observations are finite and consistently linked: every track
+    /// element names an existing point2D that points back at its point, no track repeats an
+    /// element, and the number of track elements equals the number of linked point2Ds (the
+    /// map track element → linked point2D is then a bijection, so no point2D dangles).
+    pub fn observation_links_consistent(&self) -> bool {
+        let max_id = self.images.keys().next_back().copied().unwrap_or(0) as usize;
+        // Dense id table when ids are compact (the usual case), else map lookups.
+        let dense: Option<Vec<Option<&Image>>> = (max_id <= 4 * self.images.len() + 1024).then(|| {
+            let mut t = vec![None; max_id + 1];
+            for (&id, im) in &self.images {
+                t[id as usize] = Some(im);
+            }
+            t
+        });
+        let image = |id: ImageId| match &dense {
+            Some(t) => t.get(id as usize).copied().flatten(),
+            None => self.images.get(&id),
+        };
+        let mut linked = 0usize;
+        for im in self.images.values() {
+            for p in &im.points2d {
+                if !(p.xy.x.is_finite() && p.xy.y.is_finite()) {
+                    return false;
+                }
+                linked += p.point3d_id.is_some() as usize;
+            }
+        }
+        let mut elements = 0usize;
+        let mut sorted = Vec::new();
+        for (&pid, p) in &self.points3d {
+            if !(p.xyz.x.is_finite() && p.xyz.y.is_finite() && p.xyz.z.is_finite()) {
+                return false;
+            }
+            for t in &p.track {
+                let ok = image(t.image_id)
+                    .and_then(|im| im.points2d.get(t.point2d_idx as usize))
+                    .is_some_and(|p2| p2.point3d_id == Some(pid));
+                if !ok {
+                    return false;
+                }
+            }
+            let dup = if p.track.len() <= 32 {
+                p.track.iter().enumerate().any(|(k, t)| p.track[..k].contains(t))
+            } else {
+                sorted.clear();
+                sorted.extend_from_slice(&p.track);
+                sorted.sort_unstable();
+                sorted.windows(2).any(|w| w[0] == w[1])
+            };
+            if dup {
+                return false;
+            }
+            elements += p.track.len();
+        }
+        elements == linked
+    }
+
+    /// Lists every observation-link problem (slow path of [`Self::check_consistency`]).
+    fn diagnose_observation_links(&self, errs: &mut Vec<ConsistencyError>) {
+        for image in self.images.values() {
             if image.points2d.iter().any(|p| !p.xy.x.is_finite() || !p.xy.y.is_finite()) {
                 errs.push(ConsistencyError::NonFinitePoint2D(image.image_id));
             }
@@ -216,7 +298,16 @@ impl Reconstruction {
             if !p3.xyz.iter().all(|v| v.is_finite()) {
                 errs.push(ConsistencyError::NonFinitePoint(pid));
             }
+            let mut seen = std::collections::HashSet::with_capacity(p3.track.len());
             for t in &p3.track {
+                if !seen.insert(*t) {
+                    errs.push(ConsistencyError::DuplicateTrackElement {
+                        point3d_id: pid,
+                        image_id: t.image_id,
+                        point2d_idx: t.point2d_idx,
+                    });
+                    continue;
+                }
                 match self.images.get(&t.image_id) {
                     None => errs.push(ConsistencyError::TrackMissingImage { point3d_id: pid, image_id: t.image_id }),
                     Some(im) => match im.points2d.get(t.point2d_idx as usize) {
@@ -235,11 +326,6 @@ impl Reconstruction {
                     },
                 }
             }
-        }
-        if errs.is_empty() {
-            Ok(())
-        } else {
-            Err(errs)
         }
     }
 }

@@ -345,105 +345,10 @@ pub(crate) fn registered_images(rec: &Reconstruction) -> Result<Vec<(&Image, Rig
     Ok(out)
 }
 
-/// Proves, in one pass over the observations and without map lookups, that every
-/// point2D ↔ track link of `rec` is consistent and every 2D/3D coordinate is finite; false
-/// means "not proven" (then [`Reconstruction::check_consistency`] gives the details).
-///
-/// Argument: every track element `(image, idx)` of point `p` is checked to exist with
-/// `points2d[idx] == p`, and no track lists an element twice, so the track elements are
-/// distinct linked points2D (two points cannot share one). If their number equals the
-/// number of linked points2D, they are all of them: every linked point2D is in the track of
-/// the point it names, so no point2D dangles or lacks its reciprocal track element.
-fn links_consistent_fast(rec: &Reconstruction) -> bool {
-    let max_id = rec.images.keys().next_back().copied().unwrap_or(0) as usize;
-    let dense: Option<Vec<Option<&Image>>> = (max_id <= 4 * rec.images.len() + 1024).then(|| {
-        let mut t = vec![None; max_id + 1];
-        for (&id, im) in &rec.images {
-            t[id as usize] = Some(im);
-        }
-        t
-    });
-    let image = |id: ImageId| match &dense {
-        Some(t) => t.get(id as usize).copied().flatten(),
-        None => rec.images.get(&id),
-    };
-    let mut linked = 0usize;
-    for im in rec.images.values() {
-        for p in &im.points2d {
-            if !(p.xy.x.is_finite() && p.xy.y.is_finite()) {
-                return false;
-            }
-            linked += p.point3d_id.is_some() as usize;
-        }
-    }
-    let mut elements = 0usize;
-    let mut sorted = Vec::new();
-    for (&pid, p) in &rec.points3d {
-        if !(p.xyz.x.is_finite() && p.xyz.y.is_finite() && p.xyz.z.is_finite()) {
-            return false;
-        }
-        for t in &p.track {
-            let ok = image(t.image_id)
-                .and_then(|im| im.points2d.get(t.point2d_idx as usize))
-                .is_some_and(|p2| p2.point3d_id == Some(pid));
-            if !ok {
-                return false;
-            }
-        }
-        let dup = if p.track.len() <= 32 {
-            p.track.iter().enumerate().any(|(k, t)| p.track[..k].contains(t))
-        } else {
-            sorted.clear();
-            sorted.extend_from_slice(&p.track);
-            sorted.sort_unstable();
-            sorted.windows(2).any(|w| w[0] == w[1])
-        };
-        if dup {
-            return false;
-        }
-        elements += p.track.len();
-    }
-    elements == linked
-}
-
-/// `check_consistency` with the result of the full check, but fast for big consistent models:
-/// the point2D/track part is proven by [`links_consistent_fast`], the rest is checked by
-/// `check_consistency` on a copy without observations and points; anything unproven goes
-/// through the full `check_consistency`.
-fn check_consistency_fast(rec: &Reconstruction) -> Result<(), Vec<gluemap_core::scene::ConsistencyError>> {
-    let light = Reconstruction {
-        cameras: rec.cameras.clone(),
-        rigs: rec.rigs.clone(),
-        frames: rec.frames.clone(),
-        images: rec
-            .images
-            .iter()
-            .map(|(&id, im)| {
-                (
-                    id,
-                    Image {
-                        image_id: im.image_id,
-                        name: String::new(),
-                        camera_id: im.camera_id,
-                        frame_id: im.frame_id,
-                        points2d: Vec::new(),
-                    },
-                )
-            })
-            .collect(),
-        points3d: BTreeMap::new(),
-    };
-    if light.check_consistency().is_ok() && links_consistent_fast(rec) {
-        Ok(())
-    } else {
-        rec.check_consistency()
-    }
-}
-
 /// Checks that `rec` can be written in COLMAP's format and read back unchanged.
 fn validate_for_write(rec: &Reconstruction, format: ModelFormat, dir: &Path) -> Result<(), ModelError> {
     let unwritable = |problem: String| ModelError::Unwritable { dir: dir.to_path_buf(), problem };
-    check_consistency_fast(rec).map_err(|errors| ModelError::Inconsistent { dir: dir.to_path_buf(), errors })?;
+    rec.check_consistency().map_err(|errors| ModelError::Inconsistent { dir: dir.to_path_buf(), errors })?;
     // Frames and images must agree on membership (COLMAP derives an image's frame from the
     // frames' data ids).
     let mut image_to_frame: HashMap<ImageId, (FrameId, u32)> = HashMap::with_capacity(rec.images.len());

@@ -303,7 +303,7 @@ fn io_failure_midway_keeps_old_files() {
 }
 
 #[test]
-fn fast_consistency_check_agrees_with_check_consistency() {
+fn consistency_check_fast_path_and_diagnosis() {
     let base = sample();
     let mut cases: Vec<(&str, Reconstruction)> = vec![("consistent", base.clone())];
     let mut r = base.clone();
@@ -321,7 +321,7 @@ fn fast_consistency_check_agrees_with_check_consistency() {
     let mut r = base.clone();
     let t = r.points3d[&5].track[0];
     r.points3d.get_mut(&5).unwrap().track.push(t);
-    cases.push(("duplicate track element (accepted by check_consistency)", r));
+    cases.push(("duplicate track element", r));
     let mut r = base.clone();
     r.images.get_mut(&4).unwrap().points2d[1].xy.x = f64::NAN;
     cases.push(("NaN point2D", r));
@@ -368,15 +368,18 @@ fn fast_consistency_check_agrees_with_check_consistency() {
         },
     );
     cases.push(("sparse ids", r));
-    for (what, rec) in &cases {
-        assert_eq!(check_consistency_fast(rec), rec.check_consistency(), "{what}");
-    }
-    // The fast proof succeeds on consistent models (so the full check is not needed) ...
-    assert!(links_consistent_fast(&cases[0].1));
-    assert!(links_consistent_fast(&cases.last().unwrap().1));
-    // ... and never on the broken ones.
+    // The one-pass proof succeeds on consistent models (so no per-observation diagnosis runs) ...
+    assert!(cases[0].1.observation_links_consistent() && cases[0].1.check_consistency().is_ok());
+    let sparse = &cases.last().unwrap().1;
+    assert!(sparse.observation_links_consistent() && sparse.check_consistency().is_ok());
+    // ... fails on every broken observation link, and the diagnosis then names a problem ...
     for (what, rec) in &cases[1..cases.len() - 3] {
-        assert!(!links_consistent_fast(rec), "{what}");
+        assert!(!rec.observation_links_consistent(), "{what}");
+        assert!(rec.check_consistency().is_err(), "{what}");
     }
-    assert!(cases.iter().filter(|(_, r)| r.check_consistency().is_err()).count() >= 8);
+    // ... and structural problems are found even when the links are fine.
+    for (what, rec) in &cases[cases.len() - 3..cases.len() - 1] {
+        assert!(rec.observation_links_consistent(), "{what}");
+        assert!(rec.check_consistency().is_err(), "{what}");
+    }
 }
