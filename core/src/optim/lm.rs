@@ -1,0 +1,493 @@
+//! Levenberg–Marquardt trust-region minimizer with Ceres' control logic
+//! (`TrustRegionMinimizer` + `LevenbergMarquardtStrategy`, Ceres 2.2), on the Schur
+//! complement linear solvers of [`super::schur`].
+//!
+//! # One iteration (Ceres' rules)
+//!
+//! * **Jacobi scaling** (`jacobi_scaling = true`): at iteration 0 the column scales
+//!   `sⱼ = 1 / (1 + ‖J₀ eⱼ‖)` are computed once and every later Jacobian is `J S`.
+//! * **LM step**: `diag = clamp(diag(JᵀJ), min_lm_diagonal, max_lm_diagonal)` (recomputed after
+//!   each successful step, reused after a rejected one), `D² = diag / μ` with the trust-region
+//!   radius `μ`, and `(JᵀJ + D²) y = −Jᵀ f`; the tangent step is `δ = S y`.
+//! * **Model decrease** `L = −(J y)ᵀ (f + J y / 2)`; the step is *invalid* if `L ≤ 0`, the
+//!   linear solver failed or `y` is not finite: then `μ ← μ / κ`, `κ ← 2κ` (κ starts at 2), and
+//!   after `max_num_consecutive_invalid_steps` such steps the solve fails.
+//! * **Convergence tests** on the candidate `x ⊞ δ` (in Ceres' order): parameter tolerance
+//!   `‖δ‖ ≤ ε_x (‖x‖ + ε_x)`, function tolerance `|F(x) − F(x ⊞ δ)| ≤ ε_F F(x)` (both stop
+//!   without taking the step), then the step quality `ρ = (F(x) − F(x ⊞ δ)) / L`.
+//! * **Accept** if `ρ > min_relative_decrease`: `x ← x ⊞ δ`, re-linearize,
+//!   `μ ← min(μ_max, μ / max(1/3, 1 − (2ρ − 1)³))`, `κ ← 2`. **Reject** otherwise: `μ ← μ / κ`,
+//!   `κ ← 2κ`.
+//! * **After every iteration**: stop at `max_num_iterations` iterations or
+//!   `max_solver_time_in_seconds` (NO_CONVERGENCE), when the last step was successful and
+//!   `max |x − (x ⊞ −g)| ≤ gradient_tolerance` (computed as Ceres does, see
+//!   [`Manifold::ceres_projected_gradient_max_norm`]), or when `μ < min_trust_region_radius`
+//!   (CONVERGENCE). The gradient test is also applied at the start.
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use super::manifold::Manifold;
+use super::problem::{Problem, ProblemError};
+use super::program::{EvalFailure, Program};
+use super::schur::{LinearSolverKind, Linearization, SchurSolver, SchurStructure, SolveFailure, MAX_ELIMINATED_SIZE};
+
+/// Which linear solver to use for the reduced camera system.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinearSolverChoice {
+    /// Dense for ≤ `dense_max_f_blocks` reduced blocks, sparse for ≤ `sparse_max_f_blocks`,
+    /// iterative beyond.
+    Auto { dense_max_f_blocks: usize, sparse_max_f_blocks: usize },
+    Fixed(LinearSolverKind),
+}
+
+/// Solver options. [`SolverOptions::default`] is Ceres 2.2's `Solver::Options()` for the
+/// fields that exist here; [`SolverOptions::colmap_bundle_adjustment`] is what COLMAP 4.x /
+/// pycolmap 4.2.1's `BundleAdjustmentOptions().ceres.solver_options` holds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolverOptions {
+    pub max_num_iterations: usize,
+    pub max_solver_time_in_seconds: f64,
+    pub function_tolerance: f64,
+    pub gradient_tolerance: f64,
+    pub parameter_tolerance: f64,
+    pub initial_trust_region_radius: f64,
+    pub max_trust_region_radius: f64,
+    pub min_trust_region_radius: f64,
+    pub min_relative_decrease: f64,
+    pub min_lm_diagonal: f64,
+    pub max_lm_diagonal: f64,
+    pub max_num_consecutive_invalid_steps: usize,
+    pub jacobi_scaling: bool,
+    pub linear_solver: LinearSolverChoice,
+    /// PCG (iterative Schur) iteration cap and forcing constant `η`.
+    pub max_linear_solver_iterations: usize,
+    pub eta: f64,
+}
+
+impl Default for SolverOptions {
+    /// Ceres' defaults: tolerances 1e-6 / 1e-10 / 1e-8, 50 iterations, radius 1e4.
+    fn default() -> Self {
+        Self {
+            max_num_iterations: 50,
+            max_solver_time_in_seconds: 1e9,
+            function_tolerance: 1e-6,
+            gradient_tolerance: 1e-10,
+            parameter_tolerance: 1e-8,
+            initial_trust_region_radius: 1e4,
+            max_trust_region_radius: 1e16,
+            min_trust_region_radius: 1e-32,
+            min_relative_decrease: 1e-3,
+            min_lm_diagonal: 1e-6,
+            max_lm_diagonal: 1e32,
+            max_num_consecutive_invalid_steps: 5,
+            jacobi_scaling: true,
+            linear_solver: LinearSolverChoice::Auto { dense_max_f_blocks: 100, sparse_max_f_blocks: 2000 },
+            max_linear_solver_iterations: 500,
+            eta: 1e-1,
+        }
+    }
+}
+
+impl SolverOptions {
+    /// COLMAP's `CeresBundleAdjustmentOptions` solver options (pycolmap 4.2.1):
+    /// function tolerance 0, gradient tolerance 1e-4, parameter tolerance 0, 100 iterations,
+    /// 200 linear-solver iterations, 10 consecutive invalid steps; the rest Ceres' defaults.
+    pub fn colmap_bundle_adjustment() -> Self {
+        Self {
+            max_num_iterations: 100,
+            function_tolerance: 0.0,
+            gradient_tolerance: 1e-4,
+            parameter_tolerance: 0.0,
+            max_num_consecutive_invalid_steps: 10,
+            max_linear_solver_iterations: 200,
+            ..Self::default()
+        }
+    }
+}
+
+/// Ceres' termination types.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TerminationType {
+    Convergence,
+    NoConvergence,
+    Failure,
+}
+
+impl TerminationType {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Convergence => "CONVERGENCE",
+            Self::NoConvergence => "NO_CONVERGENCE",
+            Self::Failure => "FAILURE",
+        }
+    }
+}
+
+/// What happened during a solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolverSummary {
+    pub termination: TerminationType,
+    /// Why it stopped, in words (Ceres' message style).
+    pub message: String,
+    pub initial_cost: f64,
+    pub final_cost: f64,
+    /// LM iterations (successful + unsuccessful steps).
+    pub iterations: usize,
+    pub successful_steps: usize,
+    pub linear_solver: Option<LinearSolverKind>,
+    pub num_residuals: usize,
+    pub num_free_parameters: usize,
+    pub total_time_s: f64,
+    /// Total PCG iterations (iterative Schur only).
+    pub linear_solver_iterations: usize,
+}
+
+/// Errors that stop a solve before it starts (or a loss failure).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SolveError {
+    #[error("invalid problem: {0}")]
+    Problem(#[from] ProblemError),
+    #[error("eliminated parameter block {block} has {size} free coordinates, at most {MAX_ELIMINATED_SIZE} are supported")]
+    EliminatedBlockTooLarge { block: usize, size: usize },
+    #[error("residual block {0} cannot be evaluated at the initial point (cost function failed or returned a non-finite value)")]
+    InitialEvaluation(usize),
+    #[error(transparent)]
+    Loss(#[from] super::loss::LossError),
+    #[error("linear solver setup failed: {0}")]
+    LinearSolver(String),
+}
+
+/// Solves `problem` in place (its blocks receive the best point found).
+pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSummary, SolveError> {
+    let t0 = Instant::now();
+    let program = Program::new(problem)?;
+    for &b in &program.e_blocks {
+        if program.free_size[b] > MAX_ELIMINATED_SIZE {
+            return Err(SolveError::EliminatedBlockTooLarge { block: b, size: program.free_size[b] });
+        }
+    }
+    let n_res = program.num_residuals();
+    let mut res = vec![0.0; n_res];
+    let mut summary = SolverSummary {
+        termination: TerminationType::Convergence,
+        message: String::new(),
+        initial_cost: 0.0,
+        final_cost: 0.0,
+        iterations: 0,
+        successful_steps: 0,
+        linear_solver: None,
+        num_residuals: n_res,
+        num_free_parameters: program.n_free,
+        total_time_s: 0.0,
+        linear_solver_iterations: 0,
+    };
+    let mut x = program.x.clone();
+    if program.n_free == 0 {
+        let cost = program.evaluate(problem, &x, None, &mut res, None).map_err(|e| match e {
+            EvalFailure::Residual(r) => SolveError::InitialEvaluation(r),
+            EvalFailure::Loss(l) => SolveError::Loss(l),
+        })?;
+        summary.initial_cost = cost;
+        summary.final_cost = cost;
+        summary.message = "no free parameters".into();
+        summary.total_time_s = t0.elapsed().as_secs_f64();
+        return Ok(summary);
+    }
+    let st = SchurStructure::new(&program);
+    let kind = match options.linear_solver {
+        LinearSolverChoice::Fixed(k) => k,
+        LinearSolverChoice::Auto { dense_max_f_blocks, sparse_max_f_blocks } => {
+            let nf = st.num_f_blocks();
+            if nf <= dense_max_f_blocks {
+                LinearSolverKind::DenseSchur
+            } else if nf <= sparse_max_f_blocks {
+                LinearSolverKind::SparseSchur
+            } else {
+                LinearSolverKind::IterativeSchur
+            }
+        }
+    };
+    summary.linear_solver = Some(kind);
+    let mut solver = SchurSolver::new(&st, kind, options.max_linear_solver_iterations, options.eta)
+        .map_err(SolveError::LinearSolver)?;
+    let mut jac = vec![0.0; program.jac_len];
+    let mut lin = Linearization::new(&st);
+
+    // Iteration 0: evaluate, Jacobi scaling, linearize.
+    let mut cost = program.evaluate(problem, &x, None, &mut res, Some(&mut jac)).map_err(|e| match e {
+        EvalFailure::Residual(r) => SolveError::InitialEvaluation(r),
+        EvalFailure::Loss(l) => SolveError::Loss(l),
+    })?;
+    summary.initial_cost = cost;
+    lin.compute(&st, &program, &jac, &res);
+    let n = program.n_free;
+    let scale: Vec<f64> = if options.jacobi_scaling {
+        lin.diag.iter().map(|&d| 1.0 / (1.0 + d.sqrt())).collect()
+    } else {
+        vec![1.0; n]
+    };
+    if options.jacobi_scaling {
+        apply_scale_to_jacobian(&program, &mut jac, &scale);
+        lin.compute(&st, &program, &jac, &res);
+    }
+    let mut grad_max = gradient_max_norm(&program, &x, &lin.g, &scale);
+
+    let mut radius = options.initial_trust_region_radius;
+    let mut decrease_factor = 2.0;
+    let mut reuse_diagonal = false;
+    let mut lm_diag = vec![0.0; n];
+    let mut d2 = vec![0.0; n];
+    let mut y = vec![0.0; n];
+    let mut delta = vec![0.0; n];
+    let mut x_cand = x.clone();
+    let mut res_cand = vec![0.0; n_res];
+    let mut consecutive_invalid = 0usize;
+    let mut last_step_successful = true;
+
+    let finish = |summary: &mut SolverSummary, t: TerminationType, msg: String, cost: f64| {
+        summary.termination = t;
+        summary.message = msg;
+        summary.final_cost = cost;
+    };
+
+    loop {
+        // FinalizeIterationAndCheckIfMinimizerCanContinue.
+        if t0.elapsed().as_secs_f64() > options.max_solver_time_in_seconds {
+            finish(&mut summary, TerminationType::NoConvergence, "maximum solver time reached".into(), cost);
+            break;
+        }
+        if summary.iterations >= options.max_num_iterations {
+            finish(
+                &mut summary,
+                TerminationType::NoConvergence,
+                format!("maximum number of iterations reached ({})", options.max_num_iterations),
+                cost,
+            );
+            break;
+        }
+        if last_step_successful && grad_max <= options.gradient_tolerance {
+            finish(
+                &mut summary,
+                TerminationType::Convergence,
+                format!("gradient tolerance reached: {grad_max:e} <= {:e}", options.gradient_tolerance),
+                cost,
+            );
+            break;
+        }
+        if radius < options.min_trust_region_radius {
+            finish(
+                &mut summary,
+                TerminationType::Convergence,
+                format!("minimum trust region radius reached: {radius:e} < {:e}", options.min_trust_region_radius),
+                cost,
+            );
+            break;
+        }
+
+        summary.iterations += 1;
+        last_step_successful = false;
+        // LM step.
+        if !reuse_diagonal {
+            for (o, &d) in lm_diag.iter_mut().zip(&lin.diag) {
+                *o = d.clamp(options.min_lm_diagonal, options.max_lm_diagonal);
+            }
+        }
+        for (o, &d) in d2.iter_mut().zip(&lm_diag) {
+            *o = d / radius;
+        }
+        let solved = solver.solve(&st, &lin, &d2, &mut y);
+        summary.linear_solver_iterations += solver.last_cg_iterations;
+        let model_cost_change = match solved {
+            Ok(()) => model_cost_change(&program, &jac, &res, &y),
+            Err(SolveFailure::NotPositiveDefinite) | Err(SolveFailure::NonFinite) => f64::NAN,
+        };
+        if !(model_cost_change > 0.0) {
+            consecutive_invalid += 1;
+            if consecutive_invalid >= options.max_num_consecutive_invalid_steps {
+                finish(
+                    &mut summary,
+                    TerminationType::Failure,
+                    format!(
+                        "number of consecutive invalid steps reached max_num_consecutive_invalid_steps ({})",
+                        options.max_num_consecutive_invalid_steps
+                    ),
+                    cost,
+                );
+                break;
+            }
+            radius /= decrease_factor;
+            decrease_factor *= 2.0;
+            reuse_diagonal = true;
+            continue;
+        }
+        consecutive_invalid = 0;
+        for i in 0..n {
+            delta[i] = y[i] * scale[i];
+        }
+        program.plus(&x, &delta, &mut x_cand);
+        let cand_cost = match program.evaluate(problem, &x_cand, Some(&scale), &mut res_cand, None) {
+            Ok(c) => c,
+            Err(EvalFailure::Residual(_)) => f64::MAX,
+            Err(EvalFailure::Loss(l)) => return Err(SolveError::Loss(l)),
+        };
+        // Parameter tolerance.
+        let step_norm = norm(&delta);
+        let x_norm = norm(&x);
+        if step_norm <= options.parameter_tolerance * (x_norm + options.parameter_tolerance) {
+            finish(
+                &mut summary,
+                TerminationType::Convergence,
+                format!("parameter tolerance reached: relative step norm {:e}", step_norm / (x_norm + options.parameter_tolerance)),
+                cost,
+            );
+            break;
+        }
+        // Function tolerance.
+        let cost_change = cost - cand_cost;
+        if cost_change.abs() <= options.function_tolerance * cost {
+            finish(
+                &mut summary,
+                TerminationType::Convergence,
+                format!("function tolerance reached: |cost change| / cost = {:e}", cost_change.abs() / cost),
+                cost,
+            );
+            break;
+        }
+        let relative_decrease = cost_change / model_cost_change;
+        if relative_decrease > options.min_relative_decrease {
+            // Successful step.
+            std::mem::swap(&mut x, &mut x_cand);
+            match program.evaluate(problem, &x, Some(&scale), &mut res, Some(&mut jac)) {
+                Ok(c) => cost = c,
+                Err(EvalFailure::Loss(l)) => return Err(SolveError::Loss(l)),
+                Err(EvalFailure::Residual(r)) => {
+                    // The cost was finite a moment ago, so this cannot happen for a
+                    // deterministic cost function; report it as a failure.
+                    finish(
+                        &mut summary,
+                        TerminationType::Failure,
+                        format!("residual block {r} failed to evaluate its Jacobian at an accepted point"),
+                        cand_cost,
+                    );
+                    break;
+                }
+            }
+            lin.compute(&st, &program, &jac, &res);
+            grad_max = gradient_max_norm(&program, &x, &lin.g, &scale);
+            summary.successful_steps += 1;
+            last_step_successful = true;
+            let q = 2.0 * relative_decrease - 1.0;
+            radius = (radius / (1.0f64 / 3.0).max(1.0 - q * q * q)).min(options.max_trust_region_radius);
+            decrease_factor = 2.0;
+            reuse_diagonal = false;
+        } else {
+            radius /= decrease_factor;
+            decrease_factor *= 2.0;
+            reuse_diagonal = true;
+        }
+    }
+    program.write_back(&x, problem);
+    summary.total_time_s = t0.elapsed().as_secs_f64();
+    Ok(summary)
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.par_iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+/// Multiplies the stored Jacobian's columns by the Jacobi scaling (iteration 0 only).
+fn apply_scale_to_jacobian(p: &Program, jac: &mut [f64], scale: &[f64]) {
+    let nr = p.num_residual_blocks();
+    for r in 0..nr {
+        let m = p.res_offset[r + 1] - p.res_offset[r];
+        for s in &p.slots[p.slot_start[r]..p.slot_start[r + 1]] {
+            if s.jac_offset == super::program::NONE {
+                continue;
+            }
+            let fs = p.free_size[s.block];
+            let fo = p.free_offset[s.block];
+            let blk = &mut jac[s.jac_offset..s.jac_offset + m * fs];
+            for i in 0..m {
+                for k in 0..fs {
+                    blk[i * fs + k] *= scale[fo + k];
+                }
+            }
+        }
+    }
+}
+
+/// `L = −(J y)ᵀ (f + J y / 2)`, in parallel over residual blocks.
+fn model_cost_change(p: &Program, jac: &[f64], res: &[f64], y: &[f64]) -> f64 {
+    (0..p.num_residual_blocks())
+        .into_par_iter()
+        .map(|r| {
+            let m = p.res_offset[r + 1] - p.res_offset[r];
+            let mut jy = [0.0f64; 16];
+            let mut heap;
+            let jy: &mut [f64] = if m <= 16 {
+                &mut jy[..m]
+            } else {
+                heap = vec![0.0; m];
+                &mut heap
+            };
+            for s in &p.slots[p.slot_start[r]..p.slot_start[r + 1]] {
+                if s.jac_offset == super::program::NONE {
+                    continue;
+                }
+                let fs = p.free_size[s.block];
+                let fo = p.free_offset[s.block];
+                let blk = &jac[s.jac_offset..s.jac_offset + m * fs];
+                for i in 0..m {
+                    let mut acc = 0.0;
+                    for k in 0..fs {
+                        acc += blk[i * fs + k] * y[fo + k];
+                    }
+                    jy[i] += acc;
+                }
+            }
+            let f = &res[p.res_offset[r]..p.res_offset[r + 1]];
+            let mut out = 0.0;
+            for i in 0..m {
+                out -= jy[i] * (f[i] + 0.5 * jy[i]);
+            }
+            out
+        })
+        .sum()
+}
+
+/// Ceres' `gradient_max_norm` from the scaled gradient (`g = g_scaled / s`).
+fn gradient_max_norm(p: &Program, x: &[f64], g_scaled: &[f64], scale: &[f64]) -> f64 {
+    let mut m = 0.0f64;
+    let mut tangent = [0.0f64; 16];
+    let mut free_unscaled = vec![0.0; 0];
+    for b in 0..p.manifolds.len() {
+        let fs = p.free_size[b];
+        if fs == 0 {
+            continue;
+        }
+        let man = p.manifolds[b];
+        let fo = p.free_offset[b];
+        let t = man.tangent_size();
+        if t > tangent.len() {
+            free_unscaled.clear();
+            for k in 0..fs {
+                free_unscaled.push(g_scaled[fo + k] / scale[fo + k]);
+            }
+            m = free_unscaled.iter().fold(m, |m, v| m.max(v.abs()));
+            continue;
+        }
+        tangent[..t].iter_mut().for_each(|v| *v = 0.0);
+        for (k, &c) in p.free_coords[b].iter().enumerate() {
+            tangent[c] = g_scaled[fo + k] / scale[fo + k];
+        }
+        let xb = p.block_values(x, b);
+        let v = match man {
+            Manifold::Euclidean(_) => tangent[..t].iter().fold(0.0f64, |m, v| m.max(v.abs())),
+            _ => man.ceres_projected_gradient_max_norm(xb, &tangent[..t]),
+        };
+        m = m.max(v);
+    }
+    m
+}
