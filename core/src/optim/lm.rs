@@ -491,3 +491,89 @@ fn gradient_max_norm(p: &Program, x: &[f64], g_scaled: &[f64], scale: &[f64]) ->
     }
     m
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use super::*;
+    use crate::optim::manifold::quat_to_rotation;
+    use crate::optim::problem::CostFunction;
+
+    /// Rotation fitting: r = R(q) a − b for a few vector pairs (a Rotation block, no
+    /// eliminated blocks) plus a 1-D Euclidean block with one coordinate held constant.
+    struct Align {
+        a: [f64; 3],
+        b: [f64; 3],
+    }
+    impl CostFunction for Align {
+        fn num_residuals(&self) -> usize {
+            3
+        }
+        fn parameter_manifolds(&self) -> &[Manifold] {
+            &[Manifold::Rotation, Manifold::Euclidean(2)]
+        }
+        fn evaluate(&self, p: &[&[f64]], r: &mut [f64], j: Option<&mut [&mut [f64]]>) -> bool {
+            let rot = quat_to_rotation(p[0]);
+            let s = p[1][0];
+            let ra: Vec<f64> = (0..3).map(|i| (0..3).map(|k| rot[i][k] * self.a[k]).sum()).collect();
+            for i in 0..3 {
+                r[i] = s * ra[i] - self.b[i];
+            }
+            if let Some(j) = j {
+                // ∂(s R a)/∂ω = −s [R a]×; ∂/∂s = R a; second coordinate unused.
+                let u = &ra;
+                let jr = [[0.0, u[2], -u[1]], [-u[2], 0.0, u[0]], [u[1], -u[0], 0.0]];
+                for i in 0..3 {
+                    for k in 0..3 {
+                        j[0][i * 3 + k] = s * jr[i][k];
+                    }
+                    j[1][i * 2] = ra[i];
+                    j[1][i * 2 + 1] = 0.0;
+                }
+            }
+            true
+        }
+    }
+
+    #[test]
+    fn solves_rotation_and_scale_without_schur_points() {
+        let truth = nalgebra::UnitQuaternion::from_euler_angles(0.4, -0.3, 1.0);
+        let mut problem = Problem::new();
+        let q = problem.add_parameter_block(&[1.0, 0.0, 0.0, 0.0], Manifold::Rotation).unwrap();
+        let s = problem.add_parameter_block(&[1.0, 7.0], Manifold::Euclidean(2)).unwrap();
+        problem.set_constant_coordinates(s, &[1]).unwrap();
+        for a in [[1.0, 0.0, 0.0], [0.0, 1.0, 0.5], [0.3, -0.2, 1.0], [1.0, 1.0, 1.0]] {
+            let b = truth * nalgebra::Vector3::from(a) * 2.5;
+            problem.add_residual_block(Arc::new(Align { a, b: [b.x, b.y, b.z] }), None, &[q, s]).unwrap();
+        }
+        for kind in [LinearSolverKind::DenseSchur, LinearSolverKind::SparseSchur, LinearSolverKind::IterativeSchur] {
+            let mut p = Problem { blocks: problem.blocks.clone(), losses: problem.losses.clone(), residuals: Vec::new() };
+            for r in &problem.residuals {
+                p.add_residual_block(r.cost.clone(), r.loss, &r.blocks).unwrap();
+            }
+            let opts = SolverOptions { linear_solver: LinearSolverChoice::Fixed(kind), ..SolverOptions::default() };
+            let summary = solve(&mut p, &opts).unwrap();
+            assert_eq!(summary.termination, TerminationType::Convergence, "{kind:?}: {}", summary.message);
+            assert!(summary.final_cost < 1e-16, "{kind:?}: {summary:?}");
+            let got = p.values(q);
+            let gq = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(got[0], got[1], got[2], got[3]));
+            assert!(gq.angle_to(&truth) < 1e-8);
+            assert!((p.values(s)[0] - 2.5).abs() < 1e-8);
+            assert_eq!(p.values(s)[1], 7.0, "constant coordinate moved");
+        }
+    }
+
+    #[test]
+    fn max_iterations_is_no_convergence() {
+        let mut problem = Problem::new();
+        let q = problem.add_parameter_block(&[1.0, 0.0, 0.0, 0.0], Manifold::Rotation).unwrap();
+        let s = problem.add_parameter_block(&[1.0, 0.0], Manifold::Euclidean(2)).unwrap();
+        problem.add_residual_block(Arc::new(Align { a: [1.0, 0.0, 0.0], b: [0.0, 3.0, 0.0] }), None, &[q, s]).unwrap();
+        let opts = SolverOptions { max_num_iterations: 1, gradient_tolerance: 0.0, function_tolerance: 0.0, ..Default::default() };
+        let summary = solve(&mut problem, &opts).unwrap();
+        assert_eq!(summary.termination, TerminationType::NoConvergence);
+        assert_eq!(summary.iterations, 1);
+        assert!(summary.final_cost <= summary.initial_cost);
+    }
+}

@@ -438,3 +438,134 @@ impl Program {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use super::*;
+    use crate::optim::loss::{BuiltinLoss, LossKind, RobustLoss};
+    use crate::optim::problem::CostFunction;
+
+    /// r(x) = (x0² − 1, x0 x1 − 2, x1 − 3).
+    struct Curve;
+    impl CostFunction for Curve {
+        fn num_residuals(&self) -> usize {
+            3
+        }
+        fn parameter_manifolds(&self) -> &[Manifold] {
+            &[Manifold::Euclidean(2)]
+        }
+        fn evaluate(&self, p: &[&[f64]], r: &mut [f64], j: Option<&mut [&mut [f64]]>) -> bool {
+            let (a, b) = (p[0][0], p[0][1]);
+            r[0] = a * a - 1.0;
+            r[1] = a * b - 2.0;
+            r[2] = b - 3.0;
+            if let Some(j) = j {
+                j[0].copy_from_slice(&[2.0 * a, 0.0, b, a, 0.0, 1.0]);
+            }
+            true
+        }
+    }
+
+    /// ρ(s) = s + 0.1 s²: ρ'' > 0, so Ceres' full Triggs correction applies.
+    struct Convex;
+    impl RobustLoss for Convex {
+        fn evaluate(&self, s: f64) -> Result<[f64; 3], LossError> {
+            Ok([s + 0.1 * s * s, 1.0 + 0.2 * s, 0.2])
+        }
+        fn describe(&self) -> String {
+            "convex".into()
+        }
+    }
+
+    fn corrected(loss: Arc<dyn RobustLoss>, x: [f64; 2]) -> (f64, [f64; 3], [f64; 6]) {
+        let mut problem = Problem::new();
+        let b = problem.add_parameter_block(&x, Manifold::Euclidean(2)).unwrap();
+        let l = problem.add_loss(loss);
+        problem.add_residual_block(Arc::new(Curve), Some(l), &[b]).unwrap();
+        let p = Program::new(&problem).unwrap();
+        let mut res = [0.0; 3];
+        let mut jac = [0.0; 6];
+        let cost = p.evaluate(&problem, &p.x, None, &mut res, Some(&mut jac)).unwrap();
+        (cost, res, jac)
+    }
+
+    fn raw(x: [f64; 2]) -> ([f64; 3], [f64; 6]) {
+        let mut r = [0.0; 3];
+        let mut j = [0.0; 6];
+        Curve.evaluate(&[&x], &mut r, Some(&mut [&mut j[..]]));
+        (r, j)
+    }
+
+    /// The corrected residuals/Jacobian give the exact gradient ρ' Jᵀ r (checked against
+    /// finite differences of ½ρ) and, for ρ'' > 0, the Triggs Hessian ρ' JᵀJ + 2ρ'' Jᵀr rᵀJ;
+    /// for ρ'' ≤ 0 (Cauchy) the Jacobian is √ρ' J, as in Ceres.
+    #[test]
+    fn robust_loss_correction_matches_ceres_corrector() {
+        let x = [1.3, 0.7];
+        let (r, j) = raw(x);
+        let s: f64 = r.iter().map(|v| v * v).sum();
+        let losses: Vec<(Arc<dyn RobustLoss>, bool)> =
+            vec![(Arc::new(Convex), true), (Arc::new(BuiltinLoss::new(LossKind::Cauchy, 1.5).unwrap()), false)];
+        for (loss, positive_curvature) in losses {
+            let rho = loss.evaluate(s).unwrap();
+            let (cost, rt, jt) = corrected(loss.clone(), x);
+            assert!((cost - 0.5 * rho[0]).abs() < 1e-12);
+            // Gradient.
+            for c in 0..2 {
+                let g: f64 = (0..3).map(|i| jt[i * 2 + c] * rt[i]).sum();
+                let h = 1e-6;
+                let mut xp = x;
+                xp[c] += h;
+                let mut xm = x;
+                xm[c] -= h;
+                let f = |x: [f64; 2]| {
+                    let (r, _) = raw(x);
+                    0.5 * loss.evaluate(r.iter().map(|v| v * v).sum()).unwrap()[0]
+                };
+                let fd = (f(xp) - f(xm)) / (2.0 * h);
+                assert!((g - fd).abs() < 1e-6 * fd.abs().max(1.0), "gradient {g} vs {fd}");
+                let exact: f64 = rho[1] * (0..3).map(|i| j[i * 2 + c] * r[i]).sum::<f64>();
+                assert!((g - exact).abs() < 1e-10 * exact.abs().max(1.0));
+            }
+            // Gauss–Newton matrix.
+            for a in 0..2 {
+                for b in 0..2 {
+                    let jtj: f64 = (0..3).map(|i| jt[i * 2 + a] * jt[i * 2 + b]).sum();
+                    let plain: f64 = (0..3).map(|i| j[i * 2 + a] * j[i * 2 + b]).sum();
+                    let jr_a: f64 = (0..3).map(|i| j[i * 2 + a] * r[i]).sum();
+                    let jr_b: f64 = (0..3).map(|i| j[i * 2 + b] * r[i]).sum();
+                    let expected = if positive_curvature { rho[1] * plain + 2.0 * rho[2] * jr_a * jr_b } else { rho[1] * plain };
+                    assert!((jtj - expected).abs() < 1e-9 * expected.abs().max(1.0), "{jtj} vs {expected}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn two_eliminated_blocks_in_one_residual_are_rejected() {
+        struct Two;
+        impl CostFunction for Two {
+            fn num_residuals(&self) -> usize {
+                1
+            }
+            fn parameter_manifolds(&self) -> &[Manifold] {
+                &[Manifold::Euclidean(1), Manifold::Euclidean(1)]
+            }
+            fn evaluate(&self, p: &[&[f64]], r: &mut [f64], _: Option<&mut [&mut [f64]]>) -> bool {
+                r[0] = p[0][0] - p[1][0];
+                true
+            }
+        }
+        let mut problem = Problem::new();
+        let a = problem.add_parameter_block(&[1.0], Manifold::Euclidean(1)).unwrap();
+        let b = problem.add_parameter_block(&[2.0], Manifold::Euclidean(1)).unwrap();
+        problem.set_eliminated(a, true).unwrap();
+        problem.set_eliminated(b, true).unwrap();
+        problem.add_residual_block(Arc::new(Two), None, &[a, b]).unwrap();
+        assert!(matches!(Program::new(&problem), Err(ProblemError::TwoEliminatedBlocks { .. })));
+        assert!(problem.add_parameter_block(&[f64::NAN], Manifold::Euclidean(1)).is_err());
+        assert!(problem.add_residual_block(Arc::new(Two), None, &[a]).is_err());
+    }
+}
