@@ -166,10 +166,16 @@ fn dense_sparse_and_pcg_agree() {
     add_pixel_noise(&mut start, 0.5, 4);
     perturb(&mut start, 5, 0.005, 0.02, 0.02, true);
     let mut results = Vec::new();
-    for sel in [LinearSolverSelection::Dense, LinearSolverSelection::Sparse, LinearSolverSelection::Iterative] {
+    for (sel, gemm) in [
+        (LinearSolverSelection::Dense, 0.05),
+        (LinearSolverSelection::Sparse, 0.05),
+        (LinearSolverSelection::Iterative, 0.05),
+        (LinearSolverSelection::Dense, 2.0),
+    ] {
         let mut rec = start.clone();
         let mut o = opts(2);
         o.linear_solver = sel;
+        o.solver.dense_gemm_min_density = gemm;
         o.solver.gradient_tolerance = 1e-10;
         o.solver.function_tolerance = 1e-12;
         let s = bundle_adjust(&mut rec, &o).unwrap();
@@ -180,12 +186,14 @@ fn dense_sparse_and_pcg_agree() {
     assert_eq!(s0.linear_solver, Some(LinearSolverKind::DenseSchur));
     assert_eq!(results[1].0.linear_solver, Some(LinearSolverKind::SparseSchur));
     assert_eq!(results[2].0.linear_solver, Some(LinearSolverKind::IterativeSchur));
+    assert_eq!(results[3].0.linear_solver, Some(LinearSolverKind::DenseSchur));
     for (s, r) in &results[1..] {
         assert!((s.final_cost - s0.final_cost).abs() <= 1e-7 * s0.final_cost, "{} vs {}", s.final_cost, s0.final_cost);
         assert!(max_point_error(r, r0) < 1e-5, "{}", max_point_error(r, r0));
     }
-    // Dense and sparse solve the same linear systems: identical iteration paths.
+    // Dense (GEMM or block elimination) and sparse solve the same linear systems: same paths.
     assert_eq!(results[1].0.iterations, s0.iterations);
+    assert_eq!(results[3].0.iterations, s0.iterations);
 }
 
 #[test]

@@ -64,6 +64,9 @@ pub struct SolverOptions {
     /// PCG (iterative Schur) iteration cap and forcing constant `η`.
     pub max_linear_solver_iterations: usize,
     pub eta: f64,
+    /// Dense Schur: eliminate the points with chunked GEMMs (`S −= Z Zᵀ`) when at least this
+    /// fraction of `Z` is non-zero (dense tracks), else block by block.
+    pub dense_gemm_min_density: f64,
 }
 
 impl Default for SolverOptions {
@@ -86,6 +89,7 @@ impl Default for SolverOptions {
             linear_solver: LinearSolverChoice::Auto { dense_max_f_blocks: 100, sparse_max_f_blocks: 2000 },
             max_linear_solver_iterations: 500,
             eta: 1e-1,
+            dense_gemm_min_density: 0.05,
         }
     }
 }
@@ -210,7 +214,7 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
         }
     };
     summary.linear_solver = Some(kind);
-    let mut solver = SchurSolver::new(&st, kind, options.max_linear_solver_iterations, options.eta)
+    let mut solver = SchurSolver::new(&st, kind, options.max_linear_solver_iterations, options.eta, options.dense_gemm_min_density)
         .map_err(SolveError::LinearSolver)?;
     let mut jac = vec![0.0; program.jac_len];
     let mut lin = Linearization::new(&st);

@@ -483,8 +483,44 @@ fn spd_inverse_small(a: &[f64], n: usize, out: &mut [f64]) -> bool {
     true
 }
 
+/// Like [`spd_inverse_small`], also writing `F = L⁻ᵀ` (row-major, upper triangular) where
+/// `A = L Lᵀ`, so that `A⁻¹ = F Fᵀ`.
+#[inline]
+fn spd_inverse_and_factor_small(a: &[f64], n: usize, out: &mut [f64], fac: &mut [f64]) -> bool {
+    let mut l = [0.0f64; 36];
+    l[..n * n].copy_from_slice(&a[..n * n]);
+    if !cholesky_in_place_small(&mut l[..n * n], n) {
+        return false;
+    }
+    // Linv (lower) by forward substitution on the identity.
+    let mut li = [0.0f64; 36];
+    for c in 0..n {
+        for i in c..n {
+            let mut s = if i == c { 1.0 } else { 0.0 };
+            for k in c..i {
+                s -= l[i * n + k] * li[k * n + c];
+            }
+            li[i * n + c] = s / l[i * n + i];
+        }
+    }
+    for a_ in 0..n {
+        for b in 0..n {
+            fac[a_ * n + b] = li[b * n + a_];
+            let mut s = 0.0;
+            for k in a_.max(b)..n {
+                s += li[k * n + a_] * li[k * n + b];
+            }
+            out[a_ * n + b] = s;
+        }
+    }
+    true
+}
+
 /// Largest eliminated block the solver supports (points have 3).
 pub const MAX_ELIMINATED_SIZE: usize = 6;
+
+/// Size of one `Z` chunk (doubles).
+const GEMM_Z_DOUBLES: usize = 1 << 22;
 
 /// Why a linear solve failed (the LM step is then invalid, like Ceres' linear-solver failure).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -514,6 +550,14 @@ struct SparseState {
 pub(crate) struct SchurSolver {
     pub kind: LinearSolverKind,
     vinv: Vec<f64>,
+    /// `F = L⁻ᵀ` per eliminated block (dense GEMM path only).
+    vfac: Vec<f64>,
+    /// Dense path: eliminate with chunked GEMMs `S −= Z Zᵀ` (dense-enough tracks).
+    use_gemm: bool,
+    gemm_chunk: usize,
+    gemm_cols: usize,
+    zbuf: Vec<f64>,
+    zv: Vec<f64>,
     rhs: Vec<f64>,
     dense: Vec<f64>,
     dense_mem: Option<MemBuffer>,
@@ -529,11 +573,23 @@ pub(crate) struct SchurSolver {
 }
 
 impl SchurSolver {
-    pub fn new(st: &SchurStructure, kind: LinearSolverKind, max_cg_iterations: usize, eta: f64) -> Result<Self, String> {
+    pub fn new(
+        st: &SchurStructure,
+        kind: LinearSolverKind,
+        max_cg_iterations: usize,
+        eta: f64,
+        gemm_min_density: f64,
+    ) -> Result<Self, String> {
         let n_f = st.n_f;
         let mut s = Self {
             kind,
             vinv: vec![0.0; st.v_len],
+            vfac: Vec::new(),
+            use_gemm: false,
+            gemm_chunk: 0,
+            gemm_cols: 0,
+            zbuf: Vec::new(),
+            zv: Vec::new(),
             rhs: vec![0.0; n_f],
             dense: Vec::new(),
             dense_mem: None,
@@ -555,6 +611,21 @@ impl SchurSolver {
                     Default::default(),
                 );
                 s.dense_mem = Some(MemBuffer::new(req));
+                // Fraction of Z = [W_e L_e⁻ᵀ]_e that is non-zero.
+                let ne = st.num_e_blocks();
+                let filled: usize = (0..ne)
+                    .map(|e| (st.e_pair_ptr[e]..st.e_pair_ptr[e + 1]).map(|k| st.f_dim[st.pair_f[k]]).sum::<usize>())
+                    .sum();
+                let density = if ne == 0 || n_f == 0 { 0.0 } else { filled as f64 / (ne as f64 * n_f as f64) };
+                if density >= gemm_min_density && ne > 0 {
+                    let cols = st.e_dim.iter().copied().max().unwrap_or(0);
+                    s.use_gemm = true;
+                    s.gemm_cols = cols;
+                    s.gemm_chunk = (GEMM_Z_DOUBLES / (cols * n_f).max(1)).clamp(1, ne);
+                    s.zbuf = vec![0.0; n_f * cols * s.gemm_chunk];
+                    s.zv = vec![0.0; cols * s.gemm_chunk];
+                    s.vfac = vec![0.0; st.v_len];
+                }
             }
             LinearSolverKind::SparseSchur => s.sparse = Some(build_sparse(st)?),
             LinearSolverKind::IterativeSchur => {
@@ -577,6 +648,8 @@ impl SchurSolver {
         let n_f = st.n_f;
         // (V + D_E²)⁻¹ per eliminated block.
         let vip = SyncPtr(self.vinv.as_mut_ptr());
+        let vfp = SyncPtr(self.vfac.as_mut_ptr());
+        let with_fac = self.use_gemm;
         let ok = (0..st.num_e_blocks()).into_par_iter().all(|e| {
             let d = st.e_dim[e];
             let mut a = [0.0f64; 36];
@@ -586,7 +659,13 @@ impl SchurSolver {
             }
             // SAFETY: block e owns vinv[v_off[e]..v_off[e] + d²].
             let out = unsafe { vip.slice(st.v_off[e], d * d) };
-            spd_inverse_small(&a[..d * d], d, out)
+            if with_fac {
+                // SAFETY: as above, for vfac.
+                let fac = unsafe { vfp.slice(st.v_off[e], d * d) };
+                spd_inverse_and_factor_small(&a[..d * d], d, out, fac)
+            } else {
+                spd_inverse_small(&a[..d * d], d, out)
+            }
         });
         if !ok {
             return Err(SolveFailure::NotPositiveDefinite);
@@ -650,6 +729,7 @@ impl SchurSolver {
         target: &mut RowTarget,
         rhs: Option<&mut [f64]>,
         tbuf: &mut [f64],
+        skip_e: bool,
     ) {
         let d1 = st.f_dim[f1];
         target.zero();
@@ -682,6 +762,9 @@ impl SchurSolver {
             for a in 0..d1 {
                 r[a] = -lin.g[st.f_off[f1] + a];
             }
+        }
+        if skip_e {
+            return;
         }
         // − W V⁻¹ Wᵀ and + W V⁻¹ g_E.
         for &(e, p1) in &st.f_e[st.f_e_ptr[f1]..st.f_e_ptr[f1 + 1]] {
@@ -749,6 +832,7 @@ impl SchurSolver {
         let dp = SyncPtr(self.dense.as_mut_ptr());
         let rp = SyncPtr(self.rhs.as_mut_ptr());
         let vinv = &self.vinv;
+        let use_gemm = self.use_gemm;
         let tlen = Self::max_f_dim(st) * MAX_ELIMINATED_SIZE;
         (0..st.num_f_blocks()).into_par_iter().for_each_init(
             || vec![0.0; tlen],
@@ -759,9 +843,12 @@ impl SchurSolver {
                 let slab = unsafe { dp.slice(st.f_off[f1] * n, d1 * n) };
                 let rhs = unsafe { rp.slice(st.f_off[f1], d1) };
                 let mut target = RowTarget::Dense { slab, n, row_cols: st.f_off[f1] + d1 };
-                Self::assemble_row(st, lin, vinv, d2, f1, &mut target, Some(rhs), tbuf);
+                Self::assemble_row(st, lin, vinv, d2, f1, &mut target, Some(rhs), tbuf, use_gemm);
             },
         );
+        if use_gemm {
+            self.eliminate_with_gemm(st, lin);
+        }
         // The buffer holds S's lower triangle row-major = the upper triangle of a column-major
         // matrix; its transpose view has S's lower triangle, which faer factors in place.
         let a = MatMut::from_column_major_slice_mut(&mut self.dense, n, n).transpose_mut();
@@ -784,6 +871,71 @@ impl SchurSolver {
         faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, x.as_mut(), par);
         faer::linalg::triangular_solve::solve_upper_triangular_in_place(l.transpose(), x.as_mut(), par);
         Ok(())
+    }
+
+    /// `S −= Σ_e M_e M_eᵀ`, `b += Σ_e M_e v_e` with `M_e = W_e F_e`, `v_e = F_eᵀ g_e`
+    /// (`F_e F_eᵀ = (V_e + D_e²)⁻¹`), in chunks of points: `Z = [M_e]` (n_f × cols·chunk),
+    /// one triangular GEMM and one GEMV per chunk.
+    fn eliminate_with_gemm(&mut self, st: &SchurStructure, lin: &Linearization) {
+        let n = st.n_f;
+        let cols = self.gemm_cols;
+        let ne = st.num_e_blocks();
+        let par = Par::rayon(0);
+        let mut e0 = 0;
+        while e0 < ne {
+            let e1 = (e0 + self.gemm_chunk).min(ne);
+            let c = e1 - e0;
+            let z = &mut self.zbuf[..n * cols * c];
+            let zv = &mut self.zv[..cols * c];
+            let vfac = &self.vfac;
+            z.par_chunks_mut(n * cols).zip(zv.par_chunks_mut(cols)).enumerate().for_each(|(k, (zc, vc))| {
+                let e = e0 + k;
+                let d = st.e_dim[e];
+                zc.iter_mut().for_each(|v| *v = 0.0);
+                vc.iter_mut().for_each(|v| *v = 0.0);
+                let f = &vfac[st.v_off[e]..st.v_off[e] + d * d];
+                let ge = &lin.g[n + st.e_off[e]..n + st.e_off[e] + d];
+                for l in 0..d {
+                    let mut s = 0.0;
+                    for m in 0..d {
+                        s += f[m * d + l] * ge[m];
+                    }
+                    vc[l] = s;
+                }
+                for p in st.e_pair_ptr[e]..st.e_pair_ptr[e + 1] {
+                    let fb = st.pair_f[p];
+                    let df = st.f_dim[fb];
+                    let w = &lin.w[st.pair_w[p]..st.pair_w[p] + df * d];
+                    let r0 = st.f_off[fb];
+                    for a in 0..df {
+                        for l in 0..d {
+                            let mut s = 0.0;
+                            for m in 0..d {
+                                s += w[a * d + m] * f[m * d + l];
+                            }
+                            zc[l * n + r0 + a] = s;
+                        }
+                    }
+                }
+            });
+            let zm = faer::MatRef::from_column_major_slice(z, n, cols * c);
+            let sview = MatMut::from_column_major_slice_mut(&mut self.dense, n, n).transpose_mut();
+            faer::linalg::matmul::triangular::matmul(
+                sview,
+                faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
+                faer::Accum::Add,
+                zm,
+                faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+                zm.transpose(),
+                faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+                -1.0,
+                par,
+            );
+            let vm = faer::MatRef::from_column_major_slice(zv, cols * c, 1);
+            let rm = MatMut::from_column_major_slice_mut(&mut self.rhs, n, 1);
+            faer::linalg::matmul::matmul(rm, faer::Accum::Add, zm, vm, 1.0, par);
+            e0 = e1;
+        }
     }
 
     fn solve_sparse(&mut self, st: &SchurStructure, lin: &Linearization, d2: &[f64], yf: &mut [f64]) -> Result<(), SolveFailure> {
@@ -809,7 +961,7 @@ impl SchurSolver {
                     colpos[s_col[k]] = k;
                 }
                 let mut target = RowTarget::Sparse { slab, base, offs: s_off, colpos };
-                Self::assemble_row(st, lin, vinv, d2, f1, &mut target, Some(rhs), tbuf);
+                Self::assemble_row(st, lin, vinv, d2, f1, &mut target, Some(rhs), tbuf, false);
                 let RowTarget::Sparse { colpos, .. } = target else { unreachable!() };
                 for k in k0..k1 {
                     colpos[s_col[k]] = NONE;
@@ -926,7 +1078,7 @@ impl SchurSolver {
                 let block = unsafe { pp.slice(p_off[f1], d1 * d1) };
                 let rhs = unsafe { rp.slice(st.f_off[f1], d1) };
                 let mut target = RowTarget::Diag { block };
-                Self::assemble_row(st, lin, vinv, d2, f1, &mut target, Some(rhs), tbuf);
+                Self::assemble_row(st, lin, vinv, d2, f1, &mut target, Some(rhs), tbuf, false);
                 let RowTarget::Diag { block } = target else { unreachable!() };
                 // Symmetrize (only the lower part of the diagonal block is exact).
                 for a in 0..d1 {

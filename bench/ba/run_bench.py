@@ -1,0 +1,135 @@
+#!/usr/bin/env python3
+"""Bundle-adjustment benchmark: gluemap (core/examples/ba_bench.rs) vs pycolmap 4.2.1 (Ceres).
+
+For every case a seeded synthetic problem is made with pycolmap's `synthesize_dataset` +
+`synthesize_noise`, written as a COLMAP binary model, and solved by both tools with the same
+loss, refine flags, thread count and iteration cap. Both results' RMS reprojection errors are
+computed by the same code (`ba_bench rms`). Usage:
+
+    python bench/ba/run_bench.py [--cases small,large] [--threads 2] [--out bench/ba/results.md]
+
+Needs `cargo build --profile bench-fast -p gluemap-core --example ba_bench` first (or pass
+--bin PATH).
+"""
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+import pycolmap
+
+CASES = {
+    "50img_5k_simple_radial": dict(images=50, points=5000, model="SIMPLE_RADIAL", track_length=-1),
+    "50img_5k_opencv": dict(images=50, points=5000, model="OPENCV", track_length=-1),
+    "200img_20k_simple_radial": dict(images=200, points=20000, model="SIMPLE_RADIAL", track_length=12),
+    "200img_20k_opencv": dict(images=200, points=20000, model="OPENCV", track_length=12),
+}
+PARAMS = {
+    "SIMPLE_RADIAL": [1280.0, 512.0, 384.0, 0.05],
+    "OPENCV": [1280.0, 1270.0, 512.0, 384.0, 0.05, -0.01, 0.001, -0.0005],
+}
+
+
+def make_problem(case, seed, path):
+    pycolmap.set_random_seed(seed)
+    o = pycolmap.SyntheticDatasetOptions()
+    o.num_rigs = case["images"]
+    o.num_cameras_per_rig = 1
+    o.num_frames_per_rig = 1
+    o.num_points3D = case["points"]
+    o.track_length = case["track_length"]
+    o.camera_model_id = getattr(pycolmap.CameraModelId, case["model"])
+    o.camera_params = PARAMS[case["model"]]
+    o.num_points2D_without_point3D = 0
+    rec = pycolmap.synthesize_dataset(o)
+    n = pycolmap.SyntheticNoiseOptions()
+    n.point2D_stddev = 1.0
+    n.point3D_stddev = 0.05
+    n.rig_from_world_translation_stddev = 0.01
+    n.rig_from_world_rotation_stddev = 1.0
+    pycolmap.synthesize_noise(n, rec)
+    os.makedirs(path, exist_ok=True)
+    rec.write_binary(path)
+    return rec
+
+
+def run_ours(binary, path, args):
+    out = subprocess.run([binary, "solve", path] + args, check=True, capture_output=True, text=True).stdout
+    vals = dict(re.findall(r"(\w+)=(\S+)", out))
+    return float(vals["time_s"]), float(vals["final_rms_px"]), int(vals["iterations"]), vals
+
+
+def rms_of(binary, path):
+    out = subprocess.run([binary, "rms", path], check=True, capture_output=True, text=True).stdout
+    return float(re.search(r"rms_px=(\S+)", out).group(1))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--max-iterations", type=int, default=100)
+    ap.add_argument("--loss", default="huber")
+    ap.add_argument("--loss-scale", type=float, default=1.0)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--bin", default="target/bench-fast/examples/ba_bench")
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args()
+    rows = []
+    tmp = tempfile.mkdtemp(prefix="ba_bench_")
+    try:
+        for name in a.cases.split(","):
+            case = CASES[name]
+            prob = os.path.join(tmp, name, "problem")
+            rec = make_problem(case, a.seed, prob)
+            nobs = rec.compute_num_observations()
+            # Ceres (pycolmap).
+            opts = pycolmap.BundleAdjustmentOptions()
+            opts.print_summary = False
+            opts.refine_focal_length = True
+            opts.refine_principal_point = False
+            opts.refine_extra_params = True
+            opts.ceres.loss_function_type = getattr(pycolmap.LossFunctionType, a.loss.upper())
+            opts.ceres.loss_function_scale = a.loss_scale
+            opts.ceres.solver_options.num_threads = a.threads
+            opts.ceres.solver_options.max_num_iterations = a.max_iterations
+            ceres_rec = pycolmap.Reconstruction(prob)
+            t = time.perf_counter()
+            pycolmap.bundle_adjustment(ceres_rec, opts)
+            ceres_time = time.perf_counter() - t
+            ceres_path = os.path.join(tmp, name, "ceres")
+            os.makedirs(ceres_path, exist_ok=True)
+            ceres_rec.write_binary(ceres_path)
+            ceres_rms = rms_of(a.bin, ceres_path)
+            initial_rms = rms_of(a.bin, prob)
+            # Ours.
+            args = ["--loss", a.loss, "--loss-scale", str(a.loss_scale), "--threads", str(a.threads),
+                    "--max-iterations", str(a.max_iterations), "--refine-focal", "true",
+                    "--refine-principal-point", "false", "--refine-extra", "true"]
+            our_time, our_rms, our_iters, vals = run_ours(a.bin, prob, args)
+            row = dict(case=name, obs=nobs, initial=initial_rms, ceres_time=ceres_time, ceres_rms=ceres_rms,
+                       our_time=our_time, our_rms=our_rms, our_iters=our_iters, solver=vals.get("solver"),
+                       term=vals.get("termination"))
+            rows.append(row)
+            print(row, flush=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    lines = ["| case | observations | initial RMS px | Ceres time s | Ceres final RMS px | gluemap time s | gluemap final RMS px | time ratio | RMS ratio | gluemap iters / solver |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['case']} | {r['obs']} | {r['initial']:.4f} | {r['ceres_time']:.2f} | {r['ceres_rms']:.6f} | "
+                     f"{r['our_time']:.2f} | {r['our_rms']:.6f} | {r['our_time'] / r['ceres_time']:.3f} | "
+                     f"{r['our_rms'] / r['ceres_rms']:.6f} | {r['our_iters']} / {r['solver']} |")
+    table = "\n".join(lines)
+    print(table)
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(table + "\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,189 @@
+//! Bundle-adjustment benchmark driver (used by `bench/ba/run_bench.py`).
+//!
+//! ```text
+//! ba_bench solve DIR [--loss trivial|huber|cauchy|soft_l1] [--loss-scale 1] [--threads 2]
+//!                    [--max-iterations 100] [--solver auto|dense|sparse|iterative]
+//!                    [--refine-focal true] [--refine-principal-point false] [--refine-extra true]
+//! ba_bench rms DIR
+//! ```
+//!
+//! `solve` bundle-adjusts the COLMAP binary model in DIR (not written back) and prints one
+//! line with `time_s=` (the solve, excluding reading) and `final_rms_px=`; `rms` prints the
+//! RMS reprojection error of a model, computed by the same code (so both tools' results are
+//! measured identically): `√(Σ‖π(X) − x‖² / N)` over all observations, a failed projection
+//! counting as 0 (COLMAP's residual convention).
+//!
+//! TEMPORARY: the minimal COLMAP binary reader below (trivial rigs only: poses are taken from
+//! `images.bin`) is to be replaced by `gluemap_interop::model::read_model` once that lands.
+
+use std::path::Path;
+use std::time::Instant;
+
+use gluemap_core::optim::bundle_adjustment::{bundle_adjust, BundleAdjustmentOptions, LinearSolverSelection};
+use gluemap_core::optim::{BuiltinLoss, LossKind};
+use gluemap_core::scene::{Camera, CameraModelId, Image, Point2D, Point3D, Reconstruction, Rigid3, TrackElement};
+use nalgebra::{Vector2, Vector3};
+
+// ---- TEMPORARY minimal COLMAP binary reader (replace by gluemap_interop::model::read_model) ----
+struct Cur<'a> {
+    b: &'a [u8],
+    p: usize,
+    file: String,
+}
+impl Cur<'_> {
+    fn take(&mut self, n: usize) -> Result<&[u8], String> {
+        if self.p + n > self.b.len() {
+            return Err(format!("{}: truncated at byte {}", self.file, self.p));
+        }
+        let s = &self.b[self.p..self.p + n];
+        self.p += n;
+        Ok(s)
+    }
+    fn u64(&mut self) -> Result<u64, String> {
+        Ok(u64::from_le_bytes(self.take(8)?.try_into().unwrap()))
+    }
+    fn u32(&mut self) -> Result<u32, String> {
+        Ok(u32::from_le_bytes(self.take(4)?.try_into().unwrap()))
+    }
+    fn i32(&mut self) -> Result<i32, String> {
+        Ok(i32::from_le_bytes(self.take(4)?.try_into().unwrap()))
+    }
+    fn f64(&mut self) -> Result<f64, String> {
+        Ok(f64::from_le_bytes(self.take(8)?.try_into().unwrap()))
+    }
+}
+
+fn read_file(dir: &Path, name: &str) -> Result<Vec<u8>, String> {
+    std::fs::read(dir.join(name)).map_err(|e| format!("{}: {e}", dir.join(name).display()))
+}
+
+fn read_model_minimal(dir: &Path) -> Result<Reconstruction, String> {
+    let mut rec = Reconstruction::new();
+    let b = read_file(dir, "cameras.bin")?;
+    let mut c = Cur { b: &b, p: 0, file: "cameras.bin".into() };
+    for _ in 0..c.u64()? {
+        let id = c.u32()?;
+        let model = CameraModelId::from_id(c.i32()?).map_err(|e| e.to_string())?;
+        let (w, h) = (c.u64()?, c.u64()?);
+        let mut cam = Camera::new(id, model, 1.0, w, h);
+        for v in cam.params.iter_mut() {
+            *v = c.f64()?;
+        }
+        rec.cameras.insert(id, cam);
+    }
+    let b = read_file(dir, "images.bin")?;
+    let mut c = Cur { b: &b, p: 0, file: "images.bin".into() };
+    for _ in 0..c.u64()? {
+        let id = c.u32()?;
+        let q = [c.f64()?, c.f64()?, c.f64()?, c.f64()?];
+        let t = [c.f64()?, c.f64()?, c.f64()?];
+        let camera_id = c.u32()?;
+        let len = c.b[c.p..].iter().position(|&x| x == 0).ok_or("images.bin: unterminated name")?;
+        let name = String::from_utf8_lossy(c.take(len + 1)?).trim_end_matches('\0').to_string();
+        let n = c.u64()? as usize;
+        let mut points2d = Vec::with_capacity(n);
+        for _ in 0..n {
+            let (x, y, pid) = (c.f64()?, c.f64()?, c.u64()?);
+            points2d.push(Point2D { xy: Vector2::new(x, y), point3d_id: (pid != u64::MAX).then_some(pid) });
+        }
+        let image = Image { image_id: id, name, camera_id, frame_id: 0, points2d };
+        rec.add_image_with_trivial_frame(image, Some(Rigid3::from_colmap(q, t)));
+    }
+    let b = read_file(dir, "points3D.bin")?;
+    let mut c = Cur { b: &b, p: 0, file: "points3D.bin".into() };
+    for _ in 0..c.u64()? {
+        let id = c.u64()?;
+        let xyz = Vector3::new(c.f64()?, c.f64()?, c.f64()?);
+        let rgb = c.take(3)?;
+        let color = [rgb[0], rgb[1], rgb[2]];
+        let error = c.f64()?;
+        let n = c.u64()? as usize;
+        let mut track = Vec::with_capacity(n);
+        for _ in 0..n {
+            track.push(TrackElement { image_id: c.u32()?, point2d_idx: c.u32()? });
+        }
+        rec.points3d.insert(id, Point3D { xyz, color, error, track });
+    }
+    Ok(rec)
+}
+// ---- end of TEMPORARY reader ----
+
+/// RMS reprojection error over all observations (failed projection = 0).
+fn rms(rec: &Reconstruction) -> f64 {
+    let mut sum = 0.0;
+    let mut n = 0usize;
+    for p in rec.points3d.values() {
+        for t in &p.track {
+            let image = &rec.images[&t.image_id];
+            let Some(pose) = rec.cam_from_world(t.image_id) else { continue };
+            let cam = &rec.cameras[&image.camera_id];
+            if let Some(xy) = cam.img_from_world(&pose, &p.xyz) {
+                sum += (xy - image.points2d[t.point2d_idx as usize].xy).norm_squared();
+            }
+            n += 1;
+        }
+    }
+    (sum / n.max(1) as f64).sqrt()
+}
+
+fn parse_bool(s: &str) -> Result<bool, String> {
+    match s {
+        "true" | "1" => Ok(true),
+        "false" | "0" => Ok(false),
+        _ => Err(format!("expected true/false, got {s}")),
+    }
+}
+
+fn main() -> Result<(), String> {
+    let args: Vec<String> = std::env::args().collect();
+    if args.len() < 3 {
+        return Err("usage: ba_bench solve|rms DIR [options]".into());
+    }
+    let dir = Path::new(&args[2]);
+    let mut rec = read_model_minimal(dir)?;
+    if args[1] == "rms" {
+        println!("rms_px={:.9} observations={}", rms(&rec), rec.num_observations());
+        return Ok(());
+    }
+    let mut o = BundleAdjustmentOptions::default();
+    let mut kind = LossKind::Trivial;
+    let mut scale = 1.0;
+    let mut i = 3;
+    while i < args.len() {
+        let v = args.get(i + 1).ok_or(format!("{} needs a value", args[i]))?;
+        match args[i].as_str() {
+            "--loss" => kind = v.parse()?,
+            "--loss-scale" => scale = v.parse().map_err(|e| format!("{e}"))?,
+            "--threads" => o.num_threads = Some(v.parse().map_err(|e| format!("{e}"))?),
+            "--max-iterations" => o.solver.max_num_iterations = v.parse().map_err(|e| format!("{e}"))?,
+            "--refine-focal" => o.refine_focal_length = parse_bool(v)?,
+            "--refine-principal-point" => o.refine_principal_point = parse_bool(v)?,
+            "--refine-extra" => o.refine_extra_params = parse_bool(v)?,
+            "--solver" => {
+                o.linear_solver = match v.as_str() {
+                    "auto" => LinearSolverSelection::Auto,
+                    "dense" => LinearSolverSelection::Dense,
+                    "sparse" => LinearSolverSelection::Sparse,
+                    "iterative" => LinearSolverSelection::Iterative,
+                    _ => return Err(format!("unknown solver {v}")),
+                }
+            }
+            a => return Err(format!("unknown option {a}")),
+        }
+        i += 2;
+    }
+    o.loss = BuiltinLoss::new(kind, scale)?;
+    let initial = rms(&rec);
+    let t = Instant::now();
+    let s = bundle_adjust(&mut rec, &o).map_err(|e| e.to_string())?;
+    let time = t.elapsed().as_secs_f64();
+    println!(
+        "time_s={time:.4} initial_rms_px={initial:.9} final_rms_px={:.9} iterations={} termination={} solver={} summary_final_rms_px={:.9}",
+        rms(&rec),
+        s.iterations,
+        s.termination.name(),
+        s.linear_solver.map_or("none", |k| k.name()),
+        s.final_rms_px
+    );
+    Ok(())
+}
