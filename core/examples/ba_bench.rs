@@ -178,12 +178,16 @@ fn main() -> Result<(), String> {
     let s = bundle_adjust(&mut rec, &o).map_err(|e| e.to_string())?;
     let time = t.elapsed().as_secs_f64();
     println!(
-        "time_s={time:.4} initial_rms_px={initial:.9} final_rms_px={:.9} iterations={} termination={} solver={} summary_final_rms_px={:.9}",
+        "time_s={time:.4} initial_rms_px={initial:.9} final_rms_px={:.9} iterations={} termination={} solver={} summary_final_rms_px={:.9} t_solver={:.3} t_eval={:.3} t_lin={:.3} t_solve={:.3}",
         rms(&rec),
         s.iterations,
         s.termination.name(),
         s.linear_solver.map_or("none", |k| k.name()),
-        s.final_rms_px
+        s.final_rms_px,
+        s.time_solver_s,
+        s.time_evaluate_s,
+        s.time_linearize_s,
+        s.time_linear_solve_s
     );
     Ok(())
 }

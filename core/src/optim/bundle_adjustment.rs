@@ -218,6 +218,11 @@ pub struct BaSummary {
     pub num_virtual_skipped_unregistered: usize,
     /// How the gauge was fixed, in words.
     pub gauge: String,
+    /// Solver time split: evaluation, `JᵀJ` blocks, linear solves (see [`lm::SolverSummary`]).
+    pub time_evaluate_s: f64,
+    pub time_linearize_s: f64,
+    pub time_linear_solve_s: f64,
+    pub time_solver_s: f64,
 }
 
 impl BaSummary {
@@ -484,19 +489,22 @@ fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &
         if options.virtual_loss.kind == LossKind::Trivial { None } else { Some(problem.add_loss(Arc::new(options.virtual_loss))) };
     let mut observations: Vec<Obs> = Vec::new();
     let mut num_failed_initial = 0;
-    for (&id, info) in &infos {
-        let image = &rec.images[&id];
-        let camera = &rec.cameras[&info.camera_id];
-        let cam_from_world = info.sensor_from_rig * info.rig_from_world;
-        for p2 in &image.points2d {
-            let Some(pid) = p2.point3d_id else { continue };
-            let Some(&pb) = point_block.get(&pid) else { continue };
+    // Point-major order: the residuals of one point are adjacent in memory (the solver's
+    // per-point passes stream through them).
+    let cam_from_world: BTreeMap<ImageId, Rigid3> = infos.iter().map(|(&id, i)| (id, i.sensor_from_rig * i.rig_from_world)).collect();
+    for (&pid, &pb) in &point_block {
+        let p3 = &rec.points3d[&pid];
+        for t in &p3.track {
+            let Some(info) = infos.get(&t.image_id) else { continue };
+            let image = &rec.images[&t.image_id];
+            let camera = &rec.cameras[&info.camera_id];
+            let p2 = &image.points2d[t.point2d_idx as usize];
             let mut blocks = vec![pb, frame_block[&info.frame_id]];
             if !info.is_ref {
                 blocks.push(sensor_block[&(info.rig_id, info.camera_id)]);
             }
             blocks.push(camera_block[&info.camera_id]);
-            if camera.img_from_cam(&cam_from_world.transform_point(&rec.points3d[&pid].xyz)).is_none() {
+            if camera.img_from_cam(&cam_from_world[&t.image_id].transform_point(&p3.xyz)).is_none() {
                 num_failed_initial += 1;
             }
             let cost = Arc::new(ReprojectionCost::new(camera.model, [p2.xy.x, p2.xy.y], ObservationKind::Standard, !info.is_ref));
@@ -629,6 +637,10 @@ fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &
         num_virtual_skipped_near_image_plane: num_virtual_skipped_near,
         num_virtual_skipped_unregistered: num_virtual_skipped_unreg,
         gauge,
+        time_evaluate_s: s.time_evaluate_s,
+        time_linearize_s: s.time_linearize_s,
+        time_linear_solve_s: s.time_linear_solve_s,
+        time_solver_s: s.total_time_s,
     })
 }
 

@@ -146,6 +146,11 @@ pub struct SolverSummary {
     pub total_time_s: f64,
     /// Total PCG iterations (iterative Schur only).
     pub linear_solver_iterations: usize,
+    /// Wall time in residual/Jacobian evaluation, in forming `JᵀJ` blocks, and in the linear
+    /// solves (Schur complement, factorization, back substitution).
+    pub time_evaluate_s: f64,
+    pub time_linearize_s: f64,
+    pub time_linear_solve_s: f64,
 }
 
 /// Errors that stop a solve before it starts (or a loss failure).
@@ -186,6 +191,9 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
         num_free_parameters: program.n_free,
         total_time_s: 0.0,
         linear_solver_iterations: 0,
+        time_evaluate_s: 0.0,
+        time_linearize_s: 0.0,
+        time_linear_solve_s: 0.0,
     };
     let mut x = program.x.clone();
     if program.n_free == 0 {
@@ -301,7 +309,9 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
         for (o, &d) in d2.iter_mut().zip(&lm_diag) {
             *o = d / radius;
         }
+        let ts = Instant::now();
         let solved = solver.solve(&st, &lin, &d2, &mut y);
+        summary.time_linear_solve_s += ts.elapsed().as_secs_f64();
         summary.linear_solver_iterations += solver.last_cg_iterations;
         let model_cost_change = match solved {
             Ok(()) => model_cost_change(&program, &jac, &res, &y),
@@ -331,11 +341,13 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
             delta[i] = y[i] * scale[i];
         }
         program.plus(&x, &delta, &mut x_cand);
+        let te = Instant::now();
         let cand_cost = match program.evaluate(problem, &x_cand, Some(&scale), &mut res_cand, None) {
             Ok(c) => c,
             Err(EvalFailure::Residual(_)) => f64::MAX,
             Err(EvalFailure::Loss(l)) => return Err(SolveError::Loss(l)),
         };
+        summary.time_evaluate_s += te.elapsed().as_secs_f64();
         // Parameter tolerance.
         let step_norm = norm(&delta);
         let x_norm = norm(&x);
@@ -363,6 +375,7 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
         if relative_decrease > options.min_relative_decrease {
             // Successful step.
             std::mem::swap(&mut x, &mut x_cand);
+            let te = Instant::now();
             match program.evaluate(problem, &x, Some(&scale), &mut res, Some(&mut jac)) {
                 Ok(c) => cost = c,
                 Err(EvalFailure::Loss(l)) => return Err(SolveError::Loss(l)),
@@ -378,7 +391,10 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
                     break;
                 }
             }
+            let tl = Instant::now();
+            summary.time_evaluate_s += tl.duration_since(te).as_secs_f64();
             lin.compute(&st, &program, &jac, &res);
+            summary.time_linearize_s += tl.elapsed().as_secs_f64();
             grad_max = gradient_max_norm(&program, &x, &lin.g, &scale);
             summary.successful_steps += 1;
             last_step_successful = true;
@@ -405,7 +421,7 @@ fn norm(v: &[f64]) -> f64 {
 fn apply_scale_to_jacobian(p: &Program, jac: &mut [f64], scale: &[f64]) {
     let nr = p.num_residual_blocks();
     for r in 0..nr {
-        let m = p.res_offset[r + 1] - p.res_offset[r];
+        let m = p.res_m[r];
         for s in &p.slots[p.slot_start[r]..p.slot_start[r + 1]] {
             if s.jac_offset == super::program::NONE {
                 continue;
@@ -426,8 +442,9 @@ fn apply_scale_to_jacobian(p: &Program, jac: &mut [f64], scale: &[f64]) {
 fn model_cost_change(p: &Program, jac: &[f64], res: &[f64], y: &[f64]) -> f64 {
     (0..p.num_residual_blocks())
         .into_par_iter()
-        .map(|r| {
-            let m = p.res_offset[r + 1] - p.res_offset[r];
+        .map(|pos| {
+            let r = p.order[pos];
+            let m = p.res_m[r];
             let mut jy = [0.0f64; 16];
             let mut heap;
             let jy: &mut [f64] = if m <= 16 {
@@ -451,7 +468,7 @@ fn model_cost_change(p: &Program, jac: &[f64], res: &[f64], y: &[f64]) -> f64 {
                     jy[i] += acc;
                 }
             }
-            let f = &res[p.res_offset[r]..p.res_offset[r + 1]];
+            let f = &res[p.res_range(r)];
             let mut out = 0.0;
             for i in 0..m {
                 out -= jy[i] * (f[i] + 0.5 * jy[i]);

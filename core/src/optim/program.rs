@@ -73,13 +73,18 @@ pub(crate) struct Program {
     /// Number of free coordinates in F blocks (the reduced system size) and in total.
     pub n_f: usize,
     pub n_free: usize,
-    pub res_offset: Vec<usize>,
+    /// Start of residual block r's residuals (and `res_m[r]` values) in the residual vector.
+    pub res_start: Vec<usize>,
+    pub res_m: Vec<usize>,
+    pub num_residuals: usize,
+    /// Storage order: position → residual block.
+    pub order: Vec<usize>,
     pub slot_start: Vec<usize>,
     pub slots: Vec<Slot>,
     pub jac_len: usize,
     /// For each residual block: the slot index of its variable E block, or NONE.
     pub res_e_slot: Vec<usize>,
-    /// Evaluation chunks: residual-block range, residual range, Jacobian range.
+    /// Evaluation chunks: range of storage positions, residual range, Jacobian range.
     chunks: Vec<(std::ops::Range<usize>, std::ops::Range<usize>, std::ops::Range<usize>)>,
     max_m: usize,
     max_full_jac: usize,
@@ -133,58 +138,71 @@ impl Program {
         }
         let n_free = n;
 
-        let mut res_offset = Vec::with_capacity(problem.residuals.len() + 1);
-        let mut slot_start = Vec::with_capacity(problem.residuals.len() + 1);
+        // Slots per residual (id order), then the storage order: residual blocks grouped by
+        // their eliminated block (Ceres orders its Schur program the same way), so that the
+        // per-point passes stream through memory; residuals without one come last.
+        let nr = problem.residuals.len();
+        let mut slot_start = Vec::with_capacity(nr + 1);
         let mut slots: Vec<Slot> = Vec::new();
-        let mut res_e_slot = Vec::with_capacity(problem.residuals.len());
-        let mut m_total = 0;
-        let mut jac = 0;
+        let mut res_e_slot = Vec::with_capacity(nr);
+        let mut res_m = Vec::with_capacity(nr);
         let mut max_m = 0;
         let mut max_full_jac = 0;
         for (ri, r) in problem.residuals.iter().enumerate() {
             let m = r.cost.num_residuals();
             max_m = max_m.max(m);
-            res_offset.push(m_total);
+            res_m.push(m);
             slot_start.push(slots.len());
             let mut e_slot = NONE;
             let mut full = 0;
             for &b in &r.blocks {
                 full += m * manifolds[b].tangent_size();
                 let role = roles[b];
-                let jac_offset = if role == Role::Constant {
-                    NONE
-                } else {
-                    let o = jac;
-                    jac += m * free_size[b];
-                    o
-                };
                 if let Role::E(_) = role {
                     if e_slot != NONE {
                         return Err(ProblemError::TwoEliminatedBlocks { residual: ri, a: slots[e_slot].block, b });
                     }
                     e_slot = slots.len();
                 }
-                slots.push(Slot { block: b, role, jac_offset });
+                slots.push(Slot { block: b, role, jac_offset: NONE });
             }
             max_full_jac = max_full_jac.max(full);
             res_e_slot.push(e_slot);
-            m_total += m;
         }
-        res_offset.push(m_total);
         slot_start.push(slots.len());
-
-        let nr = problem.residuals.len();
+        let e_of = |r: usize| match res_e_slot[r] {
+            NONE => usize::MAX,
+            s => match slots[s].role {
+                Role::E(e) => e,
+                _ => usize::MAX,
+            },
+        };
+        let mut order: Vec<usize> = (0..nr).collect();
+        order.sort_by_key(|&r| (e_of(r), r));
+        let mut res_start = vec![0; nr];
+        let mut jac = 0;
+        let mut m_total = 0;
+        let mut pos_res = Vec::with_capacity(nr + 1);
+        let mut pos_jac = Vec::with_capacity(nr + 1);
+        for &r in &order {
+            pos_res.push(m_total);
+            pos_jac.push(jac);
+            res_start[r] = m_total;
+            m_total += res_m[r];
+            for s in &mut slots[slot_start[r]..slot_start[r + 1]] {
+                if s.role != Role::Constant {
+                    s.jac_offset = jac;
+                    jac += res_m[r] * free_size[s.block];
+                }
+            }
+        }
+        pos_res.push(m_total);
+        pos_jac.push(jac);
         let mut chunks = Vec::new();
         let mut start = 0;
-        let jac_start_of = |r: usize| -> usize {
-            // First Jacobian offset at or after residual r.
-            slots[slot_start[r]..].iter().find(|s| s.jac_offset != NONE).map_or(jac, |s| s.jac_offset)
-        };
         while start < nr {
             let end = (start + EVAL_CHUNK).min(nr);
-            let j0 = jac_start_of(start);
-            let j1 = if end == nr { jac } else { jac_start_of(end) };
-            chunks.push((start..end, res_offset[start]..res_offset[end], j0..j1));
+            chunks.push((start..end, pos_res[start]..pos_res[end], pos_jac[start]..pos_jac[end]));
             start = end;
         }
         Ok(Self {
@@ -199,7 +217,10 @@ impl Program {
             e_blocks,
             n_f,
             n_free,
-            res_offset,
+            res_start,
+            res_m,
+            num_residuals: m_total,
+            order,
             slot_start,
             slots,
             jac_len: jac,
@@ -211,7 +232,13 @@ impl Program {
     }
 
     pub fn num_residuals(&self) -> usize {
-        *self.res_offset.last().unwrap_or(&0)
+        self.num_residuals
+    }
+
+    /// The residual range of residual block `r`.
+    #[inline]
+    pub fn res_range(&self, r: usize) -> std::ops::Range<usize> {
+        self.res_start[r]..self.res_start[r] + self.res_m[r]
     }
 
     pub fn num_residual_blocks(&self) -> usize {
@@ -296,13 +323,15 @@ impl Program {
                 || (vec![0.0; self.max_m], vec![0.0; self.max_full_jac.max(1)]),
                 |(rbuf, jbuf), ((res_part, jac_part), (rrange, resr, jacr))| {
                     let mut cost = 0.0;
-                    for r in rrange.clone() {
+                    for pos in rrange.clone() {
+                        let r = self.order[pos];
+                        let rs = self.res_start[r] - resr.start;
                         cost += self.evaluate_one(
                             problem,
                             x,
                             scale,
                             r,
-                            &mut res_part[self.res_offset[r] - resr.start..self.res_offset[r + 1] - resr.start],
+                            &mut res_part[rs..rs + self.res_m[r]],
                             if with_jac { Some((&mut *jac_part, jacr.start)) } else { None },
                             rbuf,
                             jbuf,

@@ -91,9 +91,7 @@ pub(crate) struct SchurStructure {
     pub w_len: usize,
     /// Global slot → pair index (for F slots of residuals with an E block).
     slot_pair: Vec<usize>,
-    /// F block → (residual, slot) incidences and → (E block, pair) incidences.
-    f_res_ptr: Vec<usize>,
-    f_res: Vec<(usize, usize)>,
+    /// F block → (E block, pair) incidences.
     f_e_ptr: Vec<usize>,
     f_e: Vec<(usize, usize)>,
     /// U (both triangles): per F row, sorted (column F block, offset).
@@ -101,6 +99,19 @@ pub(crate) struct SchurStructure {
     u_col: Vec<usize>,
     u_off: Vec<usize>,
     pub u_len: usize,
+    /// Offset of each F block's diagonal U block.
+    u_diag_off: Vec<usize>,
+    /// Per residual block: U offsets of the ordered pairs of its F slots.
+    res_upair_start: Vec<usize>,
+    upair: Vec<usize>,
+    /// Linearization work: ranges of E blocks, then ranges of residual blocks without one.
+    work: Vec<Work>,
+    plain_res: Vec<usize>,
+}
+
+enum Work {
+    E(std::ops::Range<usize>),
+    Plain(std::ops::Range<usize>),
 }
 
 impl SchurStructure {
@@ -232,6 +243,48 @@ impl SchurStructure {
             }
         }
         u_ptr.push(u_col.len());
+        let u_diag_off: Vec<usize> = (0..nfb)
+            .map(|f| {
+                let k = u_ptr[f] + u_col[u_ptr[f]..u_ptr[f + 1]].binary_search(&f).unwrap_or(0);
+                u_off[k]
+            })
+            .collect();
+        let mut res_upair_start = Vec::with_capacity(nr + 1);
+        let mut upair = Vec::new();
+        for r in 0..nr {
+            res_upair_start.push(upair.len());
+            for s1 in p.slot_start[r]..p.slot_start[r + 1] {
+                let Role::F(f1) = p.slots[s1].role else { continue };
+                for s2 in p.slot_start[r]..p.slot_start[r + 1] {
+                    let Role::F(f2) = p.slots[s2].role else { continue };
+                    let k = u_ptr[f1] + u_col[u_ptr[f1]..u_ptr[f1 + 1]].binary_search(&f2).unwrap_or(0);
+                    upair.push(u_off[k]);
+                }
+            }
+        }
+        res_upair_start.push(upair.len());
+        // Balanced work chunks (a few per thread; each holds a private U accumulator).
+        let n_chunks = (4 * rayon::current_num_threads()).max(1);
+        let mut work = Vec::new();
+        let total_e: usize = e_res_ptr[ne];
+        let target = total_e.div_ceil(n_chunks).max(1);
+        let mut start = 0;
+        while start < ne {
+            let mut end = start;
+            while end < ne && e_res_ptr[end] - e_res_ptr[start] < target {
+                end += 1;
+            }
+            work.push(Work::E(start..end));
+            start = end;
+        }
+        let plain_res: Vec<usize> = p.order.iter().copied().filter(|&r| p.res_e_slot[r] == NONE).collect();
+        let target = plain_res.len().div_ceil(n_chunks).max(1);
+        let mut start = 0;
+        while start < plain_res.len() {
+            let end = (start + target).min(plain_res.len());
+            work.push(Work::Plain(start..end));
+            start = end;
+        }
 
         Self {
             e_dim,
@@ -249,14 +302,17 @@ impl SchurStructure {
             pair_w,
             w_len,
             slot_pair,
-            f_res_ptr,
-            f_res,
             f_e_ptr,
             f_e,
             u_ptr,
             u_col,
             u_off,
             u_len,
+            u_diag_off,
+            res_upair_start,
+            upair,
+            work,
+            plain_res,
         }
     }
 
@@ -297,7 +353,9 @@ impl Linearization {
         Self { v0: vec![0.0; st.v_len], w: vec![0.0; st.w_len], u0: vec![0.0; st.u_len], g: vec![0.0; n], diag: vec![0.0; n] }
     }
 
-    /// Accumulates `V`, `W`, `U`, `g` and `diag` from the Jacobian and residuals.
+    /// Accumulates `V`, `W`, `U`, `g` and `diag` from the Jacobian and residuals in one
+    /// streaming pass over the residual blocks (grouped by eliminated block); `U` and `g_F`
+    /// go to per-chunk accumulators that are summed at the end.
     pub fn compute(&mut self, st: &SchurStructure, p: &Program, jac: &[f64], res: &[f64]) {
         let n_f = st.n_f;
         let (gf, ge) = self.g.split_at_mut(n_f);
@@ -306,115 +364,144 @@ impl Linearization {
         let wp = SyncPtr(self.w.as_mut_ptr());
         let gep = SyncPtr(ge.as_mut_ptr());
         let dep = SyncPtr(de.as_mut_ptr());
-        // E side: V, g_E, W.
-        (0..st.num_e_blocks()).into_par_iter().for_each(|e| {
-            let d = st.e_dim[e];
-            // SAFETY: block e owns v0[v_off[e]..], ge/de[e_off[e]..] and its pairs' W ranges.
-            let v = unsafe { vp.slice(st.v_off[e], d * d) };
-            let g = unsafe { gep.slice(st.e_off[e], d) };
-            let dg = unsafe { dep.slice(st.e_off[e], d) };
-            v.iter_mut().for_each(|x| *x = 0.0);
-            g.iter_mut().for_each(|x| *x = 0.0);
-            let p0 = st.e_pair_ptr[e];
-            let p1 = st.e_pair_ptr[e + 1];
-            if p1 > p0 {
-                let w0 = st.pair_w[p0];
-                let w1 = if p1 < st.pair_w.len() { st.pair_w[p1] } else { st.w_len };
-                unsafe { wp.slice(w0, w1 - w0) }.iter_mut().for_each(|x| *x = 0.0);
-            }
-            for &(r, se) in &st.e_res[st.e_res_ptr[e]..st.e_res_ptr[e + 1]] {
-                let m = p.res_offset[r + 1] - p.res_offset[r];
-                let fr = &res[p.res_offset[r]..p.res_offset[r + 1]];
-                let je = &jac[p.slots[se].jac_offset..p.slots[se].jac_offset + m * d];
+        let f_contrib = |r: usize, u: &mut [f64], g: &mut [f64]| {
+            let m = p.res_m[r];
+            let fr = &res[p.res_range(r)];
+            let mut k = st.res_upair_start[r];
+            for s1 in p.slot_start[r]..p.slot_start[r + 1] {
+                let Role::F(f1) = p.slots[s1].role else { continue };
+                let d1 = st.f_dim[f1];
+                let j1 = &jac[p.slots[s1].jac_offset..p.slots[s1].jac_offset + m * d1];
+                let go = st.f_off[f1];
                 for i in 0..m {
-                    let row = &je[i * d..(i + 1) * d];
-                    for a in 0..d {
-                        g[a] += row[a] * fr[i];
-                        for b in 0..d {
-                            v[a * d + b] += row[a] * row[b];
-                        }
+                    for a in 0..d1 {
+                        g[go + a] += j1[i * d1 + a] * fr[i];
                     }
                 }
-                for s in p.slot_start[r]..p.slot_start[r + 1] {
-                    let Role::F(f) = p.slots[s].role else { continue };
-                    let df_ = st.f_dim[f];
-                    let k = st.slot_pair[s];
-                    let w = unsafe { wp.slice(st.pair_w[k], df_ * d) };
-                    let jf = &jac[p.slots[s].jac_offset..p.slots[s].jac_offset + m * df_];
+                for s2 in p.slot_start[r]..p.slot_start[r + 1] {
+                    let Role::F(f2) = p.slots[s2].role else { continue };
+                    let d2 = st.f_dim[f2];
+                    let off = st.upair[k];
+                    k += 1;
+                    let j2 = &jac[p.slots[s2].jac_offset..p.slots[s2].jac_offset + m * d2];
+                    let blk = &mut u[off..off + d1 * d2];
                     for i in 0..m {
-                        let rf = &jf[i * df_..(i + 1) * df_];
-                        let re = &je[i * d..(i + 1) * d];
-                        for a in 0..df_ {
-                            let x = rf[a];
-                            for b in 0..d {
-                                w[a * d + b] += x * re[b];
+                        let r1 = &j1[i * d1..(i + 1) * d1];
+                        let r2 = &j2[i * d2..(i + 1) * d2];
+                        for a in 0..d1 {
+                            let x = r1[a];
+                            let row = &mut blk[a * d2..(a + 1) * d2];
+                            for (o, &y) in row.iter_mut().zip(r2) {
+                                *o += x * y;
                             }
                         }
                     }
                 }
             }
-            for a in 0..d {
-                dg[a] = v[a * d + a];
+        };
+        let accs: Vec<(Vec<f64>, Vec<f64>)> = st
+            .work
+            .par_iter()
+            .map(|w| {
+                let mut u = vec![0.0; st.u_len];
+                let mut g = vec![0.0; n_f];
+                match w {
+                    Work::Plain(range) => {
+                        for &r in &st.plain_res[range.clone()] {
+                            f_contrib(r, &mut u, &mut g);
+                        }
+                    }
+                    Work::E(range) => {
+                        for e in range.clone() {
+                            let d = st.e_dim[e];
+                            // SAFETY: block e owns v0[v_off[e]..], ge/de[e_off[e]..] and its
+                            // pairs' W ranges; chunks hold disjoint E blocks.
+                            let v = unsafe { vp.slice(st.v_off[e], d * d) };
+                            let ge_ = unsafe { gep.slice(st.e_off[e], d) };
+                            let dg = unsafe { dep.slice(st.e_off[e], d) };
+                            v.iter_mut().for_each(|x| *x = 0.0);
+                            ge_.iter_mut().for_each(|x| *x = 0.0);
+                            let p0 = st.e_pair_ptr[e];
+                            let p1 = st.e_pair_ptr[e + 1];
+                            if p1 > p0 {
+                                let w0 = st.pair_w[p0];
+                                let w1 = if p1 < st.pair_w.len() { st.pair_w[p1] } else { st.w_len };
+                                unsafe { wp.slice(w0, w1 - w0) }.iter_mut().for_each(|x| *x = 0.0);
+                            }
+                            for &(r, se) in &st.e_res[st.e_res_ptr[e]..st.e_res_ptr[e + 1]] {
+                                let m = p.res_m[r];
+                                let fr = &res[p.res_range(r)];
+                                let je = &jac[p.slots[se].jac_offset..p.slots[se].jac_offset + m * d];
+                                for i in 0..m {
+                                    let row = &je[i * d..(i + 1) * d];
+                                    for a in 0..d {
+                                        ge_[a] += row[a] * fr[i];
+                                        for b in 0..d {
+                                            v[a * d + b] += row[a] * row[b];
+                                        }
+                                    }
+                                }
+                                for s in p.slot_start[r]..p.slot_start[r + 1] {
+                                    let Role::F(f) = p.slots[s].role else { continue };
+                                    let df_ = st.f_dim[f];
+                                    let k = st.slot_pair[s];
+                                    let w = unsafe { wp.slice(st.pair_w[k], df_ * d) };
+                                    let jf = &jac[p.slots[s].jac_offset..p.slots[s].jac_offset + m * df_];
+                                    for i in 0..m {
+                                        let rf = &jf[i * df_..(i + 1) * df_];
+                                        let re = &je[i * d..(i + 1) * d];
+                                        if d == 3 {
+                                            for a in 0..df_ {
+                                                let x = rf[a];
+                                                w[a * 3] += x * re[0];
+                                                w[a * 3 + 1] += x * re[1];
+                                                w[a * 3 + 2] += x * re[2];
+                                            }
+                                        } else {
+                                            for a in 0..df_ {
+                                                let x = rf[a];
+                                                for b in 0..d {
+                                                    w[a * d + b] += x * re[b];
+                                                }
+                                            }
+                                        }
+                                    }
+                                }
+                                f_contrib(r, &mut u, &mut g);
+                            }
+                            for a in 0..d {
+                                dg[a] = v[a * d + a];
+                            }
+                        }
+                    }
+                }
+                (u, g)
+            })
+            .collect();
+        // Sum the accumulators.
+        const SEG: usize = 4096;
+        self.u0.par_chunks_mut(SEG).enumerate().for_each(|(k, out)| {
+            out.iter_mut().for_each(|v| *v = 0.0);
+            let len = out.len();
+            for (u, _) in &accs {
+                for (o, &x) in out.iter_mut().zip(&u[k * SEG..k * SEG + len]) {
+                    *o += x;
+                }
             }
         });
-        // F side: U rows and g_F.
-        let up = SyncPtr(self.u0.as_mut_ptr());
-        let gfp = SyncPtr(gf.as_mut_ptr());
-        let dfp = SyncPtr(df.as_mut_ptr());
-        let nfb = st.num_f_blocks();
-        (0..nfb).into_par_iter().for_each_init(
-            || vec![NONE; nfb],
-            |colpos, f| {
-                let d = st.f_dim[f];
-                let row0 = st.u_ptr[f];
-                let row1 = st.u_ptr[f + 1];
-                let ustart = st.u_off[row0];
-                let uend = if row1 < st.u_off.len() { st.u_off[row1] } else { st.u_len };
-                // SAFETY: row f of U and g_F[f_off[f]..] belong to this task only.
-                let urow = unsafe { up.slice(ustart, uend - ustart) };
-                let g = unsafe { gfp.slice(st.f_off[f], d) };
-                let dg = unsafe { dfp.slice(st.f_off[f], d) };
-                urow.iter_mut().for_each(|x| *x = 0.0);
-                g.iter_mut().for_each(|x| *x = 0.0);
-                for k in row0..row1 {
-                    colpos[st.u_col[k]] = k;
-                }
-                for &(r, s1) in &st.f_res[st.f_res_ptr[f]..st.f_res_ptr[f + 1]] {
-                    let m = p.res_offset[r + 1] - p.res_offset[r];
-                    let fr = &res[p.res_offset[r]..p.res_offset[r + 1]];
-                    let j1 = &jac[p.slots[s1].jac_offset..p.slots[s1].jac_offset + m * d];
-                    for i in 0..m {
-                        for a in 0..d {
-                            g[a] += j1[i * d + a] * fr[i];
-                        }
-                    }
-                    for s2 in p.slot_start[r]..p.slot_start[r + 1] {
-                        let Role::F(f2) = p.slots[s2].role else { continue };
-                        let d2 = st.f_dim[f2];
-                        let k = colpos[f2];
-                        let blk = &mut urow[st.u_off[k] - ustart..st.u_off[k] - ustart + d * d2];
-                        let j2 = &jac[p.slots[s2].jac_offset..p.slots[s2].jac_offset + m * d2];
-                        for i in 0..m {
-                            for a in 0..d {
-                                let x = j1[i * d + a];
-                                for b in 0..d2 {
-                                    blk[a * d2 + b] += x * j2[i * d2 + b];
-                                }
-                            }
-                        }
-                    }
-                }
-                // Diagonal block is the one with column f.
-                let kd = colpos[f];
-                let diag_blk = &urow[st.u_off[kd] - ustart..st.u_off[kd] - ustart + d * d];
-                for a in 0..d {
-                    dg[a] = diag_blk[a * d + a];
-                }
-                for k in row0..row1 {
-                    colpos[st.u_col[k]] = NONE;
-                }
-            },
-        );
+        gf.iter_mut().for_each(|v| *v = 0.0);
+        for (_, g) in &accs {
+            for (o, &x) in gf.iter_mut().zip(g) {
+                *o += x;
+            }
+        }
+        for f in 0..st.num_f_blocks() {
+            let d = st.f_dim[f];
+            let off = st.u_diag_off[f];
+            for a in 0..d {
+                df[st.f_off[f] + a] = self.u0[off + a * d + a];
+            }
+        }
     }
 }
 
@@ -829,6 +916,7 @@ impl SchurSolver {
 
     fn solve_dense(&mut self, st: &SchurStructure, lin: &Linearization, d2: &[f64], yf: &mut [f64]) -> Result<(), SolveFailure> {
         let n = st.n_f;
+        let t_dbg = std::time::Instant::now();
         let dp = SyncPtr(self.dense.as_mut_ptr());
         let rp = SyncPtr(self.rhs.as_mut_ptr());
         let vinv = &self.vinv;
@@ -846,9 +934,11 @@ impl SchurSolver {
                 Self::assemble_row(st, lin, vinv, d2, f1, &mut target, Some(rhs), tbuf, use_gemm);
             },
         );
+        if std::env::var_os("GLUEMAP_BA_DEBUG").is_some() { eprintln!("rows {:.4}", t_dbg.elapsed().as_secs_f64()); }
         if use_gemm {
             self.eliminate_with_gemm(st, lin);
         }
+        if std::env::var_os("GLUEMAP_BA_DEBUG").is_some() { eprintln!("gemm {:.4}", t_dbg.elapsed().as_secs_f64()); }
         // The buffer holds S's lower triangle row-major = the upper triangle of a column-major
         // matrix; its transpose view has S's lower triangle, which faer factors in place.
         let a = MatMut::from_column_major_slice_mut(&mut self.dense, n, n).transpose_mut();
@@ -881,6 +971,7 @@ impl SchurSolver {
         let cols = self.gemm_cols;
         let ne = st.num_e_blocks();
         let par = Par::rayon(0);
+        let t_dbg = std::time::Instant::now();
         let mut e0 = 0;
         while e0 < ne {
             let e1 = (e0 + self.gemm_chunk).min(ne);
@@ -918,6 +1009,7 @@ impl SchurSolver {
                     }
                 }
             });
+            if std::env::var_os("GLUEMAP_BA_DEBUG").is_some() { eprintln!("  fill {:.4}", t_dbg.elapsed().as_secs_f64()); }
             let zm = faer::MatRef::from_column_major_slice(z, n, cols * c);
             let sview = MatMut::from_column_major_slice_mut(&mut self.dense, n, n).transpose_mut();
             faer::linalg::matmul::triangular::matmul(
@@ -934,6 +1026,7 @@ impl SchurSolver {
             let vm = faer::MatRef::from_column_major_slice(zv, cols * c, 1);
             let rm = MatMut::from_column_major_slice_mut(&mut self.rhs, n, 1);
             faer::linalg::matmul::matmul(rm, faer::Accum::Add, zm, vm, 1.0, par);
+            if std::env::var_os("GLUEMAP_BA_DEBUG").is_some() { eprintln!("  gemm {:.4}", t_dbg.elapsed().as_secs_f64()); }
             e0 = e1;
         }
     }
