@@ -916,7 +916,6 @@ impl SchurSolver {
 
     fn solve_dense(&mut self, st: &SchurStructure, lin: &Linearization, d2: &[f64], yf: &mut [f64]) -> Result<(), SolveFailure> {
         let n = st.n_f;
-        let t_dbg = std::time::Instant::now();
         let dp = SyncPtr(self.dense.as_mut_ptr());
         let rp = SyncPtr(self.rhs.as_mut_ptr());
         let vinv = &self.vinv;
@@ -934,11 +933,9 @@ impl SchurSolver {
                 Self::assemble_row(st, lin, vinv, d2, f1, &mut target, Some(rhs), tbuf, use_gemm);
             },
         );
-        if std::env::var_os("GLUEMAP_BA_DEBUG").is_some() { eprintln!("rows {:.4}", t_dbg.elapsed().as_secs_f64()); }
         if use_gemm {
             self.eliminate_with_gemm(st, lin);
         }
-        if std::env::var_os("GLUEMAP_BA_DEBUG").is_some() { eprintln!("gemm {:.4}", t_dbg.elapsed().as_secs_f64()); }
         // The buffer holds S's lower triangle row-major = the upper triangle of a column-major
         // matrix; its transpose view has S's lower triangle, which faer factors in place.
         let a = MatMut::from_column_major_slice_mut(&mut self.dense, n, n).transpose_mut();
@@ -971,7 +968,6 @@ impl SchurSolver {
         let cols = self.gemm_cols;
         let ne = st.num_e_blocks();
         let par = Par::rayon(0);
-        let t_dbg = std::time::Instant::now();
         let mut e0 = 0;
         while e0 < ne {
             let e1 = (e0 + self.gemm_chunk).min(ne);
@@ -1009,7 +1005,6 @@ impl SchurSolver {
                     }
                 }
             });
-            if std::env::var_os("GLUEMAP_BA_DEBUG").is_some() { eprintln!("  fill {:.4}", t_dbg.elapsed().as_secs_f64()); }
             let zm = faer::MatRef::from_column_major_slice(z, n, cols * c);
             let sview = MatMut::from_column_major_slice_mut(&mut self.dense, n, n).transpose_mut();
             faer::linalg::matmul::triangular::matmul(
@@ -1026,7 +1021,6 @@ impl SchurSolver {
             let vm = faer::MatRef::from_column_major_slice(zv, cols * c, 1);
             let rm = MatMut::from_column_major_slice_mut(&mut self.rhs, n, 1);
             faer::linalg::matmul::matmul(rm, faer::Accum::Add, zm, vm, 1.0, par);
-            if std::env::var_os("GLUEMAP_BA_DEBUG").is_some() { eprintln!("  gemm {:.4}", t_dbg.elapsed().as_secs_f64()); }
             e0 = e1;
         }
     }
