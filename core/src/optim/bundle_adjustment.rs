@@ -476,7 +476,8 @@ fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &
     }
 
     // Gauge.
-    let gauge = fix_gauge(options, rec, &infos_view(&infos), &frame_block, &sensor_block, &point_block, &mut problem).map_err(bad)?;
+    let gauge_images: Vec<ImageId> = infos.keys().copied().collect();
+    let gauge = fix_gauge(options, rec, &gauge_images, &frame_block, &sensor_block, &point_block, &mut problem).map_err(bad)?;
 
     // Residuals.
     let real_loss: Option<Arc<dyn RobustLoss>> = match &options.custom_loss {
@@ -653,13 +654,6 @@ struct GaugeImage {
     is_ref: bool,
 }
 
-fn infos_view<T>(infos: &BTreeMap<ImageId, T>) -> Vec<ImageId>
-where
-    T: Sized,
-{
-    infos.keys().copied().collect()
-}
-
 fn fix_gauge(
     options: &BundleAdjustmentOptions,
     rec: &Reconstruction,
@@ -796,11 +790,15 @@ fn rms(problem: &Problem, obs: &[Obs]) -> (f64, f64, usize) {
     let (sr, nr, sv, nv, failed) = obs
         .par_iter()
         .map(|o| {
-            let params: Vec<&[f64]> = o.blocks.iter().map(|&b| problem.values(b)).collect();
+            let mut params: [&[f64]; 4] = [&[]; 4];
+            for (k, &b) in o.blocks.iter().enumerate() {
+                params[k] = problem.values(b);
+            }
+            let params = &params[..o.blocks.len()];
             let mut r = [0.0; 2];
-            let ok = o.cost.evaluate(&params, &mut r, None);
+            let ok = o.cost.evaluate(params, &mut r, None);
             let sq = if ok { r[0] * r[0] + r[1] * r[1] } else { 0.0 };
-            let failed = !o.virtual_ && o.cost.point_in_camera(&params)[2] < f64::EPSILON;
+            let failed = !o.virtual_ && o.cost.point_in_camera(params)[2] < f64::EPSILON;
             if o.virtual_ {
                 (0.0, 0usize, sq, 1usize, 0usize)
             } else {

@@ -78,9 +78,16 @@ pub(crate) struct SchurStructure {
     pub v_off: Vec<usize>,
     pub v_len: usize,
     pub n_e_free: usize,
+    /// Per reduced (super-)block: free size and offset.
     pub f_dim: Vec<usize>,
     pub f_off: Vec<usize>,
     pub n_f: usize,
+    /// Per F block of the program: its free size and offset, its super-block and its
+    /// coordinate offset inside the super-block.
+    fb_dim: Vec<usize>,
+    fb_off: Vec<usize>,
+    sup: Vec<usize>,
+    inner: Vec<usize>,
     /// E block → (residual, slot) incidences.
     e_res_ptr: Vec<usize>,
     e_res: Vec<(usize, usize)>,
@@ -117,7 +124,6 @@ enum Work {
 impl SchurStructure {
     pub fn new(p: &Program) -> Self {
         let ne = p.e_blocks.len();
-        let nfb = p.f_blocks.len();
         let e_dim: Vec<usize> = p.e_blocks.iter().map(|&b| p.free_size[b]).collect();
         let e_off: Vec<usize> = p.e_blocks.iter().map(|&b| p.free_offset[b] - p.n_f).collect();
         let mut v_off = Vec::with_capacity(ne + 1);
@@ -127,18 +133,54 @@ impl SchurStructure {
             v_len += d * d;
         }
         v_off.push(v_len);
-        let f_dim: Vec<usize> = p.f_blocks.iter().map(|&b| p.free_size[b]).collect();
-        let f_off: Vec<usize> = p.f_blocks.iter().map(|&b| p.free_offset[b]).collect();
+        let fb_dim: Vec<usize> = p.f_blocks.iter().map(|&b| p.free_size[b]).collect();
+        let fb_off: Vec<usize> = p.f_blocks.iter().map(|&b| p.free_offset[b]).collect();
+        let nr = p.num_residual_blocks();
+
+        // Super-blocks: consecutive F blocks with the same residual blocks (e.g. a pose and
+        // the intrinsics of a camera used by that image only) are handled as one block of the
+        // reduced system (fewer, larger blocks: less overhead in forming S).
+        let nfb0 = fb_dim.len();
+        let mut incidence: Vec<Vec<usize>> = vec![Vec::new(); nfb0];
+        for r in 0..nr {
+            for s in p.slot_start[r]..p.slot_start[r + 1] {
+                if let Role::F(f) = p.slots[s].role {
+                    incidence[f].push(r);
+                }
+            }
+        }
+        let mut sup = vec![0usize; nfb0];
+        let mut inner = vec![0usize; nfb0];
+        let mut f_dim: Vec<usize> = Vec::new();
+        let mut f_off: Vec<usize> = Vec::new();
+        for f in 0..nfb0 {
+            let merge = f > 0
+                && !incidence[f].is_empty()
+                && incidence[f] == incidence[f - 1]
+                && f_dim.last().is_some_and(|&d| d + fb_dim[f] <= MAX_SUPER_BLOCK);
+            if merge {
+                let last = f_dim.len() - 1;
+                sup[f] = last;
+                inner[f] = f_dim[last];
+                f_dim[last] += fb_dim[f];
+            } else {
+                sup[f] = f_dim.len();
+                inner[f] = 0;
+                f_dim.push(fb_dim[f]);
+                f_off.push(fb_off[f]);
+            }
+        }
+        drop(incidence);
+        let nfb = f_dim.len();
 
         // Incidence lists.
-        let nr = p.num_residual_blocks();
         let mut e_count = vec![0usize; ne + 1];
         let mut f_count = vec![0usize; nfb + 1];
         for r in 0..nr {
             for s in p.slot_start[r]..p.slot_start[r + 1] {
                 match p.slots[s].role {
                     Role::E(e) => e_count[e] += 1,
-                    Role::F(f) => f_count[f] += 1,
+                    Role::F(f) => f_count[sup[f]] += 1,
                     Role::Constant => {}
                 }
             }
@@ -157,6 +199,7 @@ impl SchurStructure {
                         e_fill[e] += 1;
                     }
                     Role::F(f) => {
+                        let f = sup[f];
                         f_res[f_fill[f]] = (r, s);
                         f_fill[f] += 1;
                     }
@@ -178,6 +221,7 @@ impl SchurStructure {
             for &(r, _) in &e_res[e_res_ptr[e]..e_res_ptr[e + 1]] {
                 for s in p.slot_start[r]..p.slot_start[r + 1] {
                     if let Role::F(f) = p.slots[s].role {
+                        let f = sup[f];
                         if mark[f] != e {
                             mark[f] = e;
                             pair_f.push(f);
@@ -193,6 +237,7 @@ impl SchurStructure {
             for &(r, _) in &e_res[e_res_ptr[e]..e_res_ptr[e + 1]] {
                 for s in p.slot_start[r]..p.slot_start[r + 1] {
                     if let Role::F(f) = p.slots[s].role {
+                        let f = sup[f];
                         let k = start + pair_f[start..].binary_search(&f).unwrap_or(0);
                         slot_pair[s] = k;
                     }
@@ -229,6 +274,7 @@ impl SchurStructure {
             for &(r, _) in &f_res[f_res_ptr[f]..f_res_ptr[f + 1]] {
                 for s in p.slot_start[r]..p.slot_start[r + 1] {
                     if let Role::F(f2) = p.slots[s].role {
+                        let f2 = sup[f2];
                         if mark[f2] != f {
                             mark[f2] = f;
                             u_col.push(f2);
@@ -255,8 +301,10 @@ impl SchurStructure {
             res_upair_start.push(upair.len());
             for s1 in p.slot_start[r]..p.slot_start[r + 1] {
                 let Role::F(f1) = p.slots[s1].role else { continue };
+                let f1 = sup[f1];
                 for s2 in p.slot_start[r]..p.slot_start[r + 1] {
                     let Role::F(f2) = p.slots[s2].role else { continue };
+                    let f2 = sup[f2];
                     let k = u_ptr[f1] + u_col[u_ptr[f1]..u_ptr[f1 + 1]].binary_search(&f2).unwrap_or(0);
                     upair.push(u_off[k]);
                 }
@@ -295,6 +343,10 @@ impl SchurStructure {
             f_dim,
             f_off,
             n_f: p.n_f,
+            fb_dim,
+            fb_off,
+            sup,
+            inner,
             e_res_ptr,
             e_res,
             e_pair_ptr,
@@ -370,9 +422,10 @@ impl Linearization {
             let mut k = st.res_upair_start[r];
             for s1 in p.slot_start[r]..p.slot_start[r + 1] {
                 let Role::F(f1) = p.slots[s1].role else { continue };
-                let d1 = st.f_dim[f1];
+                let d1 = st.fb_dim[f1];
+                let i1 = st.inner[f1];
                 let j1 = &jac[p.slots[s1].jac_offset..p.slots[s1].jac_offset + m * d1];
-                let go = st.f_off[f1];
+                let go = st.fb_off[f1];
                 for i in 0..m {
                     for a in 0..d1 {
                         g[go + a] += j1[i * d1 + a] * fr[i];
@@ -380,17 +433,19 @@ impl Linearization {
                 }
                 for s2 in p.slot_start[r]..p.slot_start[r + 1] {
                     let Role::F(f2) = p.slots[s2].role else { continue };
-                    let d2 = st.f_dim[f2];
+                    let d2 = st.fb_dim[f2];
+                    let i2 = st.inner[f2];
+                    let ld = st.f_dim[st.sup[f2]];
                     let off = st.upair[k];
                     k += 1;
                     let j2 = &jac[p.slots[s2].jac_offset..p.slots[s2].jac_offset + m * d2];
-                    let blk = &mut u[off..off + d1 * d2];
+                    let blk = &mut u[off..off + st.f_dim[st.sup[f1]] * ld];
                     for i in 0..m {
                         let r1 = &j1[i * d1..(i + 1) * d1];
                         let r2 = &j2[i * d2..(i + 1) * d2];
                         for a in 0..d1 {
                             let x = r1[a];
-                            let row = &mut blk[a * d2..(a + 1) * d2];
+                            let row = &mut blk[(i1 + a) * ld + i2..(i1 + a) * ld + i2 + d2];
                             for (o, &y) in row.iter_mut().zip(r2) {
                                 *o += x * y;
                             }
@@ -443,9 +498,10 @@ impl Linearization {
                                 }
                                 for s in p.slot_start[r]..p.slot_start[r + 1] {
                                     let Role::F(f) = p.slots[s].role else { continue };
-                                    let df_ = st.f_dim[f];
+                                    let df_ = st.fb_dim[f];
                                     let k = st.slot_pair[s];
-                                    let w = unsafe { wp.slice(st.pair_w[k], df_ * d) };
+                                    let inn = st.inner[f];
+                                    let w = unsafe { wp.slice(st.pair_w[k] + inn * d, df_ * d) };
                                     let jf = &jac[p.slots[s].jac_offset..p.slots[s].jac_offset + m * df_];
                                     for i in 0..m {
                                         let rf = &jf[i * df_..(i + 1) * df_];
@@ -606,6 +662,9 @@ fn spd_inverse_and_factor_small(a: &[f64], n: usize, out: &mut [f64], fac: &mut 
 /// Largest eliminated block the solver supports (points have 3).
 pub const MAX_ELIMINATED_SIZE: usize = 6;
 
+/// Largest super-block of the reduced system (see [`SchurStructure::new`]).
+const MAX_SUPER_BLOCK: usize = 16;
+
 /// Size of one `Z` chunk (doubles).
 const GEMM_Z_DOUBLES: usize = 1 << 22;
 
@@ -652,7 +711,7 @@ pub(crate) struct SchurSolver {
     /// PCG state.
     precond: Vec<f64>,
     p_off: Vec<usize>,
-    pcg_bufs: [Vec<f64>; 5],
+    pcg_bufs: [Vec<f64>; 4],
     t_e: Vec<f64>,
     pub max_cg_iterations: usize,
     pub eta: f64,
@@ -1084,7 +1143,6 @@ impl SchurSolver {
 
     /// `z = S x` without forming `S`.
     fn implicit_matvec(st: &SchurStructure, lin: &Linearization, vinv: &[f64], d2: &[f64], t_e: &mut [f64], x: &[f64], z: &mut [f64]) {
-        let n_f = st.n_f;
         let tp = SyncPtr(t_e.as_mut_ptr());
         (0..st.num_e_blocks()).into_par_iter().for_each(|e| {
             let d = st.e_dim[e];
@@ -1145,12 +1203,10 @@ impl SchurSolver {
                     out[a] -= s;
                 }
             }
-            let _ = n_f;
         });
     }
 
     fn solve_pcg(&mut self, st: &SchurStructure, lin: &Linearization, d2: &[f64], yf: &mut [f64]) -> Result<(), SolveFailure> {
-        let n = st.n_f;
         // Preconditioner blocks (diagonal blocks of S), factored, and the rhs.
         let pp = SyncPtr(self.precond.as_mut_ptr());
         let rp = SyncPtr(self.rhs.as_mut_ptr());
@@ -1179,7 +1235,7 @@ impl SchurSolver {
         if !ok {
             return Err(SolveFailure::NotPositiveDefinite);
         }
-        let [r, z, p, q, _] = &mut self.pcg_bufs;
+        let [r, z, p, q] = &mut self.pcg_bufs;
         let precond = &self.precond;
         let apply_precond = |src: &[f64], dst: &mut [f64]| {
             let dp = SyncPtr(dst.as_mut_ptr());
@@ -1229,7 +1285,6 @@ impl SchurSolver {
             let beta = rz_new / rz;
             rz = rz_new;
             p.par_iter_mut().zip(z.par_iter()).for_each(|(pv, zv)| *pv = zv + beta * *pv);
-            let _ = n;
         }
         Ok(())
     }
