@@ -3,7 +3,8 @@
 
 For every case a seeded synthetic problem is made with pycolmap's `synthesize_dataset` +
 `synthesize_noise`, written as a COLMAP binary model, and solved by both tools with the same
-loss, refine flags, thread count and iteration cap. Both results' RMS reprojection errors are
+loss, refine flags, thread count and iteration cap, `--repeat` times alternately (minimum time
+reported). Both results' RMS reprojection errors are
 computed by the same code (`ba_bench rms`). Usage:
 
     python bench/ba/run_bench.py [--cases small,large] [--threads 2] [--out bench/ba/results.md]
@@ -78,6 +79,7 @@ def main():
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--bin", default="target/bench-fast/examples/ba_bench")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--repeat", type=int, default=3, help="alternating runs per tool; the minimum time is reported")
     a = ap.parse_args()
     rows = []
     tmp = tempfile.mkdtemp(prefix="ba_bench_")
@@ -87,7 +89,6 @@ def main():
             prob = os.path.join(tmp, name, "problem")
             rec = make_problem(case, a.seed, prob)
             nobs = rec.compute_num_observations()
-            # Ceres (pycolmap).
             opts = pycolmap.BundleAdjustmentOptions()
             opts.print_summary = False
             opts.refine_focal_length = True
@@ -97,20 +98,26 @@ def main():
             opts.ceres.loss_function_scale = a.loss_scale
             opts.ceres.solver_options.num_threads = a.threads
             opts.ceres.solver_options.max_num_iterations = a.max_iterations
-            ceres_rec = pycolmap.Reconstruction(prob)
-            t = time.perf_counter()
-            pycolmap.bundle_adjustment(ceres_rec, opts)
-            ceres_time = time.perf_counter() - t
+            args = ["--loss", a.loss, "--loss-scale", str(a.loss_scale), "--threads", str(a.threads),
+                    "--max-iterations", str(a.max_iterations), "--refine-focal", "true",
+                    "--refine-principal-point", "false", "--refine-extra", "true"]
+            ceres_times, our_times = [], []
+            for rep in range(a.repeat):
+                # Ceres (pycolmap), on a fresh copy of the problem.
+                ceres_rec = pycolmap.Reconstruction(prob)
+                t = time.perf_counter()
+                pycolmap.bundle_adjustment(ceres_rec, opts)
+                ceres_times.append(time.perf_counter() - t)
+                # Ours.
+                our_time, our_rms, our_iters, vals = run_ours(a.bin, prob, args)
+                our_times.append(our_time)
+                print(name, rep, "ceres", ceres_times[-1], "ours", our_time, flush=True)
+            ceres_time, our_time = min(ceres_times), min(our_times)
             ceres_path = os.path.join(tmp, name, "ceres")
             os.makedirs(ceres_path, exist_ok=True)
             ceres_rec.write_binary(ceres_path)
             ceres_rms = rms_of(a.bin, ceres_path)
             initial_rms = rms_of(a.bin, prob)
-            # Ours.
-            args = ["--loss", a.loss, "--loss-scale", str(a.loss_scale), "--threads", str(a.threads),
-                    "--max-iterations", str(a.max_iterations), "--refine-focal", "true",
-                    "--refine-principal-point", "false", "--refine-extra", "true"]
-            our_time, our_rms, our_iters, vals = run_ours(a.bin, prob, args)
             row = dict(case=name, obs=nobs, initial=initial_rms, ceres_time=ceres_time, ceres_rms=ceres_rms,
                        our_time=our_time, our_rms=our_rms, our_iters=our_iters, solver=vals.get("solver"),
                        term=vals.get("termination"))

@@ -44,7 +44,10 @@ fn model_from_json(m: &Value) -> Reconstruction {
             frame_id: 0,
             points2d,
         };
-        rec.add_image_with_trivial_frame(image, Some(Rigid3::from_colmap([q[0], q[1], q[2], q[3]], [t[0], t[1], t[2]])));
+        rec.add_image_with_trivial_frame(
+            image,
+            Some(Rigid3::from_colmap([q[0], q[1], q[2], q[3]], [t[0], t[1], t[2]])),
+        );
     }
     for p in m["points"].as_array().unwrap() {
         let xyz: Vec<f64> = p["xyz"].as_array().unwrap().iter().map(f).collect();
@@ -52,7 +55,10 @@ fn model_from_json(m: &Value) -> Reconstruction {
             .as_array()
             .unwrap()
             .iter()
-            .map(|e| TrackElement { image_id: e[0].as_u64().unwrap() as u32, point2d_idx: e[1].as_u64().unwrap() as u32 })
+            .map(|e| TrackElement {
+                image_id: e[0].as_u64().unwrap() as u32,
+                point2d_idx: e[1].as_u64().unwrap() as u32,
+            })
             .collect();
         rec.points3d.insert(
             p["id"].as_u64().unwrap(),
@@ -102,14 +108,22 @@ fn check(model: &str, seed: u32, loss: &str) {
     assert!((r_ours / r_ceres - 1.0).abs() < 1e-3, "{model}: final RMS {r_ours} vs Ceres {r_ceres}");
     for (id, c) in &ours.cameras {
         for (a, b) in c.params.iter().zip(&ceres.cameras[id].params) {
-            assert!((a - b).abs() <= 1e-4 * b.abs().max(1e-2), "{model} camera {id}: {:?} vs {:?}", c.params, ceres.cameras[id].params);
+            assert!(
+                (a - b).abs() <= 1e-4 * b.abs().max(1e-2),
+                "{model} camera {id}: {:?} vs {:?}",
+                c.params,
+                ceres.cameras[id].params
+            );
         }
     }
     let max_dp = ours.points3d.iter().map(|(id, p)| (p.xyz - ceres.points3d[id].xyz).norm()).fold(0.0, f64::max);
     assert!(max_dp < 1e-4, "{model}: points differ by up to {max_dp}");
     for id in ours.registered_image_ids() {
         let (a, b) = (ours.cam_from_world(id).unwrap(), ceres.cam_from_world(id).unwrap());
-        assert!((a.translation - b.translation).norm() < 1e-4 && a.rotation.angle_to(&b.rotation) < 1e-6, "{model} image {id}");
+        assert!(
+            (a.translation - b.translation).norm() < 1e-4 && a.rotation.angle_to(&b.rotation) < 1e-6,
+            "{model} image {id}"
+        );
     }
 }
 

@@ -50,7 +50,8 @@ pub struct BundleAdjustArgs {
 
 pub fn run(args: BundleAdjustArgs) -> Result<(), CliError> {
     let kind: LossKind = args.loss.parse().map_err(|e: String| CliError::input(anyhow::anyhow!("--loss: {e}")))?;
-    let loss = BuiltinLoss::new(kind, args.loss_scale).map_err(|e| CliError::input(anyhow::anyhow!("--loss-scale: {e}")))?;
+    let loss =
+        BuiltinLoss::new(kind, args.loss_scale).map_err(|e| CliError::input(anyhow::anyhow!("--loss-scale: {e}")))?;
     let options = BundleAdjustmentOptions {
         refine_focal_length: args.refine_focal,
         refine_principal_point: args.refine_principal_point,

@@ -42,6 +42,8 @@
 //! pixel residuals; an observation whose projection fails counts as 0, COLMAP's
 //! convention), real and virtual separately. Costs are Ceres' `½ Σ ρ(‖r‖²)`.
 
+#![allow(clippy::neg_cmp_op_on_partial_ord)] // `!(x > 0)` also rejects NaN
+
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 use std::time::Instant;
@@ -55,9 +57,7 @@ use super::manifold::Manifold;
 use super::problem::{BlockId, CostFunction, Problem};
 use super::reprojection::{ObservationKind, ReprojectionCost};
 use super::schur::LinearSolverKind;
-use crate::scene::{
-    CameraId, ConsistencyError, FrameId, ImageId, Point3DId, Reconstruction, Rigid3, RigId, SensorId,
-};
+use crate::scene::{CameraId, ConsistencyError, FrameId, ImageId, Point3DId, Reconstruction, RigId, Rigid3, SensorId};
 
 /// How the seven-degree-of-freedom gauge (similarity) is fixed (COLMAP's `BundleAdjustmentGauge`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -312,7 +312,11 @@ fn validate_loss(l: &BuiltinLoss, what: &str) -> Result<(), BaError> {
     BuiltinLoss::new(l.kind, l.scale).map(|_| ()).map_err(|e| BaError::InvalidOptions(format!("{what}: {e}")))
 }
 
-fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &BundleAdjustmentOptions) -> Result<BaSummary, BaError> {
+fn run(
+    rec: &mut Reconstruction,
+    virtual_tracks: &mut [VirtualTrack],
+    options: &BundleAdjustmentOptions,
+) -> Result<BaSummary, BaError> {
     let t0 = Instant::now();
     rec.check_consistency().map_err(BaError::InvalidReconstruction)?;
     validate_loss(&options.loss, "loss")?;
@@ -359,7 +363,11 @@ fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &
         let sensor_from_rig = match rig.sensor_from_rig(sensor) {
             Some(p) => normalized(&p),
             None => {
-                return Err(BaError::UnknownSensorFromRig { image_id: id, camera_id: image.camera_id, rig_id: frame.rig_id })
+                return Err(BaError::UnknownSensorFromRig {
+                    image_id: id,
+                    camera_id: image.camera_id,
+                    rig_id: frame.rig_id,
+                })
             }
         };
         let Some(rig_from_world) = frame.rig_from_world else { continue };
@@ -389,7 +397,14 @@ fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &
         }
         infos.insert(
             id,
-            ImageInfo { frame_id: image.frame_id, rig_id: frame.rig_id, camera_id: image.camera_id, is_ref, sensor_from_rig, rig_from_world },
+            ImageInfo {
+                frame_id: image.frame_id,
+                rig_id: frame.rig_id,
+                camera_id: image.camera_id,
+                is_ref,
+                sensor_from_rig,
+                rig_from_world,
+            },
         );
     }
 
@@ -418,7 +433,8 @@ fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &
         }
         if info.is_ref {
             rig_has_ref.insert(info.rig_id);
-        } else if let std::collections::btree_map::Entry::Vacant(e) = sensor_block.entry((info.rig_id, info.camera_id)) {
+        } else if let std::collections::btree_map::Entry::Vacant(e) = sensor_block.entry((info.rig_id, info.camera_id))
+        {
             let b = problem.add_parameter_block(&pose_values(&info.sensor_from_rig), Manifold::Pose).map_err(bad)?;
             if !options.refine_sensor_from_rig {
                 problem.set_constant(b, true).map_err(bad)?;
@@ -477,7 +493,8 @@ fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &
 
     // Gauge.
     let gauge_images: Vec<ImageId> = infos.keys().copied().collect();
-    let gauge = fix_gauge(options, rec, &gauge_images, &frame_block, &sensor_block, &point_block, &mut problem).map_err(bad)?;
+    let gauge =
+        fix_gauge(options, rec, &gauge_images, &frame_block, &sensor_block, &point_block, &mut problem).map_err(bad)?;
 
     // Residuals.
     let real_loss: Option<Arc<dyn RobustLoss>> = match &options.custom_loss {
@@ -486,13 +503,17 @@ fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &
         None => Some(Arc::new(options.loss)),
     };
     let real_loss = real_loss.map(|l| problem.add_loss(l));
-    let virtual_loss =
-        if options.virtual_loss.kind == LossKind::Trivial { None } else { Some(problem.add_loss(Arc::new(options.virtual_loss))) };
+    let virtual_loss = if options.virtual_loss.kind == LossKind::Trivial {
+        None
+    } else {
+        Some(problem.add_loss(Arc::new(options.virtual_loss)))
+    };
     let mut observations: Vec<Obs> = Vec::new();
     let mut num_failed_initial = 0;
     // Point-major order: the residuals of one point are adjacent in memory (the solver's
     // per-point passes stream through them).
-    let cam_from_world: BTreeMap<ImageId, Rigid3> = infos.iter().map(|(&id, i)| (id, i.sensor_from_rig * i.rig_from_world)).collect();
+    let cam_from_world: BTreeMap<ImageId, Rigid3> =
+        infos.iter().map(|(&id, i)| (id, i.sensor_from_rig * i.rig_from_world)).collect();
     for (&pid, &pb) in &point_block {
         let p3 = &rec.points3d[&pid];
         for t in &p3.track {
@@ -508,7 +529,12 @@ fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &
             if camera.img_from_cam(&cam_from_world[&t.image_id].transform_point(&p3.xyz)).is_none() {
                 num_failed_initial += 1;
             }
-            let cost = Arc::new(ReprojectionCost::new(camera.model, [p2.xy.x, p2.xy.y], ObservationKind::Standard, !info.is_ref));
+            let cost = Arc::new(ReprojectionCost::new(
+                camera.model,
+                [p2.xy.x, p2.xy.y],
+                ObservationKind::Standard,
+                !info.is_ref,
+            ));
             problem.add_residual_block(cost.clone() as Arc<dyn CostFunction>, real_loss, &blocks).map_err(bad)?;
             observations.push(Obs { cost, blocks, virtual_: false });
         }
@@ -549,7 +575,8 @@ fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &
                 blocks.push(sensor_block[&(info.rig_id, info.camera_id)]);
             }
             blocks.push(camera_block[&info.camera_id]);
-            let cost = Arc::new(ReprojectionCost::new(camera.model, [o.xy.x, o.xy.y], ObservationKind::Virtual, !info.is_ref));
+            let cost =
+                Arc::new(ReprojectionCost::new(camera.model, [o.xy.x, o.xy.y], ObservationKind::Virtual, !info.is_ref));
             problem.add_residual_block(cost.clone() as Arc<dyn CostFunction>, virtual_loss, &blocks).map_err(bad)?;
             observations.push(Obs { cost, blocks, virtual_: true });
         }
@@ -568,13 +595,15 @@ fn run(rec: &mut Reconstruction, virtual_tracks: &mut [VirtualTrack], options: &
         LinearSolverSelection::Dense => LinearSolverChoice::Fixed(LinearSolverKind::DenseSchur),
         LinearSolverSelection::Sparse => LinearSolverChoice::Fixed(LinearSolverKind::SparseSchur),
         LinearSolverSelection::Iterative => LinearSolverChoice::Fixed(LinearSolverKind::IterativeSchur),
-        LinearSolverSelection::Auto => LinearSolverChoice::Fixed(if n_images <= options.max_num_images_direct_dense_solver {
-            LinearSolverKind::DenseSchur
-        } else if n_images <= options.max_num_images_direct_sparse_solver {
-            LinearSolverKind::SparseSchur
-        } else {
-            LinearSolverKind::IterativeSchur
-        }),
+        LinearSolverSelection::Auto => {
+            LinearSolverChoice::Fixed(if n_images <= options.max_num_images_direct_dense_solver {
+                LinearSolverKind::DenseSchur
+            } else if n_images <= options.max_num_images_direct_sparse_solver {
+                LinearSolverKind::SparseSchur
+            } else {
+                LinearSolverKind::IterativeSchur
+            })
+        }
     };
     let s = lm::solve(&mut problem, &solver_options)?;
     let (final_real, final_virtual, num_failed_final) = rms(&problem, &observations);
@@ -676,7 +705,13 @@ fn fix_gauge(
                     let im = &rec.images[&id];
                     let fr = &rec.frames[&im.frame_id];
                     let is_ref = rec.rigs[&fr.rig_id].ref_sensor_id == SensorId::camera(im.camera_id);
-                    GaugeImage { image_id: id, frame_id: im.frame_id, rig_id: fr.rig_id, camera_id: im.camera_id, is_ref }
+                    GaugeImage {
+                        image_id: id,
+                        frame_id: im.frame_id,
+                        rig_id: fr.rig_id,
+                        camera_id: im.camera_id,
+                        is_ref,
+                    }
                 })
                 .collect();
             let const_sensor = |g: &GaugeImage| {
@@ -722,7 +757,10 @@ fn fix_gauge(
                 }
             }
             let (Some(i1), Some((i2, dim))) = (image1, image2) else {
-                return Ok(format!("two-cams gauge impossible, fell back to: {}", fix_three_points(point_block, problem)));
+                return Ok(format!(
+                    "two-cams gauge impossible, fell back to: {}",
+                    fix_three_points(point_block, problem)
+                ));
             };
             if !config_const(i1.frame_id) {
                 problem.set_constant(frame_block[&i1.frame_id], true)?;

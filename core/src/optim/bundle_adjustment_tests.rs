@@ -8,7 +8,13 @@ use rand_chacha::ChaCha8Rng;
 
 /// Cameras on a ring (radius 6, varying height) looking at points in `[-1, 1]³`; every point
 /// observed by every image. `shared`: one camera for all images.
-pub(crate) fn synthetic_scene(model: CameraModelId, n_images: u32, n_points: u64, shared: bool, seed: u64) -> Reconstruction {
+pub(crate) fn synthetic_scene(
+    model: CameraModelId,
+    n_images: u32,
+    n_points: u64,
+    shared: bool,
+    seed: u64,
+) -> Reconstruction {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut rec = Reconstruction::new();
     let mut params = model.default_params(500.0, 640, 480);
@@ -27,8 +33,9 @@ pub(crate) fn synthetic_scene(model: CameraModelId, n_images: u32, n_points: u64
         cam.params[0] += c as f64; // distinct focal lengths
         rec.cameras.insert(c, cam);
     }
-    let points: Vec<Vector3<f64>> =
-        (0..n_points).map(|_| Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))).collect();
+    let points: Vec<Vector3<f64>> = (0..n_points)
+        .map(|_| Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)))
+        .collect();
     for i in 1..=n_images {
         let a = i as f64 / n_images as f64 * std::f64::consts::PI * 1.2;
         let c = Vector3::new(6.0 * a.cos(), rng.random_range(-1.0..1.0), 6.0 * a.sin());
@@ -69,7 +76,8 @@ pub(crate) fn perturb(rec: &mut Reconstruction, seed: u64, pose_rot: f64, pose_t
         }
         let p = f.rig_from_world.unwrap();
         let dq = UnitQuaternion::from_scaled_axis(Vector3::new(g(pose_rot), g(pose_rot), g(pose_rot)));
-        f.rig_from_world = Some(Rigid3::new(dq * p.rotation, p.translation + Vector3::new(g(pose_t), g(pose_t), g(pose_t))));
+        f.rig_from_world =
+            Some(Rigid3::new(dq * p.rotation, p.translation + Vector3::new(g(pose_t), g(pose_t), g(pose_t))));
     }
     for p in rec.points3d.values_mut() {
         p.xyz += Vector3::new(g(point), g(point), g(point));
@@ -114,7 +122,10 @@ fn defaults_match_pycolmap() {
     assert_eq!(o.gauge, Gauge::TwoCamsFromWorld);
     let s = &o.solver;
     assert_eq!((s.function_tolerance, s.gradient_tolerance, s.parameter_tolerance), (0.0, 1e-4, 0.0));
-    assert_eq!((s.max_num_iterations, s.max_linear_solver_iterations, s.max_num_consecutive_invalid_steps), (100, 200, 10));
+    assert_eq!(
+        (s.max_num_iterations, s.max_linear_solver_iterations, s.max_num_consecutive_invalid_steps),
+        (100, 200, 10)
+    );
     assert_eq!((s.initial_trust_region_radius, s.min_relative_decrease, s.min_lm_diagonal), (1e4, 1e-3, 1e-6));
     let c = SolverOptions::default();
     assert_eq!((c.function_tolerance, c.gradient_tolerance, c.parameter_tolerance), (1e-6, 1e-10, 1e-8));
@@ -148,11 +159,19 @@ fn noise_free_converges_to_ground_truth() {
         assert!(max_point_error(&rec, &gt) < 1e-6, "{model}: points off by {}", max_point_error(&rec, &gt));
         for (id, c) in &rec.cameras {
             for (a, b) in c.params.iter().zip(&gt.cameras[id].params) {
-                assert!((a - b).abs() < 1e-6 * b.abs().max(1.0), "{model}: params {:?} vs {:?}", c.params, gt.cameras[id].params);
+                assert!(
+                    (a - b).abs() < 1e-6 * b.abs().max(1.0),
+                    "{model}: params {:?} vs {:?}",
+                    c.params,
+                    gt.cameras[id].params
+                );
             }
         }
         // Gauge: frame 1 untouched.
-        assert_eq!(rec.frames[&1].rig_from_world.unwrap().translation, gt.frames[&1].rig_from_world.unwrap().translation);
+        assert_eq!(
+            rec.frames[&1].rig_from_world.unwrap().translation,
+            gt.frames[&1].rig_from_world.unwrap().translation
+        );
         assert!(s.gauge.contains("frame 1"), "{}", s.gauge);
         assert!(rec.points3d.values().all(|p| p.error >= 0.0 && p.error < 1e-5));
     }
@@ -241,9 +260,16 @@ fn non_trivial_rig_converges() {
         let mut data_ids = Vec::new();
         for (img_id, cam_id, pose) in [(ref_id, 1, rfw), (ref_id + 1, 2, sensor_from_rig * rfw)] {
             let cam = &base.cameras[&cam_id];
-            let points2d: Vec<Point2D> = base.points3d.iter().map(|(&pid, p)| Point2D { xy: cam.img_from_world(&pose, &p.xyz).unwrap(), point3d_id: Some(pid) }).collect();
+            let points2d: Vec<Point2D> = base
+                .points3d
+                .iter()
+                .map(|(&pid, p)| Point2D { xy: cam.img_from_world(&pose, &p.xyz).unwrap(), point3d_id: Some(pid) })
+                .collect();
             gt_points2d.insert(img_id, points2d.clone());
-            rec.images.insert(img_id, Image { image_id: img_id, name: format!("{img_id}"), camera_id: cam_id, frame_id: fid, points2d });
+            rec.images.insert(
+                img_id,
+                Image { image_id: img_id, name: format!("{img_id}"), camera_id: cam_id, frame_id: fid, points2d },
+            );
             data_ids.push(crate::scene::DataId { sensor_id: SensorId::camera(cam_id), id: img_id as u64 });
         }
         rec.frames.insert(fid, crate::scene::Frame { frame_id: fid, rig_id: 1, rig_from_world: Some(rfw), data_ids });
@@ -296,11 +322,19 @@ fn virtual_tracks_behind_camera_and_near_plane() {
     // One observation nearly on the image plane (1° away): must be skipped and counted.
     let pose = gt.cam_from_world(2).unwrap();
     let near = pose.inverse().transform_point(&Vector3::new(4.0, 0.0, 4.0 * (1.0f64).to_radians().tan()));
-    tracks.push(VirtualTrack { xyz: near, constant: true, observations: vec![VirtualObservation { image_id: 2, xy: Vector2::new(1e4, 240.0) }] });
-    let behind = tracks.iter().flat_map(|t| &t.observations).filter(|o| {
-        let t = tracks.iter().find(|t| t.observations.contains(o)).unwrap();
-        gt.cam_from_world(o.image_id).unwrap().transform_point(&t.xyz).z < 0.0
-    }).count();
+    tracks.push(VirtualTrack {
+        xyz: near,
+        constant: true,
+        observations: vec![VirtualObservation { image_id: 2, xy: Vector2::new(1e4, 240.0) }],
+    });
+    let behind = tracks
+        .iter()
+        .flat_map(|t| &t.observations)
+        .filter(|o| {
+            let t = tracks.iter().find(|t| t.observations.contains(o)).unwrap();
+            gt.cam_from_world(o.image_id).unwrap().transform_point(&t.xyz).z < 0.0
+        })
+        .count();
     assert!(behind > 5, "test needs observations behind cameras ({behind})");
     let truth: Vec<Vector3<f64>> = tracks.iter().map(|t| t.xyz).collect();
     for t in tracks.iter_mut().take(n_free_tracks) {
@@ -354,14 +388,21 @@ fn bad_inputs_give_clear_errors_or_counts() {
     for p in rec.points3d.values_mut() {
         p.xyz.y += 0.01;
     }
-    let o = BundleAdjustmentOptions { refine_focal_length: false, refine_extra_params: false, refine_rig_from_world: false, ..opts(1) };
+    let o = BundleAdjustmentOptions {
+        refine_focal_length: false,
+        refine_extra_params: false,
+        refine_rig_from_world: false,
+        ..opts(1)
+    };
     let s = bundle_adjust(&mut rec, &o).unwrap();
     assert!(s.final_rms_px < 1e-6 && max_point_error(&rec, &gt) < 1e-6, "{s:?}");
     assert_eq!(rec.cameras, gt.cameras);
     // A camera with all points behind it: skipped and counted; no NaN anywhere.
     let mut rec = gt.clone();
     let p = rec.frames[&4].rig_from_world.unwrap();
-    let flip = Rigid3::new(UnitQuaternion::from_scaled_axis(Vector3::new(0.0, std::f64::consts::PI, 0.0)), Vector3::zeros()) * p;
+    let flip =
+        Rigid3::new(UnitQuaternion::from_scaled_axis(Vector3::new(0.0, std::f64::consts::PI, 0.0)), Vector3::zeros())
+            * p;
     rec.frames.get_mut(&4).unwrap().rig_from_world = Some(flip);
     let s = bundle_adjust(&mut rec, &opts(1)).unwrap();
     assert_eq!(s.skipped_images, vec![4]);

@@ -24,6 +24,8 @@
 //!   [`Manifold::ceres_projected_gradient_max_norm`]), or when `μ < min_trust_region_radius`
 //!   (CONVERGENCE). The gradient test is also applied at the start.
 
+#![allow(clippy::neg_cmp_op_on_partial_ord)] // `!(x > 0)` also rejects NaN
+
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -38,7 +40,10 @@ use super::schur::{LinearSolverKind, Linearization, SchurSolver, SchurStructure,
 pub enum LinearSolverChoice {
     /// Dense for ≤ `dense_max_f_blocks` reduced blocks, sparse for ≤ `sparse_max_f_blocks`,
     /// iterative beyond.
-    Auto { dense_max_f_blocks: usize, sparse_max_f_blocks: usize },
+    Auto {
+        dense_max_f_blocks: usize,
+        sparse_max_f_blocks: usize,
+    },
     Fixed(LinearSolverKind),
 }
 
@@ -158,7 +163,9 @@ pub struct SolverSummary {
 pub enum SolveError {
     #[error("invalid problem: {0}")]
     Problem(#[from] ProblemError),
-    #[error("eliminated parameter block {block} has {size} free coordinates, at most {MAX_ELIMINATED_SIZE} are supported")]
+    #[error(
+        "eliminated parameter block {block} has {size} free coordinates, at most {MAX_ELIMINATED_SIZE} are supported"
+    )]
     EliminatedBlockTooLarge { block: usize, size: usize },
     #[error("residual block {0} cannot be evaluated at the initial point (cost function failed or returned a non-finite value)")]
     InitialEvaluation(usize),
@@ -222,8 +229,9 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
         }
     };
     summary.linear_solver = Some(kind);
-    let mut solver = SchurSolver::new(&st, kind, options.max_linear_solver_iterations, options.eta, options.dense_gemm_min_density)
-        .map_err(SolveError::LinearSolver)?;
+    let mut solver =
+        SchurSolver::new(&st, kind, options.max_linear_solver_iterations, options.eta, options.dense_gemm_min_density)
+            .map_err(SolveError::LinearSolver)?;
     let mut jac = vec![0.0; program.jac_len];
     let mut lin = Linearization::new(&st);
 
@@ -235,11 +243,8 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
     summary.initial_cost = cost;
     lin.compute(&st, &program, &jac, &res);
     let n = program.n_free;
-    let scale: Vec<f64> = if options.jacobi_scaling {
-        lin.diag.iter().map(|&d| 1.0 / (1.0 + d.sqrt())).collect()
-    } else {
-        vec![1.0; n]
-    };
+    let scale: Vec<f64> =
+        if options.jacobi_scaling { lin.diag.iter().map(|&d| 1.0 / (1.0 + d.sqrt())).collect() } else { vec![1.0; n] };
     if options.jacobi_scaling {
         apply_scale_to_jacobian(&program, &mut jac, &scale);
         lin.compute(&st, &program, &jac, &res);
@@ -355,7 +360,10 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
             finish(
                 &mut summary,
                 TerminationType::Convergence,
-                format!("parameter tolerance reached: relative step norm {:e}", step_norm / (x_norm + options.parameter_tolerance)),
+                format!(
+                    "parameter tolerance reached: relative step norm {:e}",
+                    step_norm / (x_norm + options.parameter_tolerance)
+                ),
                 cost,
             );
             break;
@@ -372,6 +380,16 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
             break;
         }
         let relative_decrease = cost_change / model_cost_change;
+        tracing::debug!(
+            iteration = summary.iterations,
+            cost,
+            cost_change,
+            gradient_max_norm = grad_max,
+            step_norm,
+            relative_decrease,
+            radius,
+            "LM step"
+        );
         if relative_decrease > options.min_relative_decrease {
             // Successful step.
             std::mem::swap(&mut x, &mut x_cand);
@@ -569,7 +587,8 @@ mod tests {
             problem.add_residual_block(Arc::new(Align { a, b: [b.x, b.y, b.z] }), None, &[q, s]).unwrap();
         }
         for kind in [LinearSolverKind::DenseSchur, LinearSolverKind::SparseSchur, LinearSolverKind::IterativeSchur] {
-            let mut p = Problem { blocks: problem.blocks.clone(), losses: problem.losses.clone(), residuals: Vec::new() };
+            let mut p =
+                Problem { blocks: problem.blocks.clone(), losses: problem.losses.clone(), residuals: Vec::new() };
             for r in &problem.residuals {
                 p.add_residual_block(r.cost.clone(), r.loss, &r.blocks).unwrap();
             }
@@ -578,7 +597,8 @@ mod tests {
             assert_eq!(summary.termination, TerminationType::Convergence, "{kind:?}: {}", summary.message);
             assert!(summary.final_cost < 1e-16, "{kind:?}: {summary:?}");
             let got = p.values(q);
-            let gq = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(got[0], got[1], got[2], got[3]));
+            let gq =
+                nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(got[0], got[1], got[2], got[3]));
             assert!(gq.angle_to(&truth) < 1e-8);
             assert!((p.values(s)[0] - 2.5).abs() < 1e-8);
             assert_eq!(p.values(s)[1], 7.0, "constant coordinate moved");
@@ -591,7 +611,12 @@ mod tests {
         let q = problem.add_parameter_block(&[1.0, 0.0, 0.0, 0.0], Manifold::Rotation).unwrap();
         let s = problem.add_parameter_block(&[1.0, 0.0], Manifold::Euclidean(2)).unwrap();
         problem.add_residual_block(Arc::new(Align { a: [1.0, 0.0, 0.0], b: [0.0, 3.0, 0.0] }), None, &[q, s]).unwrap();
-        let opts = SolverOptions { max_num_iterations: 1, gradient_tolerance: 0.0, function_tolerance: 0.0, ..Default::default() };
+        let opts = SolverOptions {
+            max_num_iterations: 1,
+            gradient_tolerance: 0.0,
+            function_tolerance: 0.0,
+            ..Default::default()
+        };
         let summary = solve(&mut problem, &opts).unwrap();
         assert_eq!(summary.termination, TerminationType::NoConvergence);
         assert_eq!(summary.iterations, 1);

@@ -195,7 +195,13 @@ impl Problem {
         for (argument, (&b, &m)) in blocks.iter().zip(manifolds).enumerate() {
             let block = self.blocks.get(b).ok_or(ProblemError::UnknownBlock(b))?;
             if block.manifold != m {
-                return Err(ProblemError::ManifoldMismatch { residual, argument, block: b, expected: m, got: block.manifold });
+                return Err(ProblemError::ManifoldMismatch {
+                    residual,
+                    argument,
+                    block: b,
+                    expected: m,
+                    got: block.manifold,
+                });
             }
             if blocks[..argument].contains(&b) {
                 return Err(ProblemError::DuplicateBlock { residual, block: b });

@@ -114,7 +114,8 @@ impl Program {
             x.extend_from_slice(&block.values);
             manifolds.push(block.manifold);
             if used[b] && block.free_size() > 0 {
-                free_coords[b] = (0..block.manifold.tangent_size()).filter(|&c| !block.constant_coordinates[c]).collect();
+                free_coords[b] =
+                    (0..block.manifold.tangent_size()).filter(|&c| !block.constant_coordinates[c]).collect();
                 free_size[b] = free_coords[b].len();
                 if block.eliminated {
                     roles[b] = Role::E(e_blocks.len());
@@ -565,7 +566,8 @@ mod tests {
                     let plain: f64 = (0..3).map(|i| j[i * 2 + a] * j[i * 2 + b]).sum();
                     let jr_a: f64 = (0..3).map(|i| j[i * 2 + a] * r[i]).sum();
                     let jr_b: f64 = (0..3).map(|i| j[i * 2 + b] * r[i]).sum();
-                    let expected = if positive_curvature { rho[1] * plain + 2.0 * rho[2] * jr_a * jr_b } else { rho[1] * plain };
+                    let expected =
+                        if positive_curvature { rho[1] * plain + 2.0 * rho[2] * jr_a * jr_b } else { rho[1] * plain };
                     assert!((jtj - expected).abs() < 1e-9 * expected.abs().max(1.0), "{jtj} vs {expected}");
                 }
             }

@@ -230,10 +230,7 @@ mod tests {
                 let cost = ReprojectionCost::new(model, [300.0, 200.0], kind, sensor);
                 // A point in front for standard, behind for virtual.
                 let z = if kind == ObservationKind::Virtual { -4.0 } else { 4.0 };
-                let mut blocks = vec![
-                    vec![0.3, -0.2, z],
-                    vec![q1.w, q1.i, q1.j, q1.k, 0.1, -0.05, 0.2],
-                ];
+                let mut blocks = vec![vec![0.3, -0.2, z], vec![q1.w, q1.i, q1.j, q1.k, 0.1, -0.05, 0.2]];
                 if sensor {
                     blocks.push(vec![q2.w, q2.i, q2.j, q2.k, 0.02, 0.01, -0.03]);
                 }
@@ -249,7 +246,8 @@ mod tests {
                 for (arg, m) in manifolds.iter().enumerate() {
                     let t = m.tangent_size();
                     for c in 0..t {
-                        let scale = if matches!(m, Manifold::Euclidean(_)) { blocks[arg][c].abs().max(1.0) } else { 1.0 };
+                        let scale =
+                            if matches!(m, Manifold::Euclidean(_)) { blocks[arg][c].abs().max(1.0) } else { 1.0 };
                         let h = 1e-6 * scale;
                         let rp = perturb_and_eval(&cost, &blocks, arg, c, h);
                         let rm = perturb_and_eval(&cost, &blocks, arg, c, -h);

@@ -26,6 +26,8 @@
 //! back substitution) and over rows of `S` (each row owned by one thread), so no locks are
 //! needed and no per-element allocation happens.
 
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // index-heavy numeric kernels; `!(x > 0)` also rejects NaN
+
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
 use faer::sparse::linalg::cholesky::{
@@ -402,7 +404,13 @@ pub(crate) struct Linearization {
 impl Linearization {
     pub fn new(st: &SchurStructure) -> Self {
         let n = st.n_f + st.n_e_free;
-        Self { v0: vec![0.0; st.v_len], w: vec![0.0; st.w_len], u0: vec![0.0; st.u_len], g: vec![0.0; n], diag: vec![0.0; n] }
+        Self {
+            v0: vec![0.0; st.v_len],
+            w: vec![0.0; st.w_len],
+            u0: vec![0.0; st.u_len],
+            g: vec![0.0; n],
+            diag: vec![0.0; n],
+        }
     }
 
     /// Accumulates `V`, `W`, `U`, `g` and `diag` from the Jacobian and residuals in one
@@ -790,7 +798,13 @@ impl SchurSolver {
     }
 
     /// Solves `(JᵀJ + D²) y = −g` (`d2` = `D²` over the free coordinates) into `y`.
-    pub fn solve(&mut self, st: &SchurStructure, lin: &Linearization, d2: &[f64], y: &mut [f64]) -> Result<(), SolveFailure> {
+    pub fn solve(
+        &mut self,
+        st: &SchurStructure,
+        lin: &Linearization,
+        d2: &[f64],
+        y: &mut [f64],
+    ) -> Result<(), SolveFailure> {
         let n_f = st.n_f;
         // (V + D_E²)⁻¹ per eliminated block.
         let vip = SyncPtr(self.vinv.as_mut_ptr());
@@ -973,7 +987,13 @@ impl SchurSolver {
         st.f_dim.iter().copied().max().unwrap_or(0)
     }
 
-    fn solve_dense(&mut self, st: &SchurStructure, lin: &Linearization, d2: &[f64], yf: &mut [f64]) -> Result<(), SolveFailure> {
+    fn solve_dense(
+        &mut self,
+        st: &SchurStructure,
+        lin: &Linearization,
+        d2: &[f64],
+        yf: &mut [f64],
+    ) -> Result<(), SolveFailure> {
         let n = st.n_f;
         let dp = SyncPtr(self.dense.as_mut_ptr());
         let rp = SyncPtr(self.rhs.as_mut_ptr());
@@ -1084,7 +1104,13 @@ impl SchurSolver {
         }
     }
 
-    fn solve_sparse(&mut self, st: &SchurStructure, lin: &Linearization, d2: &[f64], yf: &mut [f64]) -> Result<(), SolveFailure> {
+    fn solve_sparse(
+        &mut self,
+        st: &SchurStructure,
+        lin: &Linearization,
+        d2: &[f64],
+        yf: &mut [f64],
+    ) -> Result<(), SolveFailure> {
         let sp = self.sparse.as_mut().expect("sparse state");
         let vinv = &self.vinv;
         let svp = SyncPtr(sp.s_vals.as_mut_ptr());
@@ -1117,9 +1143,8 @@ impl SchurSolver {
         let (vals, gather) = (&mut sp.values, &sp.gather);
         vals.par_iter_mut().zip(gather.par_iter()).for_each(|(v, &g)| *v = sp.s_vals[g]);
         let n = st.n_f;
-        let symbolic = unsafe {
-            faer::sparse::SymbolicSparseColMatRef::new_unchecked(n, n, &sp.col_ptr, None, &sp.row_idx)
-        };
+        let symbolic =
+            unsafe { faer::sparse::SymbolicSparseColMatRef::new_unchecked(n, n, &sp.col_ptr, None, &sp.row_idx) };
         let a = SparseColMatRef::new(symbolic, &sp.values);
         let par = Par::rayon(0);
         let llt = sp
@@ -1142,7 +1167,15 @@ impl SchurSolver {
     }
 
     /// `z = S x` without forming `S`.
-    fn implicit_matvec(st: &SchurStructure, lin: &Linearization, vinv: &[f64], d2: &[f64], t_e: &mut [f64], x: &[f64], z: &mut [f64]) {
+    fn implicit_matvec(
+        st: &SchurStructure,
+        lin: &Linearization,
+        vinv: &[f64],
+        d2: &[f64],
+        t_e: &mut [f64],
+        x: &[f64],
+        z: &mut [f64],
+    ) {
         let tp = SyncPtr(t_e.as_mut_ptr());
         (0..st.num_e_blocks()).into_par_iter().for_each(|e| {
             let d = st.e_dim[e];
@@ -1206,32 +1239,41 @@ impl SchurSolver {
         });
     }
 
-    fn solve_pcg(&mut self, st: &SchurStructure, lin: &Linearization, d2: &[f64], yf: &mut [f64]) -> Result<(), SolveFailure> {
+    fn solve_pcg(
+        &mut self,
+        st: &SchurStructure,
+        lin: &Linearization,
+        d2: &[f64],
+        yf: &mut [f64],
+    ) -> Result<(), SolveFailure> {
         // Preconditioner blocks (diagonal blocks of S), factored, and the rhs.
         let pp = SyncPtr(self.precond.as_mut_ptr());
         let rp = SyncPtr(self.rhs.as_mut_ptr());
         let vinv = &self.vinv;
         let tlen = Self::max_f_dim(st) * MAX_ELIMINATED_SIZE;
         let p_off = &self.p_off;
-        let ok = (0..st.num_f_blocks()).into_par_iter().map_init(
-            || vec![0.0; tlen],
-            |tbuf, f1| {
-                let d1 = st.f_dim[f1];
-                // SAFETY: preconditioner block f1 and rhs rows of f1 belong to this task only.
-                let block = unsafe { pp.slice(p_off[f1], d1 * d1) };
-                let rhs = unsafe { rp.slice(st.f_off[f1], d1) };
-                let mut target = RowTarget::Diag { block };
-                Self::assemble_row(st, lin, vinv, d2, f1, &mut target, Some(rhs), tbuf, false);
-                let RowTarget::Diag { block } = target else { unreachable!() };
-                // Symmetrize (only the lower part of the diagonal block is exact).
-                for a in 0..d1 {
-                    for b in a + 1..d1 {
-                        block[a * d1 + b] = block[b * d1 + a];
+        let ok = (0..st.num_f_blocks())
+            .into_par_iter()
+            .map_init(
+                || vec![0.0; tlen],
+                |tbuf, f1| {
+                    let d1 = st.f_dim[f1];
+                    // SAFETY: preconditioner block f1 and rhs rows of f1 belong to this task only.
+                    let block = unsafe { pp.slice(p_off[f1], d1 * d1) };
+                    let rhs = unsafe { rp.slice(st.f_off[f1], d1) };
+                    let mut target = RowTarget::Diag { block };
+                    Self::assemble_row(st, lin, vinv, d2, f1, &mut target, Some(rhs), tbuf, false);
+                    let RowTarget::Diag { block } = target else { unreachable!() };
+                    // Symmetrize (only the lower part of the diagonal block is exact).
+                    for a in 0..d1 {
+                        for b in a + 1..d1 {
+                            block[a * d1 + b] = block[b * d1 + a];
+                        }
                     }
-                }
-                cholesky_in_place_small(block, d1)
-            },
-        ).all(|x| x);
+                    cholesky_in_place_small(block, d1)
+                },
+            )
+            .all(|x| x);
         if !ok {
             return Err(SolveFailure::NotPositiveDefinite);
         }
