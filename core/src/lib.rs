@@ -4,6 +4,7 @@
 //! Dependencies point one way: `pipeline → estimators/optim → geometry → scene`;
 //! `eval` and `plugin` depend on `scene` only.
 
+pub mod estimators;
 pub mod eval;
 pub mod optim;
 pub mod pipeline;

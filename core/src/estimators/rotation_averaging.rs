@@ -1,0 +1,486 @@
+//! Robust rotation averaging (paper eq. 8):
+//!
+//! ```text
+//!     min_R  Σ_(i,j)∈E  ρ( o_ij · d(R_ij, R_j R_iᵀ) )
+//! ```
+//!
+//! with `d` the geodesic angle (radians), `ρ` a robust loss (Huber by default, acting on the
+//! squared value as in Ceres: the cost of an edge is `ρ(o² ‖r‖²)`), `R_ij` the relative rotation
+//! `cam_j_from_cam_i` from one star and `o_ij` its overlap weight. Several edges per pair are
+//! allowed (both directions, several stars).
+//!
+//! # Solver
+//!
+//! Per connected component of the edges with positive weight:
+//!
+//! 1. **Initialisation** from the maximum spanning tree of the overlap weights
+//!    ([`super::mst::rotation_initialization`]).
+//! 2. **L1 stage**: `l1_iterations` iteratively re-weighted least-squares (IRLS) steps on
+//!    `Σ o ‖r‖` (weights `o / max(‖r‖, 1e-6)`, Chatterjee & Govindu, "Robust Relative Rotation
+//!    Averaging", TPAMI 2018, §4), to pull the MST solution away from outlier edges.
+//! 3. **Robust stage**: IRLS on the objective above, weights `o² ρ'(o²‖r‖²)` (Triggs et al.'s
+//!    first-order correction without the ρ'' term), until the largest update is below
+//!    `step_tolerance_rad`.
+//! 4. **Outlier filter**: edges whose final geodesic error exceeds `max_rotation_error_deg`
+//!    (5°, reference-notes.md §11.3) are removed; the remaining edges are split into connected
+//!    components again, and each component with at least `min_component_size` images is solved
+//!    once more (stage 3, warm-started) in its own frame.
+//!
+//! Each IRLS step linearises the world-frame error `E = R_iᵀ R_ijᵀ R_j` under the right
+//! perturbation `R_k ← R_k Exp(δ_k)` as `log E + δ_j − δ_i` (Govindu, "Lie-algebraic averaging
+//! for globally consistent motion estimation", CVPR 2004): the normal equations are the
+//! weighted graph Laplacian, the same matrix for the three axes, so one sparse `n × n`
+//! factorization ([`super::sparse_spd`]) serves three right-hand sides. The gauge fixes the
+//! rotation of the component's node of largest tree degree (δ = 0). At a noise-free solution the
+//! linearisation is exact, so clean input is recovered to machine precision.
+//!
+//! Differences from the reference (reference-notes.md §11.1–§11.2): its default path calls
+//! COLMAP/GLOMAP (unweighted L1 + IRLS Geman–McClure, only the largest component); its Ceres
+//! path uses `o · Huber(‖r‖²)`. [`RotationAveragingOptions::overlap_inside_loss`]` = false`
+//! selects that weighting.
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use super::graph::connected_components;
+use super::mst::rotation_initialization;
+use super::sparse_spd::{SpdPattern, SpdSolver, SpdSolverOptions};
+use super::EstimatorError;
+use crate::optim::loss::{BuiltinLoss, LossKind};
+
+/// One relative-rotation measurement `R_ij = R_j R_iᵀ` between dense node indices.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelativeRotation {
+    pub i: usize,
+    pub j: usize,
+    /// `cam_j_from_cam_i`.
+    pub rotation: UnitQuaternion<f64>,
+    /// Overlap weight `o_ij ≥ 0`; edges with `o ≤ 0` are ignored.
+    pub weight: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RotationAveragingOptions {
+    /// ρ of eq. 8, on squared radians. Default Huber(0.01 rad), the reference's value.
+    pub loss: BuiltinLoss,
+    /// true (default): cost `ρ(o² ‖r‖²)` (paper eq. 8). false: `o · ρ(‖r‖²)` (reference Ceres path).
+    pub overlap_inside_loss: bool,
+    /// IRLS iterations of the L1 stage (0 skips it). Default 10.
+    pub l1_iterations: usize,
+    /// Most IRLS iterations of each robust stage. Default 100.
+    pub max_iterations: usize,
+    /// A robust stage stops when the largest update `‖δ‖` is below this (radians). Default 1e-10.
+    pub step_tolerance_rad: f64,
+    /// Edges with a larger final error are outliers (non-finite or ≤ 0 disables). Default 5°.
+    pub max_rotation_error_deg: f64,
+    /// Components with fewer images are dropped (and reported). Default 3.
+    pub min_component_size: usize,
+    pub solver: SpdSolverOptions,
+}
+
+impl Default for RotationAveragingOptions {
+    fn default() -> Self {
+        Self {
+            loss: BuiltinLoss { kind: LossKind::Huber, scale: 0.01 },
+            overlap_inside_loss: true,
+            l1_iterations: 10,
+            max_iterations: 100,
+            step_tolerance_rad: 1e-10,
+            max_rotation_error_deg: 5.0,
+            min_component_size: 3,
+            solver: SpdSolverOptions::default(),
+        }
+    }
+}
+
+/// Rotations of one connected component, each in its own world frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RotationComponent {
+    /// Node indices, ascending.
+    pub nodes: Vec<usize>,
+    /// `cam_from_world` rotation of `nodes[k]`.
+    pub rotations: Vec<UnitQuaternion<f64>>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct RotationAveragingResult {
+    /// Kept components, largest first.
+    pub components: Vec<RotationComponent>,
+    /// Per input edge: whether it is an inlier of a kept component.
+    pub inlier: Vec<bool>,
+    /// Per input edge: final geodesic error in degrees (NaN for edges outside kept components).
+    pub error_deg: Vec<f64>,
+    /// Nodes that are in no kept component (isolated or in a too small component), ascending.
+    pub dropped_nodes: Vec<usize>,
+    /// IRLS iterations run, over all components and stages.
+    pub iterations: usize,
+}
+
+impl RotationAveragingResult {
+    /// `(component index, position in it)` of every node, `None` for dropped nodes.
+    pub fn node_lookup(&self, num_nodes: usize) -> Vec<Option<(usize, usize)>> {
+        let mut out = vec![None; num_nodes];
+        for (c, comp) in self.components.iter().enumerate() {
+            for (k, &v) in comp.nodes.iter().enumerate() {
+                out[v] = Some((c, k));
+            }
+        }
+        out
+    }
+}
+
+/// `log` of a unit quaternion as a rotation vector (angle in [0, π]).
+#[inline]
+pub(crate) fn log_q(q: &UnitQuaternion<f64>) -> Vector3<f64> {
+    let q = q.quaternion();
+    let (w, v) = if q.w < 0.0 { (-q.w, -q.vector()) } else { (q.w, q.vector().into_owned()) };
+    let n = v.norm();
+    if n < 1e-300 {
+        return v * 2.0;
+    }
+    v * (2.0 * n.atan2(w) / n)
+}
+
+/// World-frame error `log(R_iᵀ R_ijᵀ R_j)` of an edge.
+#[inline]
+fn edge_residual(ri: &UnitQuaternion<f64>, rj: &UnitQuaternion<f64>, rel: &UnitQuaternion<f64>) -> Vector3<f64> {
+    log_q(&(ri.inverse() * rel.inverse() * rj))
+}
+
+/// Geodesic angle (degrees) between `R_ij` and `R_j R_iᵀ`.
+pub fn relative_rotation_error_deg(ri: &UnitQuaternion<f64>, rj: &UnitQuaternion<f64>, rel: &UnitQuaternion<f64>) -> f64 {
+    (rel.inverse() * rj * ri.inverse()).angle().to_degrees()
+}
+
+#[derive(Debug, Clone, Copy)]
+struct LocalEdge {
+    i: usize,
+    j: usize,
+    rel: UnitQuaternion<f64>,
+    o: f64,
+    input: usize,
+}
+
+/// Averages rotations of `num_nodes` nodes from relative measurements (see the module docs).
+pub fn average_rotations(
+    num_nodes: usize,
+    edges: &[RelativeRotation],
+    options: &RotationAveragingOptions,
+) -> Result<RotationAveragingResult, EstimatorError> {
+    for (k, e) in edges.iter().enumerate() {
+        if e.i >= num_nodes || e.j >= num_nodes {
+            return Err(EstimatorError::InvalidInput(format!("rotation edge {k}: node {}→{} outside 0..{num_nodes}", e.i, e.j)));
+        }
+        if !e.weight.is_finite() || e.weight < 0.0 {
+            return Err(EstimatorError::InvalidInput(format!("rotation edge {k}: weight {} is not a finite number ≥ 0", e.weight)));
+        }
+        if !e.rotation.coords.iter().all(|v| v.is_finite()) {
+            return Err(EstimatorError::InvalidInput(format!("rotation edge {k}: non-finite rotation")));
+        }
+    }
+    let active: Vec<usize> = (0..edges.len()).filter(|&k| edges[k].weight > 0.0 && edges[k].i != edges[k].j).collect();
+    let comps = connected_components(num_nodes, active.iter().map(|&k| (edges[k].i, edges[k].j)));
+
+    let mut result = RotationAveragingResult {
+        components: Vec::new(),
+        inlier: vec![false; edges.len()],
+        error_deg: vec![f64::NAN; edges.len()],
+        dropped_nodes: Vec::new(),
+        iterations: 0,
+    };
+    let min_size = options.min_component_size.max(1);
+    let mut comp_of = vec![usize::MAX; num_nodes];
+    for (c, comp) in comps.iter().enumerate() {
+        for &v in comp {
+            comp_of[v] = c;
+        }
+    }
+    let mut edges_of: Vec<Vec<usize>> = vec![Vec::new(); comps.len()];
+    for &k in &active {
+        edges_of[comp_of[edges[k].i]].push(k);
+    }
+
+    for (c, comp) in comps.iter().enumerate() {
+        if comp.len() < min_size {
+            result.dropped_nodes.extend_from_slice(comp);
+            continue;
+        }
+        let mut local = vec![usize::MAX; num_nodes];
+        for (k, &v) in comp.iter().enumerate() {
+            local[v] = k;
+        }
+        let ledges: Vec<LocalEdge> = edges_of[c]
+            .iter()
+            .map(|&k| LocalEdge { i: local[edges[k].i], j: local[edges[k].j], rel: edges[k].rotation, o: edges[k].weight, input: k })
+            .collect();
+        let init_edges: Vec<RelativeRotation> =
+            ledges.iter().map(|e| RelativeRotation { i: e.i, j: e.j, rotation: e.rel, weight: e.o }).collect();
+        let mut rot = rotation_initialization(comp.len(), &init_edges);
+        let all_local: Vec<usize> = (0..comp.len()).collect();
+        result.iterations += irls(&all_local, &ledges, &mut rot, Stage::L1, options)?;
+        result.iterations += irls(&all_local, &ledges, &mut rot, Stage::Robust, options)?;
+
+        // Outlier filter, then re-solve every surviving component in its own frame.
+        let thr = options.max_rotation_error_deg;
+        let filter = thr.is_finite() && thr > 0.0;
+        let inl: Vec<LocalEdge> = ledges
+            .iter()
+            .copied()
+            .filter(|e| !filter || relative_rotation_error_deg(&rot[e.i], &rot[e.j], &e.rel) <= thr)
+            .collect();
+        let sub = connected_components(comp.len(), inl.iter().map(|e| (e.i, e.j)));
+        let mut sub_of = vec![0usize; comp.len()];
+        for (s, nodes) in sub.iter().enumerate() {
+            for &v in nodes {
+                sub_of[v] = s;
+            }
+        }
+        for (s, nodes) in sub.iter().enumerate() {
+            if nodes.len() < min_size {
+                result.dropped_nodes.extend(nodes.iter().map(|&v| comp[v]));
+                continue;
+            }
+            let sedges: Vec<LocalEdge> = inl.iter().copied().filter(|e| sub_of[e.i] == s).collect();
+            if filter && sedges.len() < ledges.len() {
+                result.iterations += irls(nodes, &sedges, &mut rot, Stage::Robust, options)?;
+            }
+            for e in &sedges {
+                result.inlier[e.input] = true;
+            }
+            for e in ledges.iter().filter(|e| sub_of[e.i] == s && sub_of[e.j] == s) {
+                result.error_deg[e.input] = relative_rotation_error_deg(&rot[e.i], &rot[e.j], &e.rel);
+            }
+            result.components.push(RotationComponent {
+                nodes: nodes.iter().map(|&v| comp[v]).collect(),
+                rotations: nodes.iter().map(|&v| rot[v]).collect(),
+            });
+        }
+    }
+    result.components.sort_by(|a, b| b.nodes.len().cmp(&a.nodes.len()).then(a.nodes[0].cmp(&b.nodes[0])));
+    result.dropped_nodes.sort_unstable();
+    Ok(result)
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stage {
+    L1,
+    Robust,
+}
+
+/// IRLS on the connected node set `nodes` (indices into `rot`) with `edges` among them.
+/// Returns the number of iterations run.
+fn irls(
+    nodes: &[usize],
+    edges: &[LocalEdge],
+    rot: &mut [UnitQuaternion<f64>],
+    stage: Stage,
+    options: &RotationAveragingOptions,
+) -> Result<usize, EstimatorError> {
+    let iterations = match stage {
+        Stage::L1 => options.l1_iterations,
+        Stage::Robust => options.max_iterations,
+    };
+    if iterations == 0 || nodes.len() < 2 || edges.is_empty() {
+        return Ok(0);
+    }
+    // Gauge: the node with most edges stays fixed.
+    let mut degree = vec![0usize; rot.len()];
+    for e in edges {
+        degree[e.i] += 1;
+        degree[e.j] += 1;
+    }
+    let root = *nodes.iter().max_by(|&&a, &&b| degree[a].cmp(&degree[b]).then(b.cmp(&a))).unwrap_or(&nodes[0]);
+    let mut var = vec![usize::MAX; rot.len()];
+    let mut k = 0;
+    for &v in nodes {
+        if v != root {
+            var[v] = k;
+            k += 1;
+        }
+    }
+    let n = k;
+    let pattern = SpdPattern::new(
+        n,
+        edges.iter().filter(|e| var[e.i] != usize::MAX && var[e.j] != usize::MAX).map(|e| (var[e.i], var[e.j])),
+    );
+    // Slots of each edge: (diag i, diag j, off-diagonal).
+    let slots: Vec<[usize; 3]> = edges
+        .iter()
+        .map(|e| {
+            let (vi, vj) = (var[e.i], var[e.j]);
+            [
+                if vi == usize::MAX { usize::MAX } else { pattern.diag_slot(vi) },
+                if vj == usize::MAX { usize::MAX } else { pattern.diag_slot(vj) },
+                if vi == usize::MAX || vj == usize::MAX || vi == vj { usize::MAX } else { pattern.slot(vi, vj).unwrap_or(usize::MAX) },
+            ]
+        })
+        .collect();
+    let mut solver = SpdSolver::new(pattern, options.solver)?;
+    let mut values = vec![0.0; solver.pattern().nnz()];
+    let mut rhs = vec![0.0; 3 * n];
+    let mut done = 0;
+    for _ in 0..iterations {
+        done += 1;
+        values.iter_mut().for_each(|v| *v = 0.0);
+        rhs.iter_mut().for_each(|v| *v = 0.0);
+        for (e, s) in edges.iter().zip(&slots) {
+            let r = edge_residual(&rot[e.i], &rot[e.j], &e.rel);
+            let w = weight(stage, options, e.o, r.norm_squared());
+            if w <= 0.0 {
+                continue;
+            }
+            // Normal equations of w ‖r + δ_j − δ_i‖²: L δ = −b, b_j += w r, b_i −= w r.
+            if s[0] != usize::MAX {
+                values[s[0]] += w;
+                let vi = var[e.i];
+                for a in 0..3 {
+                    rhs[a * n + vi] += w * r[a];
+                }
+            }
+            if s[1] != usize::MAX {
+                values[s[1]] += w;
+                let vj = var[e.j];
+                for a in 0..3 {
+                    rhs[a * n + vj] -= w * r[a];
+                }
+            }
+            if s[2] != usize::MAX {
+                values[s[2]] -= w;
+            }
+        }
+        // A node whose edges all have zero weight would make the Laplacian singular.
+        for v in 0..n {
+            let d = solver.pattern().diag_slot(v);
+            if values[d] <= 0.0 {
+                values[d] = 1e-12;
+            }
+        }
+        solver.factorize(&values)?;
+        solver.solve_in_place(&mut rhs, 3)?;
+        let mut max_step: f64 = 0.0;
+        for &v in nodes {
+            let vv = var[v];
+            if vv == usize::MAX {
+                continue;
+            }
+            let d = Vector3::new(rhs[vv], rhs[n + vv], rhs[2 * n + vv]);
+            max_step = max_step.max(d.norm());
+            rot[v] *= UnitQuaternion::from_scaled_axis(d);
+        }
+        if !max_step.is_finite() {
+            return Err(EstimatorError::Solver("rotation averaging diverged (non-finite update)".into()));
+        }
+        if stage == Stage::Robust && max_step < options.step_tolerance_rad {
+            break;
+        }
+    }
+    Ok(done)
+}
+
+/// IRLS weight of an edge with overlap `o` and squared residual `s` (rad²).
+#[inline]
+fn weight(stage: Stage, options: &RotationAveragingOptions, o: f64, s: f64) -> f64 {
+    match stage {
+        Stage::L1 => o / s.sqrt().max(1e-6),
+        Stage::Robust => {
+            if options.overlap_inside_loss {
+                o * o * options.loss.rho(o * o * s)[1]
+            } else {
+                o * options.loss.rho(s)[1]
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_rotation(rng: &mut ChaCha8Rng, max_angle: f64) -> UnitQuaternion<f64> {
+        let axis = Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5);
+        UnitQuaternion::from_scaled_axis(axis.normalize() * rng.random::<f64>() * max_angle)
+    }
+
+    /// Aligns `est` to `gt` by the first node and returns the largest angle (degrees).
+    fn max_error(gt: &[UnitQuaternion<f64>], comp: &RotationComponent) -> f64 {
+        let g = gt[comp.nodes[0]].inverse() * comp.rotations[0]; // est = gt * g  ⇒ g = gtᵀ est
+        comp.nodes.iter().zip(&comp.rotations).map(|(&v, r)| (gt[v] * g).rotation_to(r).angle().to_degrees()).fold(0.0, f64::max)
+    }
+
+    fn graph(n: usize, rng: &mut ChaCha8Rng) -> (Vec<UnitQuaternion<f64>>, Vec<(usize, usize)>) {
+        let gt: Vec<_> = (0..n).map(|_| random_rotation(rng, 3.0)).collect();
+        let mut pairs = Vec::new();
+        for i in 0..n {
+            for d in 1..=4 {
+                pairs.push((i, (i + d) % n));
+            }
+        }
+        (gt, pairs)
+    }
+
+    #[test]
+    fn noise_free_is_exact() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (gt, pairs) = graph(40, &mut rng);
+        let edges: Vec<_> = pairs
+            .iter()
+            .map(|&(i, j)| RelativeRotation { i, j, rotation: gt[j] * gt[i].inverse(), weight: 0.2 + rng.random::<f64>() })
+            .collect();
+        let res = average_rotations(40, &edges, &RotationAveragingOptions::default()).unwrap();
+        assert_eq!(res.components.len(), 1);
+        let err = max_error(&gt, &res.components[0]);
+        assert!(err < 1e-9, "max error {err}°");
+        assert!(res.inlier.iter().all(|&b| b));
+    }
+
+    #[test]
+    fn outliers_are_rejected_and_noise_is_averaged() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let n = 60;
+        let (gt, pairs) = graph(n, &mut rng);
+        let mut outliers = Vec::new();
+        let edges: Vec<_> = pairs
+            .iter()
+            .enumerate()
+            .map(|(k, &(i, j))| {
+                let mut rel = random_rotation(&mut rng, 1f64.to_radians()) * gt[j] * gt[i].inverse();
+                if k % 10 == 3 {
+                    rel = random_rotation(&mut rng, 3.0);
+                    outliers.push(k);
+                }
+                RelativeRotation { i, j, rotation: rel, weight: 1.0 }
+            })
+            .collect();
+        let res = average_rotations(n, &edges, &RotationAveragingOptions::default()).unwrap();
+        assert_eq!(res.components.len(), 1);
+        let err = max_error(&gt, &res.components[0]);
+        assert!(err < 1.5, "max error {err}°");
+        for &k in &outliers {
+            if res.error_deg[k] > 5.0 {
+                assert!(!res.inlier[k]);
+            }
+        }
+        let rejected = outliers.iter().filter(|&&k| !res.inlier[k]).count();
+        assert!(rejected + 2 >= outliers.len(), "rejected {rejected} of {}", outliers.len());
+    }
+
+    #[test]
+    fn components_are_separate_and_small_ones_dropped() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let gt: Vec<_> = (0..9).map(|_| random_rotation(&mut rng, 3.0)).collect();
+        let pairs = [(0, 1), (1, 2), (2, 0), (3, 4), (4, 5), (5, 6), (6, 3), (7, 8)];
+        let edges: Vec<_> =
+            pairs.iter().map(|&(i, j)| RelativeRotation { i, j, rotation: gt[j] * gt[i].inverse(), weight: 1.0 }).collect();
+        let res = average_rotations(10, &edges, &RotationAveragingOptions::default()).unwrap();
+        assert_eq!(res.components.len(), 2);
+        assert_eq!(res.components[0].nodes, vec![3, 4, 5, 6]);
+        assert_eq!(res.components[1].nodes, vec![0, 1, 2]);
+        assert_eq!(res.dropped_nodes, vec![7, 8, 9]);
+        for c in &res.components {
+            assert!(max_error(&gt, c) < 1e-9);
+        }
+        let bad = [RelativeRotation { i: 0, j: 11, rotation: UnitQuaternion::identity(), weight: 1.0 }];
+        assert!(average_rotations(10, &bad, &RotationAveragingOptions::default()).is_err());
+    }
+}
