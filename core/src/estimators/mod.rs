@@ -11,6 +11,8 @@
 //! is `R_ij = R_j R_iᵀ` (`cam_j_from_cam_i`). Star-local units are `s_l ×` global units.
 
 pub mod graph;
+#[cfg(test)]
+mod merge_tests;
 pub mod intrinsics_averaging;
 pub mod motion_averaging;
 pub mod mst;
