@@ -94,7 +94,7 @@ impl Default for SimilarityAveragingOptions {
             formulation: Formulation::Scaled,
             normalize_stars: true,
             max_iterations: 100,
-            function_tolerance: 1e-14,
+            function_tolerance: 1e-10,
             max_relative_residual: 0.2,
             min_component_size: 3,
             solver: SpdSolverOptions::default(),
@@ -185,25 +185,28 @@ pub fn average_similarities(
         iterations: 0,
     };
     let min_size = options.min_component_size.max(1);
-    let mut work: Vec<Vec<Edge>> = split(num_nodes, num_stars, &edges);
+    let mut work: Vec<(Vec<Edge>, Option<std::rc::Rc<Solution>>)> =
+        split(num_nodes, num_stars, &edges).into_iter().map(|e| (e, None)).collect();
     let mut first_pass = true;
     let mut dropped = Vec::new();
     while !work.is_empty() {
         let mut next = Vec::new();
-        for comp_edges in work {
+        for (comp_edges, warm) in work {
             let nodes = nodes_of(&comp_edges);
             if nodes.len() < min_size {
                 dropped.extend(nodes);
                 continue;
             }
-            let (sol, iters) = solve_component(num_nodes, num_stars, &comp_edges, options)?;
+            let (sol, iters) = solve_component(num_nodes, num_stars, &comp_edges, warm.as_deref(), options)?;
             result.iterations += iters;
             let thr = options.max_relative_residual;
             let filter = first_pass && thr.is_finite() && thr > 0.0;
             let rel: Vec<f64> = comp_edges.iter().map(|e| sol.relative_residual(e, options.formulation)).collect();
             let keep: Vec<Edge> = comp_edges.iter().zip(&rel).filter(|(_, &r)| !filter || r <= thr).map(|(e, _)| *e).collect();
             if keep.len() < comp_edges.len() {
-                next.extend(split(num_nodes, num_stars, &keep));
+                // Re-solve the survivors, warm-started from this solution.
+                let sol = std::rc::Rc::new(sol);
+                next.extend(split(num_nodes, num_stars, &keep).into_iter().map(|e| (e, Some(sol.clone()))));
                 // Nodes that lost all their edges.
                 let kept_nodes = nodes_of(&keep);
                 dropped.extend(nodes.iter().copied().filter(|v| kept_nodes.binary_search(v).is_err()));
@@ -282,7 +285,7 @@ impl Solution {
     }
 
     /// Component output in the gauge star's original units.
-    fn into_component(self, nodes: &[usize], edges: &[Edge], norm: &[f64]) -> SimilarityComponent {
+    fn into_component(&self, nodes: &[usize], edges: &[Edge], norm: &[f64]) -> SimilarityComponent {
         let f = self.formulation;
         let mut stars: Vec<usize> = edges.iter().map(|e| e.l).collect();
         stars.sort_unstable();
@@ -312,6 +315,7 @@ fn solve_component(
     num_nodes: usize,
     num_stars: usize,
     edges: &[Edge],
+    warm: Option<&Solution>,
     options: &SimilarityAveragingOptions,
 ) -> Result<(Solution, usize), EstimatorError> {
     let f = options.formulation;
@@ -323,18 +327,24 @@ fn solve_component(
     let gauge = (0..num_stars).max_by(|&a, &b| count[a].cmp(&count[b]).then(b.cmp(&a))).unwrap_or(0);
     let root = edges.iter().find(|e| e.l == gauge).map(|e| e.i).unwrap_or(edges[0].i);
 
-    let init_baselines: Vec<ScaledBaseline> =
-        edges.iter().map(|e| ScaledBaseline { star: e.l, i: e.i, j: e.j, baseline: e.b, weight: e.o }).collect();
-    let init = similarity_initialization(num_nodes, num_stars, &init_baselines, gauge);
-    let sigma: Vec<f64> = match f {
-        Formulation::Scaled => init.scales.clone(),
-        Formulation::Convex => init.scales.iter().map(|s| 1.0 / s).collect(),
+    let mut sol = match warm {
+        Some(w) => Solution { c: w.c.clone(), sigma: w.sigma.clone(), gauge_star: gauge, formulation: f },
+        None => {
+            let init_baselines: Vec<ScaledBaseline> =
+                edges.iter().map(|e| ScaledBaseline { star: e.l, i: e.i, j: e.j, baseline: e.b, weight: e.o }).collect();
+            let init = similarity_initialization(num_nodes, num_stars, &init_baselines, gauge);
+            let sigma: Vec<f64> = match f {
+                Formulation::Scaled => init.scales.clone(),
+                Formulation::Convex => init.scales.iter().map(|s| 1.0 / s).collect(),
+            };
+            let mut sol = Solution { c: init.centers, sigma, gauge_star: gauge, formulation: f };
+            let shift = sol.c[root];
+            for c in sol.c.iter_mut() {
+                *c -= shift;
+            }
+            sol
+        }
     };
-    let mut sol = Solution { c: init.centers.clone(), sigma, gauge_star: gauge, formulation: f };
-    let shift = sol.c[root];
-    for c in sol.c.iter_mut() {
-        *c -= shift;
-    }
 
     // Variables: 3 per node except the root, 1 per star except the gauge star.
     let mut cvar = vec![usize::MAX; num_nodes];
@@ -443,6 +453,7 @@ fn solve_component(
                 damped[d] = hess[d] * (1.0 + lambda) + 1e-12;
             }
             solver.factorize(&damped)?;
+            tracing::trace!("similarity LM: factorize n={n} factor={} lambda={lambda:e}", solver.factor_entries());
             step.iter_mut().zip(&grad).for_each(|(s, g)| *s = -g);
             solver.solve_in_place(&mut step, 1)?;
             let mut cand = Solution { c: sol.c.clone(), sigma: sol.sigma.clone(), gauge_star: gauge, formulation: f };
