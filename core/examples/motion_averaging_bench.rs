@@ -3,7 +3,7 @@
 //! ```text
 //! cargo run --release -p gluemap-core --example motion_averaging_bench -- [N] [--neighbors K]
 //!     [--rotation-noise-deg 1] [--direction-noise-deg 2] [--outlier-stars 0.1] [--seed 1]
-//!     [--scene grid|ring] [--eval] [--dump-rotations FILE]
+//!     [--scene grid|ring] [--eval] [--anchor-dir DIR]
 //! ```
 //!
 //! Builds a synthetic scene of `N` cameras (grid: looking down at a ground plane; ring: looking
@@ -11,13 +11,22 @@
 //! prints the time of rotation and of similarity averaging and the peak resident memory
 //! (`VmHWM` of /proc/self/status) before and after the merge. `--eval` also scores the result
 //! with the COLMAP protocol (AUC@1/3/5; all N² pairs, so slow and memory-hungry for large N).
-//! `--dump-rotations FILE` writes the relative rotations given to rotation averaging and the
-//! ground truth for the pycolmap anchor (bench/motion_averaging/pycolmap_anchor.py).
+//! `--anchor-dir DIR` prepares the pycolmap rotation-averaging anchor
+//! (bench/motion_averaging/pycolmap_anchor.py): it writes the ground-truth rotations
+//! (`gt.txt`), the relative rotations pycolmap gets (`pairs.txt`: per unordered pair the star
+//! edge of highest overlap, the reference's selection, reference-notes.md §11.1), and our
+//! rotation averaging's estimates on those same edges (`ours_pairs.txt`) and on all star
+//! edges (`ours_all.txt`), with their times (`ours_timing.txt`).
 
+use std::collections::BTreeMap;
 use std::io::Write;
+use std::path::Path;
 use std::time::Instant;
 
 use gluemap_core::estimators::motion_averaging::{merge_stars, MergeOptions};
+use gluemap_core::estimators::rotation_averaging::{average_rotations, RelativeRotation, RotationAveragingOptions};
+use gluemap_core::estimators::SimulatedStars;
+use gluemap_core::scene::Reconstruction;
 use gluemap_core::estimators::star_simulation::{grid_scene, ring_scene, simulate_stars, StarSimulationOptions};
 use gluemap_core::eval::{evaluate, Protocol};
 
@@ -36,7 +45,7 @@ fn main() {
     let mut opts = StarSimulationOptions { rotation_noise_deg: 1.0, direction_noise_deg: 2.0, outlier_star_fraction: 0.1, ..Default::default() };
     let mut scene = "grid".to_string();
     let mut eval = false;
-    let mut dump: Option<String> = None;
+    let mut anchor: Option<String> = None;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut val = || it.next().cloned().unwrap_or_else(|| panic!("{a} needs a value"));
@@ -48,7 +57,7 @@ fn main() {
             "--seed" => opts.seed = val().parse().expect("--seed"),
             "--scene" => scene = val(),
             "--eval" => eval = true,
-            "--dump-rotations" => dump = Some(val()),
+            "--anchor-dir" => anchor = Some(val()),
             s => n = s.parse().unwrap_or_else(|_| panic!("unknown argument {s}")),
         }
     }
@@ -57,19 +66,8 @@ fn main() {
     let sim = simulate_stars(&gt, &opts).expect("simulate");
     let sim_s = t.elapsed().as_secs_f64();
     let hwm_before = vm_hwm_mib();
-    if let Some(path) = &dump {
-        let mut f = std::io::BufWriter::new(std::fs::File::create(path).expect("create dump"));
-        // Lines: "gt image_id qw qx qy qz" then "edge i j qw qx qy qz weight" (cam_j_from_cam_i).
-        for id in gt.registered_image_ids() {
-            let q = gt.cam_from_world(id).unwrap().quat_wxyz();
-            writeln!(f, "gt {id} {} {} {} {}", q[0], q[1], q[2], q[3]).unwrap();
-        }
-        for star in &sim.stars.stars {
-            for k in 1..star.views.len() {
-                let q = star.member_from_center(k).quat_wxyz();
-                writeln!(f, "edge {} {} {} {} {} {} {}", star.views[0].image_id, star.views[k].image_id, q[0], q[1], q[2], q[3], star.views[k].overlap).unwrap();
-            }
-        }
+    if let Some(dir) = &anchor {
+        write_anchor(Path::new(dir), &gt, &sim);
     }
     let t = Instant::now();
     let res = merge_stars(&sim.stars, &MergeOptions::default()).expect("merge");
@@ -106,4 +104,67 @@ fn main() {
             );
         }
     }
+}
+
+fn write_rotations(path: &Path, ids: &[u32], rots: &BTreeMap<usize, nalgebra::UnitQuaternion<f64>>) {
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path).expect("create"));
+    for (&k, q) in rots {
+        let q = q.quaternion();
+        writeln!(f, "{} {} {} {} {}", ids[k], q.w, q.i, q.j, q.k).unwrap();
+    }
+}
+
+/// Files of the pycolmap anchor (see the module docs).
+fn write_anchor(dir: &Path, gt: &Reconstruction, sim: &SimulatedStars) {
+    std::fs::create_dir_all(dir).expect("create anchor dir");
+    let ids: Vec<u32> = gt.registered_image_ids();
+    let index: BTreeMap<u32, usize> = ids.iter().enumerate().map(|(k, &id)| (id, k)).collect();
+    let mut f = std::io::BufWriter::new(std::fs::File::create(dir.join("gt.txt")).expect("create"));
+    for &id in &ids {
+        let q = gt.cam_from_world(id).unwrap().quat_wxyz();
+        writeln!(f, "{id} {} {} {} {}", q[0], q[1], q[2], q[3]).unwrap();
+    }
+    drop(f);
+    let mut all = Vec::new();
+    for star in &sim.stars.stars {
+        for k in 1..star.views.len() {
+            let i = index[&star.views[0].image_id];
+            let j = index[&star.views[k].image_id];
+            all.push(RelativeRotation { i, j, rotation: star.member_from_center(k).rotation, weight: star.views[k].overlap });
+        }
+    }
+    // Per unordered pair the edge of highest overlap, expressed as min → max.
+    let mut best: BTreeMap<(usize, usize), RelativeRotation> = BTreeMap::new();
+    for e in &all {
+        let key = (e.i.min(e.j), e.i.max(e.j));
+        let oriented = if e.i < e.j { *e } else { RelativeRotation { i: e.j, j: e.i, rotation: e.rotation.inverse(), weight: e.weight } };
+        match best.get(&key) {
+            Some(b) if b.weight >= e.weight => {}
+            _ => {
+                best.insert(key, oriented);
+            }
+        }
+    }
+    let pairs: Vec<RelativeRotation> = best.into_values().collect();
+    let mut f = std::io::BufWriter::new(std::fs::File::create(dir.join("pairs.txt")).expect("create"));
+    for e in &pairs {
+        let q = e.rotation.quaternion();
+        writeln!(f, "{} {} {} {} {} {} {}", ids[e.i], ids[e.j], q.w, q.i, q.j, q.k, e.weight).unwrap();
+    }
+    drop(f);
+    let mut timing = String::new();
+    for (name, edges) in [("pairs", &pairs), ("all", &all)] {
+        let t = Instant::now();
+        let res = average_rotations(ids.len(), edges, &RotationAveragingOptions::default()).expect("rotation averaging");
+        let secs = t.elapsed().as_secs_f64();
+        let mut rots = BTreeMap::new();
+        if let Some(c) = res.components.first() {
+            for (&v, r) in c.nodes.iter().zip(&c.rotations) {
+                rots.insert(v, *r);
+            }
+        }
+        write_rotations(&dir.join(format!("ours_{name}.txt")), &ids, &rots);
+        timing.push_str(&format!("{name} {secs} {} {}\n", edges.len(), res.iterations));
+    }
+    std::fs::write(dir.join("ours_timing.txt"), timing).expect("write timing");
 }

@@ -68,7 +68,7 @@ pub struct RotationAveragingOptions {
     pub l1_iterations: usize,
     /// Most IRLS iterations of each robust stage. Default 100.
     pub max_iterations: usize,
-    /// A robust stage stops when the largest update `‖δ‖` is below this (radians). Default 1e-10.
+    /// A robust stage stops when the largest update `‖δ‖` is below this (radians). Default 1e-8.
     pub step_tolerance_rad: f64,
     /// Edges with a larger final error are outliers (non-finite or ≤ 0 disables). Default 5°.
     pub max_rotation_error_deg: f64,
@@ -84,7 +84,7 @@ impl Default for RotationAveragingOptions {
             overlap_inside_loss: true,
             l1_iterations: 10,
             max_iterations: 100,
-            step_tolerance_rad: 1e-10,
+            step_tolerance_rad: 1e-8,
             max_rotation_error_deg: 5.0,
             min_component_size: 3,
             solver: SpdSolverOptions::default(),
