@@ -88,6 +88,34 @@ fn noisy_stars_with_outliers_meet_the_auc_target() {
     assert_eq!(report.registered, 200);
     assert!(a3 >= 90.0, "AUC@3 = {a3}");
     assert!(med < 0.5, "median rotation error {med}°");
+    // Scales of the inlier stars, up to the gauge: |log(s / s_true) − median| small.
+    let comp = &res.components[0];
+    let mut logs: Vec<f64> = comp
+        .star_scales
+        .iter()
+        .filter(|(l, _)| !sim.outlier_stars.contains(l))
+        .map(|(&l, &s)| (s / sim.scales[l]).ln())
+        .collect();
+    assert_eq!(logs.len(), 180);
+    logs.sort_by(|a, b| a.total_cmp(b));
+    let m = logs[logs.len() / 2];
+    let mut dev: Vec<f64> = logs.iter().map(|x| (x - m).abs()).collect();
+    dev.sort_by(|a, b| a.total_cmp(b));
+    eprintln!("star scales: median |log ratio deviation| {:.4}, max {:.4}", dev[dev.len() / 2], dev[dev.len() - 1]);
+    assert!(dev[dev.len() / 2] < 0.02 && dev[dev.len() - 1] < 0.2, "scale deviations {dev:?}");
+}
+
+#[test]
+fn two_way_check_drops_inconsistent_pairs() {
+    let gt = ring_scene(40, 4);
+    let sim_opts = StarSimulationOptions { max_neighbors: 8, outlier_star_fraction: 0.1, seed: 2, ..Default::default() };
+    let opts = MergeOptions { two_way_check_deg: Some((10.0, 30.0)), ..Default::default() };
+    let (res, sim) = merge(&sim_opts, &gt, &opts);
+    assert_eq!(sim.outlier_stars.len(), 4);
+    assert!(res.stats.two_way_rejected >= 2 * 4 * 6, "rejected {}", res.stats.two_way_rejected);
+    let (plain, _) = merge(&sim_opts, &gt, &MergeOptions::default());
+    assert_eq!(plain.stats.two_way_rejected, 0);
+    assert_eq!(plain.components[0].reconstruction.images.len(), 40);
 }
 
 #[test]
