@@ -3,7 +3,7 @@
 //! ```text
 //! cargo run --release -p gluemap-core --example motion_averaging_bench -- [N] [--neighbors K]
 //!     [--rotation-noise-deg 1] [--direction-noise-deg 2] [--outlier-stars 0.1] [--seed 1]
-//!     [--scene grid|ring] [--eval] [--anchor-dir DIR]
+//!     [--swapped-members 0] [--scene grid|ring] [--eval] [--anchor-dir DIR]
 //! ```
 //!
 //! Builds a synthetic scene of `N` cameras (grid: looking down at a ground plane; ring: looking
@@ -25,10 +25,10 @@ use std::time::Instant;
 
 use gluemap_core::estimators::motion_averaging::{merge_stars, MergeOptions};
 use gluemap_core::estimators::rotation_averaging::{average_rotations, RelativeRotation, RotationAveragingOptions};
-use gluemap_core::estimators::SimulatedStars;
-use gluemap_core::scene::Reconstruction;
 use gluemap_core::estimators::star_simulation::{grid_scene, ring_scene, simulate_stars, StarSimulationOptions};
+use gluemap_core::estimators::SimulatedStars;
 use gluemap_core::eval::{evaluate, Protocol};
+use gluemap_core::scene::Reconstruction;
 
 fn vm_hwm_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")
@@ -42,7 +42,12 @@ fn vm_hwm_mib() -> f64 {
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut n = 1000usize;
-    let mut opts = StarSimulationOptions { rotation_noise_deg: 1.0, direction_noise_deg: 2.0, outlier_star_fraction: 0.1, ..Default::default() };
+    let mut opts = StarSimulationOptions {
+        rotation_noise_deg: 1.0,
+        direction_noise_deg: 2.0,
+        outlier_star_fraction: 0.1,
+        ..Default::default()
+    };
     let mut scene = "grid".to_string();
     let mut eval = false;
     let mut anchor: Option<String> = None;
@@ -54,6 +59,7 @@ fn main() {
             "--rotation-noise-deg" => opts.rotation_noise_deg = val().parse().expect("--rotation-noise-deg"),
             "--direction-noise-deg" => opts.direction_noise_deg = val().parse().expect("--direction-noise-deg"),
             "--outlier-stars" => opts.outlier_star_fraction = val().parse().expect("--outlier-stars"),
+            "--swapped-members" => opts.swapped_member_fraction = val().parse().expect("--swapped-members"),
             "--seed" => opts.seed = val().parse().expect("--seed"),
             "--scene" => scene = val(),
             "--eval" => eval = true,
@@ -130,14 +136,23 @@ fn write_anchor(dir: &Path, gt: &Reconstruction, sim: &SimulatedStars) {
         for k in 1..star.views.len() {
             let i = index[&star.views[0].image_id];
             let j = index[&star.views[k].image_id];
-            all.push(RelativeRotation { i, j, rotation: star.member_from_center(k).rotation, weight: star.views[k].overlap });
+            all.push(RelativeRotation {
+                i,
+                j,
+                rotation: star.member_from_center(k).rotation,
+                weight: star.views[k].overlap,
+            });
         }
     }
     // Per unordered pair the edge of highest overlap, expressed as min → max.
     let mut best: BTreeMap<(usize, usize), RelativeRotation> = BTreeMap::new();
     for e in &all {
         let key = (e.i.min(e.j), e.i.max(e.j));
-        let oriented = if e.i < e.j { *e } else { RelativeRotation { i: e.j, j: e.i, rotation: e.rotation.inverse(), weight: e.weight } };
+        let oriented = if e.i < e.j {
+            *e
+        } else {
+            RelativeRotation { i: e.j, j: e.i, rotation: e.rotation.inverse(), weight: e.weight }
+        };
         match best.get(&key) {
             Some(b) if b.weight >= e.weight => {}
             _ => {
@@ -155,7 +170,8 @@ fn write_anchor(dir: &Path, gt: &Reconstruction, sim: &SimulatedStars) {
     let mut timing = String::new();
     for (name, edges) in [("pairs", &pairs), ("all", &all)] {
         let t = Instant::now();
-        let res = average_rotations(ids.len(), edges, &RotationAveragingOptions::default()).expect("rotation averaging");
+        let res =
+            average_rotations(ids.len(), edges, &RotationAveragingOptions::default()).expect("rotation averaging");
         let secs = t.elapsed().as_secs_f64();
         let mut rots = BTreeMap::new();
         if let Some(c) = res.components.first() {

@@ -16,7 +16,9 @@ use std::path::{Path, PathBuf};
 
 use clap::{Args, ValueEnum};
 
-use gluemap_core::estimators::intrinsics_averaging::{intrinsics_buckets, ImageShape, IntrinsicsMode, IntrinsicsSample};
+use gluemap_core::estimators::intrinsics_averaging::{
+    intrinsics_buckets, ImageShape, IntrinsicsMode, IntrinsicsSample,
+};
 use gluemap_core::estimators::motion_averaging::{merge_stars, BaselineFrame, MergeOptions, MergeResult};
 use gluemap_core::estimators::similarity_averaging::Formulation;
 use gluemap_core::estimators::star::{LocalStar, StarImage, StarSet, StarView};
@@ -159,7 +161,10 @@ impl Manifest {
         if let Some(v) = self.version {
             t.insert("version".into(), toml::Value::Integer(v as i64));
         }
-        t.insert("star".into(), toml::Value::Array(self.stars.iter().map(|s| toml::Value::Table(s.to_table())).collect()));
+        t.insert(
+            "star".into(),
+            toml::Value::Array(self.stars.iter().map(|s| toml::Value::Table(s.to_table())).collect()),
+        );
         toml::to_string(&t).unwrap_or_default()
     }
 }
@@ -168,7 +173,10 @@ fn number_table(value: &toml::Value, key: &str) -> Result<BTreeMap<String, f64>,
     let t = value.as_table().ok_or(format!("`{key}` must be a table of image name = number"))?;
     t.iter()
         .map(|(k, v)| {
-            let x = v.as_float().or_else(|| v.as_integer().map(|i| i as f64)).ok_or(format!("`{key}` of '{k}' is not a number"))?;
+            let x = v
+                .as_float()
+                .or_else(|| v.as_integer().map(|i| i as f64))
+                .ok_or(format!("`{key}` of '{k}' is not a number"))?;
             Ok((k.clone(), x))
         })
         .collect()
@@ -186,13 +194,21 @@ impl ManifestStar {
                     let arr = value.as_array().ok_or("`images` must be an array of image names")?;
                     s.images = Some(
                         arr.iter()
-                            .map(|v| v.as_str().map(str::to_string).ok_or_else(|| "`images` must hold strings".to_string()))
+                            .map(|v| {
+                                v.as_str().map(str::to_string).ok_or_else(|| "`images` must hold strings".to_string())
+                            })
                             .collect::<Result<_, _>>()?,
                     );
                 }
                 "overlap" => s.overlap = number_table(value, "overlap")?,
-                "triangulation_angle_deg" => s.triangulation_angle_deg = number_table(value, "triangulation_angle_deg")?,
-                other => return Err(format!("unknown key `{other}` (model, images, center, overlap, triangulation_angle_deg)")),
+                "triangulation_angle_deg" => {
+                    s.triangulation_angle_deg = number_table(value, "triangulation_angle_deg")?
+                }
+                other => {
+                    return Err(format!(
+                        "unknown key `{other}` (model, images, center, overlap, triangulation_angle_deg)"
+                    ))
+                }
             }
         }
         s.model = model.ok_or("missing `model`")?;
@@ -206,11 +222,17 @@ impl ManifestStar {
             t.insert("center".into(), toml::Value::String(c.clone()));
         }
         if let Some(images) = &self.images {
-            t.insert("images".into(), toml::Value::Array(images.iter().map(|n| toml::Value::String(n.clone())).collect()));
+            t.insert(
+                "images".into(),
+                toml::Value::Array(images.iter().map(|n| toml::Value::String(n.clone())).collect()),
+            );
         }
         for (key, map) in [("overlap", &self.overlap), ("triangulation_angle_deg", &self.triangulation_angle_deg)] {
             if !map.is_empty() {
-                t.insert(key.into(), toml::Value::Table(map.iter().map(|(k, v)| (k.clone(), toml::Value::Float(*v))).collect()));
+                t.insert(
+                    key.into(),
+                    toml::Value::Table(map.iter().map(|(k, v)| (k.clone(), toml::Value::Float(*v))).collect()),
+                );
             }
         }
         t
@@ -242,9 +264,14 @@ impl SimulationRecord {
         t.insert("outlier_stars".into(), toml::Value::Array(self.outlier_stars.iter().map(|x| s(x)).collect()));
         t.insert(
             "swapped".into(),
-            toml::Value::Array(self.swapped.iter().map(|r| toml::Value::Array(r.iter().map(|x| s(x)).collect())).collect()),
+            toml::Value::Array(
+                self.swapped.iter().map(|r| toml::Value::Array(r.iter().map(|x| s(x)).collect())).collect(),
+            ),
         );
-        t.insert("scales".into(), toml::Value::Table(self.scales.iter().map(|(k, v)| (k.clone(), toml::Value::Float(*v))).collect()));
+        t.insert(
+            "scales".into(),
+            toml::Value::Table(self.scales.iter().map(|(k, v)| (k.clone(), toml::Value::Float(*v))).collect()),
+        );
         toml::to_string(&t).unwrap_or_default()
     }
 }
@@ -312,15 +339,22 @@ pub fn read_star_set(dir: &Path, mode: IntrinsicsMode) -> Result<(StarSet, Vec<S
     let manifest_path = dir.join(MANIFEST);
     let text = std::fs::read_to_string(&manifest_path)
         .map_err(|e| CliError::input(anyhow::anyhow!("{}: cannot read: {e}", manifest_path.display())))?;
-    let manifest = Manifest::parse(&text).map_err(|e| CliError::input(anyhow::anyhow!("{}: {e}", manifest_path.display())))?;
+    let manifest =
+        Manifest::parse(&text).map_err(|e| CliError::input(anyhow::anyhow!("{}: {e}", manifest_path.display())))?;
     if let Some(f) = &manifest.format {
         if f != FORMAT_NAME {
-            return Err(CliError::input(anyhow::anyhow!("{}: format is '{f}', expected '{FORMAT_NAME}'", manifest_path.display())));
+            return Err(CliError::input(anyhow::anyhow!(
+                "{}: format is '{f}', expected '{FORMAT_NAME}'",
+                manifest_path.display()
+            )));
         }
     }
     if let Some(v) = manifest.version {
         if v != FORMAT_VERSION {
-            return Err(CliError::input(anyhow::anyhow!("{}: version {v} is not supported (only {FORMAT_VERSION})", manifest_path.display())));
+            return Err(CliError::input(anyhow::anyhow!(
+                "{}: version {v} is not supported (only {FORMAT_VERSION})",
+                manifest_path.display()
+            )));
         }
     }
     if manifest.stars.is_empty() {
@@ -337,7 +371,9 @@ pub fn read_star_set(dir: &Path, mode: IntrinsicsMode) -> Result<(StarSet, Vec<S
     let mut stars_in: Vec<(Vec<ViewIn>, Vec<nalgebra::Vector3<f64>>)> = Vec::with_capacity(manifest.stars.len());
     let mut names = Vec::with_capacity(manifest.stars.len());
     for (l, entry) in manifest.stars.iter().enumerate() {
-        let where_ = |msg: String| CliError::input(anyhow::anyhow!("{} star {l} (model '{}'): {msg}", manifest_path.display(), entry.model));
+        let where_ = |msg: String| {
+            CliError::input(anyhow::anyhow!("{} star {l} (model '{}'): {msg}", manifest_path.display(), entry.model))
+        };
         let model_dir = dir.join(&entry.model);
         let rec = read_model(&model_dir).map_err(|e| where_(format!("{}: {e}", model_dir.display())))?;
         let by_name = rec.image_ids_by_name();
@@ -372,9 +408,15 @@ pub fn read_star_set(dir: &Path, mode: IntrinsicsMode) -> Result<(StarSet, Vec<S
         }
         let mut views = Vec::with_capacity(list.len());
         for name in &list {
-            let id = *by_name.get(name.as_str()).ok_or_else(|| where_(format!("image '{name}' is not in the model")))?;
-            let pose = rec.cam_from_world(id).ok_or_else(|| where_(format!("image '{name}' has no pose in the model")))?;
-            let camera = rec.cameras.get(&rec.images[&id].camera_id).cloned().ok_or_else(|| where_(format!("image '{name}' has no camera")))?;
+            let id =
+                *by_name.get(name.as_str()).ok_or_else(|| where_(format!("image '{name}' is not in the model")))?;
+            let pose =
+                rec.cam_from_world(id).ok_or_else(|| where_(format!("image '{name}' has no pose in the model")))?;
+            let camera = rec
+                .cameras
+                .get(&rec.images[&id].camera_id)
+                .cloned()
+                .ok_or_else(|| where_(format!("image '{name}' has no camera")))?;
             let overlap = entry.overlap.get(name).copied().unwrap_or(1.0);
             if !(overlap.is_finite() && overlap >= 0.0) {
                 return Err(where_(format!("overlap of '{name}' is {overlap}, must be a finite number ≥ 0")));
@@ -403,7 +445,12 @@ pub fn read_star_set(dir: &Path, mode: IntrinsicsMode) -> Result<(StarSet, Vec<S
     let shapes: Vec<ImageShape<'_>> = image_names
         .iter()
         .enumerate()
-        .map(|(k, n)| ImageShape { image_id: k as ImageId + 1, name: n.as_str(), width: first[*n].width, height: first[*n].height })
+        .map(|(k, n)| ImageShape {
+            image_id: k as ImageId + 1,
+            name: n.as_str(),
+            width: first[*n].width,
+            height: first[*n].height,
+        })
         .collect();
     let (bucket, _) = intrinsics_buckets(&shapes, mode);
     let mut set = StarSet::default();
@@ -444,8 +491,15 @@ pub fn read_star_set(dir: &Path, mode: IntrinsicsMode) -> Result<(StarSet, Vec<S
 }
 
 /// Writes the merged components and `merge_report.json`.
-fn write_result(output: &Path, format: ModelFormat, set: &StarSet, names: &[String], result: &MergeResult) -> Result<(), CliError> {
-    std::fs::create_dir_all(output).map_err(|e| CliError::failure(anyhow::anyhow!("{}: cannot create: {e}", output.display())))?;
+fn write_result(
+    output: &Path,
+    format: ModelFormat,
+    set: &StarSet,
+    names: &[String],
+    result: &MergeResult,
+) -> Result<(), CliError> {
+    std::fs::create_dir_all(output)
+        .map_err(|e| CliError::failure(anyhow::anyhow!("{}: cannot create: {e}", output.display())))?;
     let mut comps = Vec::new();
     for (k, c) in result.components.iter().enumerate() {
         let dir = output.join(k.to_string());
@@ -484,7 +538,8 @@ fn write_result(output: &Path, format: ModelFormat, set: &StarSet, names: &[Stri
 }
 
 fn simulate(args: &MergeStarsArgs, gt_dir: &Path, out: &Path) -> Result<(), CliError> {
-    let gt = read_model(gt_dir).map_err(|e| CliError::input(anyhow::anyhow!("--simulate-from {}: {e}", gt_dir.display())))?;
+    let gt = read_model(gt_dir)
+        .map_err(|e| CliError::input(anyhow::anyhow!("--simulate-from {}: {e}", gt_dir.display())))?;
     let opts = StarSimulationOptions {
         max_neighbors: args.neighbors,
         rotation_noise_deg: args.rotation_noise_deg,
@@ -527,8 +582,15 @@ fn simulate(args: &MergeStarsArgs, gt_dir: &Path, out: &Path) -> Result<(), CliE
 
 /// Writes a simulated star set: one COLMAP model per star (`star_NNNNN/`, binary, one camera per
 /// view holding that star's focal estimate), `stars.toml` and `simulation.toml`.
-pub fn write_star_set(out: &Path, gt: &Reconstruction, sim: &SimulatedStars, args: &MergeStarsArgs, gt_dir: &Path) -> Result<(), CliError> {
-    std::fs::create_dir_all(out).map_err(|e| CliError::failure(anyhow::anyhow!("{}: cannot create: {e}", out.display())))?;
+pub fn write_star_set(
+    out: &Path,
+    gt: &Reconstruction,
+    sim: &SimulatedStars,
+    args: &MergeStarsArgs,
+    gt_dir: &Path,
+) -> Result<(), CliError> {
+    std::fs::create_dir_all(out)
+        .map_err(|e| CliError::failure(anyhow::anyhow!("{}: cannot create: {e}", out.display())))?;
     let mut manifest = Manifest { format: Some(FORMAT_NAME.into()), version: Some(FORMAT_VERSION), stars: Vec::new() };
     let mut record = SimulationRecord {
         source: gt_dir.display().to_string(),
@@ -552,7 +614,10 @@ pub fn write_star_set(out: &Path, gt: &Reconstruction, sim: &SimulatedStars, arg
         };
         for (k, v) in star.views.iter().enumerate() {
             let im = &set.images[&v.image_id];
-            let gt_cam = gt.cameras.get(&im.camera_id).ok_or_else(|| CliError::input(anyhow::anyhow!("image {} has no camera", im.name)))?;
+            let gt_cam = gt
+                .cameras
+                .get(&im.camera_id)
+                .ok_or_else(|| CliError::input(anyhow::anyhow!("image {} has no camera", im.name)))?;
             let mut cam = gt_cam.clone();
             cam.camera_id = k as u32 + 1;
             if let Some(s) = v.intrinsics {
@@ -565,7 +630,13 @@ pub fn write_star_set(out: &Path, gt: &Reconstruction, sim: &SimulatedStars, arg
                 }
             }
             rec.cameras.insert(cam.camera_id, cam);
-            let image = Image { image_id: v.image_id, name: im.name.clone(), camera_id: k as u32 + 1, frame_id: 0, points2d: Vec::new() };
+            let image = Image {
+                image_id: v.image_id,
+                name: im.name.clone(),
+                camera_id: k as u32 + 1,
+                frame_id: 0,
+                points2d: Vec::new(),
+            };
             rec.add_image_with_trivial_frame(image, Some(v.cam_from_star));
             if let Some(images) = entry.images.as_mut() {
                 images.push(im.name.clone());
@@ -590,7 +661,8 @@ pub fn write_star_set(out: &Path, gt: &Reconstruction, sim: &SimulatedStars, arg
         .collect();
     let write = |name: &str, text: String| -> Result<(), CliError> {
         let path = out.join(name);
-        std::fs::write(&path, text).map_err(|e| CliError::failure(anyhow::anyhow!("{}: cannot write: {e}", path.display())))
+        std::fs::write(&path, text)
+            .map_err(|e| CliError::failure(anyhow::anyhow!("{}: cannot write: {e}", path.display())))
     };
     write(MANIFEST, manifest.to_toml())?;
     write("simulation.toml", record.to_toml())?;

@@ -210,7 +210,8 @@ mod tests {
     #[test]
     fn median_rejects_outliers_and_takes_lower_middle() {
         // 5 good samples near 500, 4 outliers: the median stays in the good set.
-        let samples: Vec<_> = [500.0, 501.0, 499.0, 502.0, 498.0, 50.0, 5000.0, 4000.0, 3.0].iter().map(|&f| (0, s(f, f))).collect();
+        let samples: Vec<_> =
+            [500.0, 501.0, 499.0, 502.0, 498.0, 50.0, 5000.0, 4000.0, 3.0].iter().map(|&f| (0, s(f, f))).collect();
         let out = average_intrinsics(&samples, 1, &[false], &BTreeMap::new(), false);
         let a = out[0].unwrap();
         assert_eq!(a.fx, 500.0);
@@ -259,7 +260,14 @@ mod tests {
 
     #[test]
     fn applies_to_camera_models() {
-        let a = AveragedIntrinsics { fx: 100.0, fy: 120.0, principal_point: Some([5.0, 6.0]), num_samples: 1, fixed: false, known: false };
+        let a = AveragedIntrinsics {
+            fx: 100.0,
+            fy: 120.0,
+            principal_point: Some([5.0, 6.0]),
+            num_samples: 1,
+            fixed: false,
+            known: false,
+        };
         let mut c = Camera::new(1, CameraModelId::SimpleRadial, 1.0, 10, 10);
         a.apply_to(&mut c);
         assert_eq!(&c.params[..3], &[110.0, 5.0, 6.0]);

@@ -26,7 +26,11 @@ fn max_pair_rotation_error(gt: &Reconstruction, est: &Reconstruction) -> f64 {
     worst
 }
 
-fn merge(sim_opts: &StarSimulationOptions, gt: &Reconstruction, opts: &MergeOptions) -> (MergeResult, super::SimulatedStars) {
+fn merge(
+    sim_opts: &StarSimulationOptions,
+    gt: &Reconstruction,
+    opts: &MergeOptions,
+) -> (MergeResult, super::SimulatedStars) {
     let sim = simulate_stars(gt, sim_opts).unwrap();
     (merge_stars(&sim.stars, opts).unwrap(), sim)
 }
@@ -36,7 +40,8 @@ fn noise_free_stars_are_recovered_exactly() {
     for (name, gt) in [("ring", ring_scene(60, 11)), ("grid", grid_scene(64, 12))] {
         for frame in [BaselineFrame::StarMean, BaselineFrame::Member] {
             let opts = MergeOptions { baseline_frame: frame, ..Default::default() };
-            let (res, sim) = merge(&StarSimulationOptions { max_neighbors: 10, seed: 5, ..Default::default() }, &gt, &opts);
+            let (res, sim) =
+                merge(&StarSimulationOptions { max_neighbors: 10, seed: 5, ..Default::default() }, &gt, &opts);
             assert_eq!(res.components.len(), 1, "{name}");
             assert!(res.dropped_images.is_empty(), "{name}: {:?}", res.dropped_images);
             let comp = &res.components[0];
@@ -50,7 +55,11 @@ fn noise_free_stars_are_recovered_exactly() {
             // Per-star scales up to the gauge: s_l / s_l^true is the same for every star.
             let ratio = comp.star_scales[&0] / sim.scales[0];
             for (&l, &s) in &comp.star_scales {
-                assert!((s / sim.scales[l] / ratio - 1.0).abs() < 1e-8, "{name}: star {l} scale {s} vs {}", sim.scales[l]);
+                assert!(
+                    (s / sim.scales[l] / ratio - 1.0).abs() < 1e-8,
+                    "{name}: star {l} scale {s} vs {}",
+                    sim.scales[l]
+                );
             }
             assert_eq!(comp.star_scales.len(), sim.scales.len());
             assert!((comp.star_scales[&comp.gauge_star] - 1.0).abs() < 1e-12);
@@ -108,7 +117,8 @@ fn noisy_stars_with_outliers_meet_the_auc_target() {
 #[test]
 fn two_way_check_drops_inconsistent_pairs() {
     let gt = ring_scene(40, 4);
-    let sim_opts = StarSimulationOptions { max_neighbors: 8, outlier_star_fraction: 0.1, seed: 2, ..Default::default() };
+    let sim_opts =
+        StarSimulationOptions { max_neighbors: 8, outlier_star_fraction: 0.1, seed: 2, ..Default::default() };
     let opts = MergeOptions { two_way_check_deg: Some((10.0, 30.0)), ..Default::default() };
     let (res, sim) = merge(&sim_opts, &gt, &opts);
     assert_eq!(sim.outlier_stars.len(), 4);
@@ -141,8 +151,16 @@ fn disconnected_input_gives_one_model_per_component() {
         sim.stars.images.insert(id, super::StarImage { image_id: id, name: format!("island_{id}"), camera_id: 1 });
     }
     let rel = Rigid3::new(nalgebra::UnitQuaternion::identity(), Vector3::new(-1.0, 0.0, 0.0));
-    let view = |id, pose| super::StarView { image_id: id, cam_from_star: pose, overlap: 0.9, intrinsics: None, triangulation_angle_deg: Some(10.0) };
-    sim.stars.stars.push(super::LocalStar { views: vec![view(5000, Rigid3::identity()), view(5001, rel)], points: vec![] });
+    let view = |id, pose| super::StarView {
+        image_id: id,
+        cam_from_star: pose,
+        overlap: 0.9,
+        intrinsics: None,
+        triangulation_angle_deg: Some(10.0),
+    };
+    sim.stars
+        .stars
+        .push(super::LocalStar { views: vec![view(5000, Rigid3::identity()), view(5001, rel)], points: vec![] });
     // And an image without any star.
     sim.stars.images.insert(6000, super::StarImage { image_id: 6000, name: "lonely".into(), camera_id: 1 });
 

@@ -11,9 +11,9 @@
 //! is `R_ij = R_j R_iᵀ` (`cam_j_from_cam_i`). Star-local units are `s_l ×` global units.
 
 pub mod graph;
+pub mod intrinsics_averaging;
 #[cfg(test)]
 mod merge_tests;
-pub mod intrinsics_averaging;
 pub mod motion_averaging;
 pub mod mst;
 pub mod rotation_averaging;
@@ -25,7 +25,9 @@ pub mod star_simulation;
 pub use intrinsics_averaging::{average_intrinsics, AveragedIntrinsics, IntrinsicsMode, IntrinsicsSample};
 pub use motion_averaging::{merge_stars, MergeOptions, MergeResult, MergedComponent};
 pub use rotation_averaging::{average_rotations, RelativeRotation, RotationAveragingOptions, RotationAveragingResult};
-pub use similarity_averaging::{average_similarities, ScaledBaseline, SimilarityAveragingOptions, SimilarityAveragingResult};
+pub use similarity_averaging::{
+    average_similarities, ScaledBaseline, SimilarityAveragingOptions, SimilarityAveragingResult,
+};
 pub use star::{LocalStar, StarImage, StarSet, StarView};
 pub use star_simulation::{simulate_stars, SimulatedStars, StarSimulationOptions};
 

@@ -104,7 +104,9 @@ impl DropReason {
         match self {
             Self::NoEdges => "no star edge with positive overlap",
             Self::RotationComponent => "rotation-averaging component smaller than the minimum (after outlier removal)",
-            Self::SimilarityComponent => "similarity-averaging component smaller than the minimum (after gating / outlier removal)",
+            Self::SimilarityComponent => {
+                "similarity-averaging component smaller than the minimum (after gating / outlier removal)"
+            }
         }
     }
 }
@@ -263,7 +265,8 @@ pub fn merge_stars(set: &StarSet, options: &MergeOptions) -> Result<MergeResult,
     stats.rotation_iterations = ra.iterations;
     stats.rotation_outliers = alive.iter().zip(&ra.inlier).filter(|(a, i)| **a && !**i).count();
     let lookup = ra.node_lookup(n);
-    let rotation_of = |v: usize| -> Option<UnitQuaternion<f64>> { lookup[v].map(|(c, k)| ra.components[c].rotations[k]) };
+    let rotation_of =
+        |v: usize| -> Option<UnitQuaternion<f64>> { lookup[v].map(|(c, k)| ra.components[c].rotations[k]) };
 
     // 4. Baselines.
     let t1 = Instant::now();
@@ -337,7 +340,11 @@ pub fn merge_stars(set: &StarSet, options: &MergeOptions) -> Result<MergeResult,
     for c in &options.known_cameras {
         if let (Some(&b), Some(cam)) = (cam_index.get(c), set.cameras.get(c)) {
             let f = cam.model.focal_length_idxs();
-            let (fx, fy) = if f.len() >= 2 { (cam.params[f[0]], cam.params[f[1]]) } else { (cam.mean_focal_length(), cam.mean_focal_length()) };
+            let (fx, fy) = if f.len() >= 2 {
+                (cam.params[f[0]], cam.params[f[1]])
+            } else {
+                (cam.mean_focal_length(), cam.mean_focal_length())
+            };
             known.insert(b, IntrinsicsSample { fx, fy, principal_point: Some(cam.principal_point()) });
         }
     }
@@ -365,10 +372,17 @@ pub fn merge_stars(set: &StarSet, options: &MergeOptions) -> Result<MergeResult,
             if let Some(cam) = cameras.get(&im.camera_id) {
                 rec.cameras.entry(im.camera_id).or_insert_with(|| cam.clone());
             }
-            let image = Image { image_id: im.image_id, name: im.name.clone(), camera_id: im.camera_id, frame_id: 0, points2d: Vec::new() };
+            let image = Image {
+                image_id: im.image_id,
+                name: im.name.clone(),
+                camera_id: im.camera_id,
+                frame_id: 0,
+                points2d: Vec::new(),
+            };
             rec.add_image_with_trivial_frame(image, Some(Rigid3::new(r, -(r * c))));
         }
-        let mut star_scales: BTreeMap<usize, f64> = comp.stars.iter().copied().zip(comp.scales.iter().copied()).collect();
+        let mut star_scales: BTreeMap<usize, f64> =
+            comp.stars.iter().copied().zip(comp.scales.iter().copied()).collect();
         // Stars without inlier baselines here: median ‖b‖ / ‖c_j − c_i‖ over their edges.
         let mut extra: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
         for e in edges.iter() {

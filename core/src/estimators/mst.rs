@@ -219,7 +219,8 @@ pub fn similarity_initialization(
                 }
                 ratios.sort_by(|p, q| p.total_cmp(q));
                 let med = ratios[(ratios.len() - 1) / 2];
-                let agree = ratios.iter().filter(|&&r| (r / med).ln().abs() < 0.223).count() as f64 / ratios.len() as f64;
+                let agree =
+                    ratios.iter().filter(|&&r| (r / med).ln().abs() < 0.223).count() as f64 / ratios.len() as f64;
                 links.push(WeightedEdge { a, b, weight: o * agree, id: links.len() });
                 link_ratio.push(med);
             }
@@ -248,7 +249,12 @@ pub fn similarity_initialization(
         .iter()
         .enumerate()
         .filter(|(_, b)| b.weight > 0.0 && b.i != b.j)
-        .map(|(k, b)| WeightedEdge { a: b.i, b: b.j, weight: b.weight * if scale_known[b.star] { 1.0 } else { 0.01 }, id: k })
+        .map(|(k, b)| WeightedEdge {
+            a: b.i,
+            b: b.j,
+            weight: b.weight * if scale_known[b.star] { 1.0 } else { 0.01 },
+            id: k,
+        })
         .collect();
     let tree = maximum_spanning_forest(num_nodes, &wedges);
     let adj = forest_adjacency(num_nodes, &wedges, &tree);
@@ -273,7 +279,8 @@ mod tests {
 
     #[test]
     fn rotation_chain_is_exact_on_clean_data() {
-        let gt: Vec<UnitQuaternion<f64>> = (0..5).map(|k| UnitQuaternion::from_euler_angles(0.3 * k as f64, -0.2, 0.1 * k as f64)).collect();
+        let gt: Vec<UnitQuaternion<f64>> =
+            (0..5).map(|k| UnitQuaternion::from_euler_angles(0.3 * k as f64, -0.2, 0.1 * k as f64)).collect();
         // Mixed directions: 0→1, 2→1, 2→3, 4→3.
         let edges: Vec<RelativeRotation> = [(0, 1), (2, 1), (2, 3), (4, 3)]
             .iter()
@@ -289,7 +296,12 @@ mod tests {
     #[test]
     fn similarity_init_recovers_scales_and_centres() {
         // Four images on a square, three stars with scales 2, 0.5, 3 (stars centred at 0, 1, 2).
-        let c = [Vector3::new(0.0, 0.0, 0.0), Vector3::new(1.0, 0.0, 0.0), Vector3::new(1.0, 1.0, 0.0), Vector3::new(0.0, 1.0, 0.5)];
+        let c = [
+            Vector3::new(0.0, 0.0, 0.0),
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(1.0, 1.0, 0.0),
+            Vector3::new(0.0, 1.0, 0.5),
+        ];
         let s = [2.0, 0.5, 3.0];
         let stars: [(usize, &[usize]); 3] = [(0, &[1, 2, 3]), (1, &[0, 2]), (2, &[1, 3])];
         let mut baselines = Vec::new();
@@ -303,9 +315,9 @@ mod tests {
         for l in 0..3 {
             assert!((init.scales[l] / init.scales[0] - s[l] / s[0]).abs() < 1e-12, "scale {l}");
         }
-        for k in 0..4 {
+        for (k, ck) in c.iter().enumerate() {
             // Global units are star 0's: c_est = s_0 c.
-            assert!((init.centers[k] - c[k] * s[0]).norm() < 1e-12, "centre {k}");
+            assert!((init.centers[k] - ck * s[0]).norm() < 1e-12, "centre {k}");
         }
     }
 }

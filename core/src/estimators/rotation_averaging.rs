@@ -147,7 +147,11 @@ fn edge_residual(ri: &UnitQuaternion<f64>, rj: &UnitQuaternion<f64>, rel: &UnitQ
 }
 
 /// Geodesic angle (degrees) between `R_ij` and `R_j R_iᵀ`.
-pub fn relative_rotation_error_deg(ri: &UnitQuaternion<f64>, rj: &UnitQuaternion<f64>, rel: &UnitQuaternion<f64>) -> f64 {
+pub fn relative_rotation_error_deg(
+    ri: &UnitQuaternion<f64>,
+    rj: &UnitQuaternion<f64>,
+    rel: &UnitQuaternion<f64>,
+) -> f64 {
     (rel.inverse() * rj * ri.inverse()).angle().to_degrees()
 }
 
@@ -168,10 +172,16 @@ pub fn average_rotations(
 ) -> Result<RotationAveragingResult, EstimatorError> {
     for (k, e) in edges.iter().enumerate() {
         if e.i >= num_nodes || e.j >= num_nodes {
-            return Err(EstimatorError::InvalidInput(format!("rotation edge {k}: node {}→{} outside 0..{num_nodes}", e.i, e.j)));
+            return Err(EstimatorError::InvalidInput(format!(
+                "rotation edge {k}: node {}→{} outside 0..{num_nodes}",
+                e.i, e.j
+            )));
         }
         if !e.weight.is_finite() || e.weight < 0.0 {
-            return Err(EstimatorError::InvalidInput(format!("rotation edge {k}: weight {} is not a finite number ≥ 0", e.weight)));
+            return Err(EstimatorError::InvalidInput(format!(
+                "rotation edge {k}: weight {} is not a finite number ≥ 0",
+                e.weight
+            )));
         }
         if !e.rotation.coords.iter().all(|v| v.is_finite()) {
             return Err(EstimatorError::InvalidInput(format!("rotation edge {k}: non-finite rotation")));
@@ -210,7 +220,13 @@ pub fn average_rotations(
         }
         let ledges: Vec<LocalEdge> = edges_of[c]
             .iter()
-            .map(|&k| LocalEdge { i: local[edges[k].i], j: local[edges[k].j], rel: edges[k].rotation, o: edges[k].weight, input: k })
+            .map(|&k| LocalEdge {
+                i: local[edges[k].i],
+                j: local[edges[k].j],
+                rel: edges[k].rotation,
+                o: edges[k].weight,
+                input: k,
+            })
             .collect();
         let init_edges: Vec<RelativeRotation> =
             ledges.iter().map(|e| RelativeRotation { i: e.i, j: e.j, rotation: e.rel, weight: e.o }).collect();
@@ -310,7 +326,11 @@ fn irls(
             [
                 if vi == usize::MAX { usize::MAX } else { pattern.diag_slot(vi) },
                 if vj == usize::MAX { usize::MAX } else { pattern.diag_slot(vj) },
-                if vi == usize::MAX || vj == usize::MAX || vi == vj { usize::MAX } else { pattern.slot(vi, vj).unwrap_or(usize::MAX) },
+                if vi == usize::MAX || vj == usize::MAX || vi == vj {
+                    usize::MAX
+                } else {
+                    pattern.slot(vi, vj).unwrap_or(usize::MAX)
+                },
             ]
         })
         .collect();
@@ -405,7 +425,11 @@ mod tests {
     /// Aligns `est` to `gt` by the first node and returns the largest angle (degrees).
     fn max_error(gt: &[UnitQuaternion<f64>], comp: &RotationComponent) -> f64 {
         let g = gt[comp.nodes[0]].inverse() * comp.rotations[0]; // est = gt * g  ⇒ g = gtᵀ est
-        comp.nodes.iter().zip(&comp.rotations).map(|(&v, r)| (gt[v] * g).rotation_to(r).angle().to_degrees()).fold(0.0, f64::max)
+        comp.nodes
+            .iter()
+            .zip(&comp.rotations)
+            .map(|(&v, r)| (gt[v] * g).rotation_to(r).angle().to_degrees())
+            .fold(0.0, f64::max)
     }
 
     fn graph(n: usize, rng: &mut ChaCha8Rng) -> (Vec<UnitQuaternion<f64>>, Vec<(usize, usize)>) {
@@ -425,7 +449,12 @@ mod tests {
         let (gt, pairs) = graph(40, &mut rng);
         let edges: Vec<_> = pairs
             .iter()
-            .map(|&(i, j)| RelativeRotation { i, j, rotation: gt[j] * gt[i].inverse(), weight: 0.2 + rng.random::<f64>() })
+            .map(|&(i, j)| RelativeRotation {
+                i,
+                j,
+                rotation: gt[j] * gt[i].inverse(),
+                weight: 0.2 + rng.random::<f64>(),
+            })
             .collect();
         let res = average_rotations(40, &edges, &RotationAveragingOptions::default()).unwrap();
         assert_eq!(res.components.len(), 1);
@@ -470,8 +499,10 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let gt: Vec<_> = (0..9).map(|_| random_rotation(&mut rng, 3.0)).collect();
         let pairs = [(0, 1), (1, 2), (2, 0), (3, 4), (4, 5), (5, 6), (6, 3), (7, 8)];
-        let edges: Vec<_> =
-            pairs.iter().map(|&(i, j)| RelativeRotation { i, j, rotation: gt[j] * gt[i].inverse(), weight: 1.0 }).collect();
+        let edges: Vec<_> = pairs
+            .iter()
+            .map(|&(i, j)| RelativeRotation { i, j, rotation: gt[j] * gt[i].inverse(), weight: 1.0 })
+            .collect();
         let res = average_rotations(10, &edges, &RotationAveragingOptions::default()).unwrap();
         assert_eq!(res.components.len(), 2);
         assert_eq!(res.components[0].nodes, vec![3, 4, 5, 6]);

@@ -202,7 +202,8 @@ pub fn average_similarities(
             let thr = options.max_relative_residual;
             let filter = first_pass && thr.is_finite() && thr > 0.0;
             let rel: Vec<f64> = comp_edges.iter().map(|e| sol.relative_residual(e, options.formulation)).collect();
-            let keep: Vec<Edge> = comp_edges.iter().zip(&rel).filter(|(_, &r)| !filter || r <= thr).map(|(e, _)| *e).collect();
+            let keep: Vec<Edge> =
+                comp_edges.iter().zip(&rel).filter(|(_, &r)| !filter || r <= thr).map(|(e, _)| *e).collect();
             if keep.len() < comp_edges.len() {
                 // Re-solve the survivors, warm-started from this solution.
                 let sol = std::rc::Rc::new(sol);
@@ -216,7 +217,7 @@ pub fn average_similarities(
                 result.inlier[e.input] = true;
                 result.relative_residual[e.input] = *r;
             }
-            result.components.push(sol.into_component(&nodes, &comp_edges, &norm));
+            result.components.push(sol.to_component(&nodes, &comp_edges, &norm));
         }
         work = next;
         first_pass = false;
@@ -285,7 +286,7 @@ impl Solution {
     }
 
     /// Component output in the gauge star's original units.
-    fn into_component(&self, nodes: &[usize], edges: &[Edge], norm: &[f64]) -> SimilarityComponent {
+    fn to_component(&self, nodes: &[usize], edges: &[Edge], norm: &[f64]) -> SimilarityComponent {
         let f = self.formulation;
         let mut stars: Vec<usize> = edges.iter().map(|e| e.l).collect();
         stars.sort_unstable();
@@ -330,8 +331,10 @@ fn solve_component(
     let mut sol = match warm {
         Some(w) => Solution { c: w.c.clone(), sigma: w.sigma.clone(), gauge_star: gauge, formulation: f },
         None => {
-            let init_baselines: Vec<ScaledBaseline> =
-                edges.iter().map(|e| ScaledBaseline { star: e.l, i: e.i, j: e.j, baseline: e.b, weight: e.o }).collect();
+            let init_baselines: Vec<ScaledBaseline> = edges
+                .iter()
+                .map(|e| ScaledBaseline { star: e.l, i: e.i, j: e.j, baseline: e.b, weight: e.o })
+                .collect();
             let init = similarity_initialization(num_nodes, num_stars, &init_baselines, gauge);
             let sigma: Vec<f64> = match f {
                 Formulation::Scaled => init.scales.clone(),
@@ -457,9 +460,8 @@ fn solve_component(
             step.iter_mut().zip(&grad).for_each(|(s, g)| *s = -g);
             solver.solve_in_place(&mut step, 1)?;
             let mut cand = Solution { c: sol.c.clone(), sigma: sol.sigma.clone(), gauge_star: gauge, formulation: f };
-            for v in 0..num_nodes {
-                if cvar[v] != usize::MAX {
-                    let k = cvar[v];
+            for (v, &k) in cvar.iter().enumerate() {
+                if k != usize::MAX {
                     cand.c[v] += Vector3::new(step[k], step[k + 1], step[k + 2]);
                 }
             }
@@ -500,11 +502,19 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    type Stars = Vec<(usize, Vec<usize>)>;
+
     /// Images on a noisy grid; star l centred at image l with its 6 nearest neighbours.
-    fn scene(n: usize, rng: &mut ChaCha8Rng) -> (Vec<Vector3<f64>>, Vec<(usize, Vec<usize>)>) {
+    fn scene(n: usize, rng: &mut ChaCha8Rng) -> (Vec<Vector3<f64>>, Stars) {
         let side = (n as f64).sqrt().ceil() as usize;
         let c: Vec<Vector3<f64>> = (0..n)
-            .map(|k| Vector3::new((k % side) as f64 + 0.2 * rng.random::<f64>(), (k / side) as f64 + 0.2 * rng.random::<f64>(), 0.3 * rng.random::<f64>()))
+            .map(|k| {
+                Vector3::new(
+                    (k % side) as f64 + 0.2 * rng.random::<f64>(),
+                    (k / side) as f64 + 0.2 * rng.random::<f64>(),
+                    0.3 * rng.random::<f64>(),
+                )
+            })
             .collect();
         let stars = (0..n)
             .map(|i| {
@@ -567,7 +577,10 @@ mod tests {
         let mut bad = Vec::new();
         for k in (5..b.len()).step_by(17) {
             let len = b[k].baseline.norm();
-            b[k].baseline = Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5).normalize() * len;
+            b[k].baseline =
+                Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5)
+                    .normalize()
+                    * len;
             bad.push(k);
         }
         let res = average_similarities(64, 64, &b, &SimilarityAveragingOptions::default()).unwrap();
@@ -587,7 +600,8 @@ mod tests {
         let s = vec![1.0; 16];
         let mut b = baselines(&c, &stars, &s);
         // A second copy, shifted node and star indices.
-        let second: Vec<ScaledBaseline> = b.iter().map(|x| ScaledBaseline { star: x.star + 16, i: x.i + 16, j: x.j + 16, ..*x }).collect();
+        let second: Vec<ScaledBaseline> =
+            b.iter().map(|x| ScaledBaseline { star: x.star + 16, i: x.i + 16, j: x.j + 16, ..*x }).collect();
         b.extend(second);
         b.push(ScaledBaseline { star: 32, i: 40, j: 41, baseline: Vector3::x(), weight: 1.0 });
         let res = average_similarities(42, 33, &b, &SimilarityAveragingOptions::default()).unwrap();

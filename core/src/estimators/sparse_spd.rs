@@ -13,7 +13,9 @@
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering};
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
+};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Par, Side};
 
@@ -78,9 +80,8 @@ impl SpdPattern {
         for c in 0..self.n {
             let xc = x[c];
             let mut acc = 0.0;
-            for k in self.col_ptr[c]..self.col_ptr[c + 1] {
-                let r = self.row_idx[k];
-                let v = values[k];
+            let range = self.col_ptr[c]..self.col_ptr[c + 1];
+            for (&r, &v) in self.row_idx[range.clone()].iter().zip(&values[range]) {
                 if r == c {
                     acc += v * xc;
                 } else {
@@ -111,7 +112,7 @@ impl Default for SpdSolverOptions {
 }
 
 enum Backend {
-    Direct { symbolic: SymbolicCholesky<usize>, l_values: Vec<f64>, factored: bool },
+    Direct { symbolic: Box<SymbolicCholesky<usize>>, l_values: Vec<f64>, factored: bool },
     Iterative { values: Vec<f64>, diag_inv: Vec<f64> },
 }
 
@@ -144,11 +145,16 @@ impl SpdSolver {
             Backend::Iterative { values: Vec::new(), diag_inv: vec![0.0; n] }
         } else {
             let sym = SymbolicSparseColMatRef::new_checked(n, n, &pattern.col_ptr, None, &pattern.row_idx);
-            let symbolic = factorize_symbolic_cholesky(sym, Side::Lower, SymmetricOrdering::Amd, CholeskySymbolicParams::default())
-                .map_err(|e| EstimatorError::Solver(format!("symbolic Cholesky of a {n}×{n} system: {e:?}")))?;
+            let symbolic = factorize_symbolic_cholesky(
+                sym,
+                Side::Lower,
+                SymmetricOrdering::Amd,
+                CholeskySymbolicParams::default(),
+            )
+            .map_err(|e| EstimatorError::Solver(format!("symbolic Cholesky of a {n}×{n} system: {e:?}")))?;
             if symbolic.len_val() <= options.max_factor_entries {
                 let len = symbolic.len_val();
-                Backend::Direct { symbolic, l_values: vec![0.0; len], factored: false }
+                Backend::Direct { symbolic: Box::new(symbolic), l_values: vec![0.0; len], factored: false }
             } else {
                 tracing::debug!("sparse SPD {n}×{n}: factor would hold {} values, using CG", symbolic.len_val());
                 Backend::Iterative { values: Vec::new(), diag_inv: vec![0.0; n] }
@@ -178,7 +184,11 @@ impl SpdSolver {
     pub fn factorize(&mut self, values: &[f64]) -> Result<(), EstimatorError> {
         let n = self.pattern.n;
         if values.len() != self.pattern.nnz() {
-            return Err(EstimatorError::Solver(format!("{} values for a pattern of {}", values.len(), self.pattern.nnz())));
+            return Err(EstimatorError::Solver(format!(
+                "{} values for a pattern of {}",
+                values.len(),
+                self.pattern.nnz()
+            )));
         }
         if let Some(k) = values.iter().position(|v| !v.is_finite()) {
             return Err(EstimatorError::Solver(format!("non-finite matrix entry {k}")));
@@ -186,11 +196,13 @@ impl SpdSolver {
         match &mut self.backend {
             Backend::Direct { symbolic, l_values, factored } => {
                 *factored = false;
-                let sym = SymbolicSparseColMatRef::new_checked(n, n, &self.pattern.col_ptr, None, &self.pattern.row_idx);
+                let sym =
+                    SymbolicSparseColMatRef::new_checked(n, n, &self.pattern.col_ptr, None, &self.pattern.row_idx);
                 let a = SparseColMatRef::new(sym, values);
                 let par = par();
-                let mut mem = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))
-                    .map_err(|_| EstimatorError::Solver("out of memory for the Cholesky workspace".into()))?;
+                let mut mem =
+                    MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))
+                        .map_err(|_| EstimatorError::Solver("out of memory for the Cholesky workspace".into()))?;
                 symbolic
                     .factorize_numeric_llt(
                         l_values,
@@ -316,7 +328,9 @@ mod tests {
         }
         let b: Vec<f64> = (0..2 * n).map(|i| ((i * 7) % 11) as f64 - 5.0).collect();
         for max in [usize::MAX, 0] {
-            let mut s = SpdSolver::new(pattern.clone(), SpdSolverOptions { max_factor_entries: max, ..Default::default() }).unwrap();
+            let mut s =
+                SpdSolver::new(pattern.clone(), SpdSolverOptions { max_factor_entries: max, ..Default::default() })
+                    .unwrap();
             assert_eq!(s.is_direct(), max != 0);
             s.factorize(&values).unwrap();
             let mut x = b.clone();

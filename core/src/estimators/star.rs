@@ -112,8 +112,11 @@ impl LocalStar {
                     image_id: m.image_id,
                     cam_from_star: m.cam_from_star,
                     overlap: m.overlap,
-                    intrinsics: (m.focal_length.is_finite() && m.focal_length > 0.0)
-                        .then(|| IntrinsicsSample { fx: m.focal_length, fy: m.focal_length, principal_point: None }),
+                    intrinsics: (m.focal_length.is_finite() && m.focal_length > 0.0).then_some(IntrinsicsSample {
+                        fx: m.focal_length,
+                        fy: m.focal_length,
+                        principal_point: None,
+                    }),
                     triangulation_angle_deg: None,
                 })
                 .collect(),
@@ -141,10 +144,16 @@ impl StarSet {
             let mut seen = BTreeSet::new();
             for (k, v) in star.views.iter().enumerate() {
                 if !self.images.contains_key(&v.image_id) {
-                    return Err(EstimatorError::InvalidInput(format!("star {l} view {k}: unknown image id {}", v.image_id)));
+                    return Err(EstimatorError::InvalidInput(format!(
+                        "star {l} view {k}: unknown image id {}",
+                        v.image_id
+                    )));
                 }
                 if !seen.insert(v.image_id) {
-                    return Err(EstimatorError::InvalidInput(format!("star {l} view {k}: image {} appears twice", v.image_id)));
+                    return Err(EstimatorError::InvalidInput(format!(
+                        "star {l} view {k}: image {} appears twice",
+                        v.image_id
+                    )));
                 }
                 if !v.cam_from_star.is_finite() || (v.cam_from_star.rotation.norm() - 1.0).abs() > 1e-6 {
                     return Err(EstimatorError::InvalidInput(format!(
@@ -213,7 +222,8 @@ mod tests {
         for id in 1..=2 {
             set.images.insert(id, StarImage { image_id: id, name: format!("{id}.jpg"), camera_id: 1 });
         }
-        set.stars.push(LocalStar { views: vec![view(1, Rigid3::identity()), view(2, Rigid3::identity())], points: vec![] });
+        set.stars
+            .push(LocalStar { views: vec![view(1, Rigid3::identity()), view(2, Rigid3::identity())], points: vec![] });
         set.validate().unwrap();
         set.stars[0].views[1].overlap = f64::NAN;
         let e = set.validate().unwrap_err().to_string();

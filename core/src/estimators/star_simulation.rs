@@ -143,17 +143,20 @@ pub fn simulate_stars(gt: &Reconstruction, options: &StarSimulationOptions) -> R
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
     let ids = gt.registered_image_ids();
     if ids.len() < 2 {
-        return Err(EstimatorError::InvalidInput(format!("the model has {} registered images, need at least 2", ids.len())));
+        return Err(EstimatorError::InvalidInput(format!(
+            "the model has {} registered images, need at least 2",
+            ids.len()
+        )));
     }
     // Per-camera geometry.
     let mut cams: Vec<CameraInfo> = Vec::with_capacity(ids.len());
     for &id in &ids {
-        let pose = gt.cam_from_world(id).ok_or_else(|| EstimatorError::InvalidInput(format!("image {id} has no pose")))?;
+        let pose =
+            gt.cam_from_world(id).ok_or_else(|| EstimatorError::InvalidInput(format!("image {id} has no pose")))?;
         let im = &gt.images[&id];
-        let cam = gt
-            .cameras
-            .get(&im.camera_id)
-            .ok_or_else(|| EstimatorError::InvalidInput(format!("image {id} refers to missing camera {}", im.camera_id)))?;
+        let cam = gt.cameras.get(&im.camera_id).ok_or_else(|| {
+            EstimatorError::InvalidInput(format!("image {id} refers to missing camera {}", im.camera_id))
+        })?;
         let focal = cam.mean_focal_length();
         if !(focal.is_finite() && focal > 0.0) {
             return Err(EstimatorError::InvalidInput(format!("camera {} has focal length {focal}", cam.camera_id)));
@@ -381,7 +384,8 @@ fn scene_with(poses: Vec<Rigid3>, points: Vec<Vector3<f64>>) -> Reconstruction {
     rec.cameras.insert(1, Camera::new(1, CameraModelId::SimplePinhole, 800.0, 1024, 768));
     for (k, pose) in poses.into_iter().enumerate() {
         let id = k as ImageId + 1;
-        let image = Image { image_id: id, name: format!("img_{id:05}.jpg"), camera_id: 1, frame_id: 0, points2d: Vec::new() };
+        let image =
+            Image { image_id: id, name: format!("img_{id:05}.jpg"), camera_id: 1, frame_id: 0, points2d: Vec::new() };
         rec.add_image_with_trivial_frame(image, Some(pose));
     }
     for (k, p) in points.into_iter().enumerate() {
@@ -424,7 +428,13 @@ pub fn grid_scene(n: usize, seed: u64) -> Reconstruction {
         })
         .collect();
     let points = (0..2000)
-        .map(|_| Vector3::new(rng.random::<f64>() * side as f64, rng.random::<f64>() * side as f64, 0.3 * rng.random::<f64>()))
+        .map(|_| {
+            Vector3::new(
+                rng.random::<f64>() * side as f64,
+                rng.random::<f64>() * side as f64,
+                0.3 * rng.random::<f64>(),
+            )
+        })
         .collect();
     scene_with(poses, points)
 }
@@ -478,7 +488,8 @@ mod tests {
     #[test]
     fn outliers_and_swaps_are_applied() {
         let gt = ring_scene(50, 1);
-        let opts = StarSimulationOptions { outlier_star_fraction: 0.1, swapped_member_fraction: 0.1, ..Default::default() };
+        let opts =
+            StarSimulationOptions { outlier_star_fraction: 0.1, swapped_member_fraction: 0.1, ..Default::default() };
         let sim = simulate_stars(&gt, &opts).unwrap();
         assert_eq!(sim.outlier_stars.len(), 5);
         assert_eq!(sim.swapped.len(), 5);
