@@ -456,11 +456,16 @@ mod tests {
                 weight: 0.2 + rng.random::<f64>(),
             })
             .collect();
-        let res = average_rotations(40, &edges, &RotationAveragingOptions::default()).unwrap();
-        assert_eq!(res.components.len(), 1);
-        let err = max_error(&gt, &res.components[0]);
-        assert!(err < 1e-9, "max error {err}°");
-        assert!(res.inlier.iter().all(|&b| b));
+        // Direct (sparse Cholesky) and iterative (CG) back ends.
+        for max_factor_entries in [usize::MAX, 0] {
+            let mut opts = RotationAveragingOptions::default();
+            opts.solver.max_factor_entries = max_factor_entries;
+            let res = average_rotations(40, &edges, &opts).unwrap();
+            assert_eq!(res.components.len(), 1);
+            let err = max_error(&gt, &res.components[0]);
+            assert!(err < 1e-9, "max error {err}° (max_factor_entries {max_factor_entries})");
+            assert!(res.inlier.iter().all(|&b| b));
+        }
     }
 
     #[test]

@@ -558,8 +558,11 @@ mod tests {
         let (c, stars) = scene(49, &mut rng);
         let s: Vec<f64> = (0..49).map(|_| 10f64.powf(rng.random::<f64>() * 2.0 - 1.0)).collect();
         let b = baselines(&c, &stars, &s);
-        for formulation in [Formulation::Scaled, Formulation::Convex] {
-            let opts = SimilarityAveragingOptions { formulation, ..Default::default() };
+        for (formulation, max_factor_entries) in
+            [(Formulation::Scaled, usize::MAX), (Formulation::Convex, usize::MAX), (Formulation::Scaled, 0)]
+        {
+            let mut opts = SimilarityAveragingOptions { formulation, ..Default::default() };
+            opts.solver.max_factor_entries = max_factor_entries;
             let res = average_similarities(49, 49, &b, &opts).unwrap();
             assert_eq!(res.components.len(), 1);
             let (ce, se) = check(&c, &s, &res.components[0]);
