@@ -22,7 +22,10 @@
 //!    first-order correction without the ρ'' term), until the largest update is below
 //!    `step_tolerance_rad`.
 //! 4. **Outlier filter**: edges whose final geodesic error exceeds `max_rotation_error_deg`
-//!    (5°, reference-notes.md §11.3) are removed; the remaining edges are split into connected
+//!    (5°, reference-notes.md §11.3) are removed; a node left without any inlier edge is first
+//!    re-registered by consensus (the rotation implied by one of its edges that most of its
+//!    other edges to registered nodes agree with, if at least two do: a node whose star failed
+//!    pulls the solution towards its many wrong edges); the remaining edges are split into connected
 //!    components again, and each component with at least `min_component_size` images is solved
 //!    once more (stage 3, warm-started) in its own frame.
 //!
@@ -238,6 +241,9 @@ pub fn average_rotations(
         // Outlier filter, then re-solve every surviving component in its own frame.
         let thr = options.max_rotation_error_deg;
         let filter = thr.is_finite() && thr > 0.0;
+        if filter {
+            reregister_lost_nodes(comp.len(), &ledges, &mut rot, thr);
+        }
         let inl: Vec<LocalEdge> = ledges
             .iter()
             .copied()
@@ -274,6 +280,63 @@ pub fn average_rotations(
     result.components.sort_by(|a, b| b.nodes.len().cmp(&a.nodes.len()).then(a.nodes[0].cmp(&b.nodes[0])));
     result.dropped_nodes.sort_unstable();
     Ok(result)
+}
+
+/// Nodes with no edge within `thr_deg` after the robust stage ("lost": the solution was pulled
+/// away by their outlier edges) get the rotation, among those implied by each of their edges to
+/// non-lost nodes, that the most such edges agree with (a consensus of at least 2). Returns the
+/// number of nodes moved.
+fn reregister_lost_nodes(n: usize, edges: &[LocalEdge], rot: &mut [UnitQuaternion<f64>], thr_deg: f64) -> usize {
+    let mut inliers = vec![0usize; n];
+    for e in edges {
+        if relative_rotation_error_deg(&rot[e.i], &rot[e.j], &e.rel) <= thr_deg {
+            inliers[e.i] += 1;
+            inliers[e.j] += 1;
+        }
+    }
+    let lost: Vec<usize> = (0..n).filter(|&v| inliers[v] == 0).collect();
+    if lost.is_empty() {
+        return 0;
+    }
+    let mut incident: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for (k, e) in edges.iter().enumerate() {
+        if inliers[e.i] == 0 || inliers[e.j] == 0 {
+            incident[e.i].push(k);
+            incident[e.j].push(k);
+        }
+    }
+    let thr = thr_deg.to_radians();
+    let mut moved = 0;
+    for &v in &lost {
+        // Candidate R_v from each edge to a non-lost node u.
+        let candidates: Vec<UnitQuaternion<f64>> = incident[v]
+            .iter()
+            .filter_map(|&k| {
+                let e = &edges[k];
+                if e.i == v && inliers[e.j] > 0 {
+                    Some(e.rel.inverse() * rot[e.j]) // R_ij = R_j R_iᵀ ⇒ R_i = R_ijᵀ R_j
+                } else if e.j == v && inliers[e.i] > 0 {
+                    Some(e.rel * rot[e.i])
+                } else {
+                    None
+                }
+            })
+            .collect();
+        let mut best: Option<(usize, UnitQuaternion<f64>)> = None;
+        for cand in &candidates {
+            let support = candidates.iter().filter(|c| c.angle_to(cand) <= thr).count();
+            if best.is_none_or(|(s, _)| support > s) {
+                best = Some((support, *cand));
+            }
+        }
+        if let Some((support, r)) = best {
+            if support >= 2 {
+                rot[v] = r;
+                moved += 1;
+            }
+        }
+    }
+    moved
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
