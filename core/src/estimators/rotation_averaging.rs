@@ -562,6 +562,32 @@ mod tests {
         assert!(rejected + 2 >= outliers.len(), "rejected {rejected} of {}", outliers.len());
     }
 
+    /// A node whose edges are mostly wrong (its star failed) but two agree is kept, correctly.
+    #[test]
+    fn node_with_mostly_outlier_edges_is_reregistered() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let n = 30;
+        let (gt, pairs) = graph(n - 1, &mut rng);
+        let mut gt = gt;
+        gt.push(random_rotation(&mut rng, 3.0));
+        let v = n - 1;
+        let mut edges: Vec<_> = pairs
+            .iter()
+            .map(|&(i, j)| RelativeRotation { i, j, rotation: gt[j] * gt[i].inverse(), weight: 1.0 })
+            .collect();
+        for u in 0..10 {
+            let rotation = if u < 2 { gt[u] * gt[v].inverse() } else { random_rotation(&mut rng, 3.0) };
+            edges.push(RelativeRotation { i: v, j: u, rotation, weight: 1.0 });
+        }
+        let res = average_rotations(n, &edges, &RotationAveragingOptions::default()).unwrap();
+        assert_eq!(res.components.len(), 1);
+        assert_eq!(res.components[0].nodes.len(), n);
+        let err = max_error(&gt, &res.components[0]);
+        assert!(err < 1e-6, "max error {err}°");
+        let k = edges.len() - 10;
+        assert!(res.inlier[k] && res.inlier[k + 1] && !res.inlier[k + 2]);
+    }
+
     #[test]
     fn components_are_separate_and_small_ones_dropped() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
