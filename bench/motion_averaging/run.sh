@@ -21,4 +21,5 @@ echo "## scale: 1,000 images (grid), 25 neighbours"
 "$py" bench/motion_averaging/pycolmap_anchor.py "$tmp/grid1000" 2>/dev/null
 
 echo "## scale: 10,000 images (grid), 25 neighbours"
-"$bin" 10000
+"$bin" 10000 --anchor-dir "$tmp/grid10000"
+"$py" bench/motion_averaging/pycolmap_anchor.py "$tmp/grid10000" 2>/dev/null
