@@ -69,6 +69,13 @@ pub struct MergeStarsArgs {
     /// Components with fewer images are not written (they are listed in the report).
     #[arg(long, default_value_t = 3)]
     pub min_component_size: usize,
+    /// A COLMAP model with known intrinsics: a physical camera any of whose images is in it (by
+    /// name) takes that image's camera there and is not averaged.
+    #[arg(long, value_name = "MODEL")]
+    pub known_intrinsics: Option<PathBuf>,
+    /// Mark known intrinsics as refinable by later stages (they are still not averaged).
+    #[arg(long, requires = "known_intrinsics")]
+    pub refine_intrinsics: bool,
 
     /// Simulate a star set from this ground-truth COLMAP model instead of merging.
     #[arg(long, value_name = "GT_MODEL")]
@@ -304,7 +311,14 @@ pub fn run(args: MergeStarsArgs) -> Result<(), CliError> {
     options.rotation.max_rotation_error_deg = args.max_rotation_error_deg;
     options.min_component_size = args.min_component_size.max(1);
 
-    let (set, names) = read_star_set(stars_dir, mode)?;
+    let (mut set, names) = read_star_set(stars_dir, mode)?;
+    if let Some(dir) = &args.known_intrinsics {
+        let known = read_model(dir)
+            .map_err(|e| CliError::input(anyhow::anyhow!("--known-intrinsics {}: {e}", dir.display())))?;
+        options.known_cameras = apply_known_intrinsics(&mut set, &known);
+        options.refine_known = args.refine_intrinsics;
+        tracing::info!("{} camera(s) with known intrinsics from {}", options.known_cameras.len(), dir.display());
+    }
     tracing::info!("read {} stars over {} images from {}", set.stars.len(), set.images.len(), stars_dir.display());
     let result = merge_stars(&set, &options).bad_input()?;
     let format = match args.output_type {
@@ -490,6 +504,25 @@ pub fn read_star_set(dir: &Path, mode: IntrinsicsMode) -> Result<(StarSet, Vec<S
     Ok((set, names))
 }
 
+/// Replaces every physical camera of `set` that has an image (by name) in `known` by that
+/// image's camera in `known` (keeping the set's camera id); returns the ids replaced.
+pub fn apply_known_intrinsics(set: &mut StarSet, known: &Reconstruction) -> std::collections::BTreeSet<u32> {
+    let by_name = known.image_ids_by_name();
+    let mut out = std::collections::BTreeSet::new();
+    for im in set.images.values() {
+        if out.contains(&im.camera_id) {
+            continue;
+        }
+        let Some(&kid) = by_name.get(im.name.as_str()) else { continue };
+        let Some(cam) = known.images.get(&kid).and_then(|k| known.cameras.get(&k.camera_id)) else { continue };
+        let mut cam = cam.clone();
+        cam.camera_id = im.camera_id;
+        set.cameras.insert(im.camera_id, cam);
+        out.insert(im.camera_id);
+    }
+    out
+}
+
 /// Writes the merged components and `merge_report.json`.
 fn write_result(
     output: &Path,
@@ -667,4 +700,110 @@ pub fn write_star_set(
     write(MANIFEST, manifest.to_toml())?;
     write("simulation.toml", record.to_toml())?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gluemap_core::estimators::star_simulation::ring_scene;
+    use gluemap_core::eval::{evaluate, Protocol};
+
+    fn args() -> MergeStarsArgs {
+        MergeStarsArgs {
+            stars: None,
+            output: None,
+            output_type: OutputType::Bin,
+            intrinsics_mode: "shared".into(),
+            formulation: "scaled".into(),
+            baseline_frame: "star-mean".into(),
+            two_way_check: false,
+            max_rotation_error_deg: 5.0,
+            min_component_size: 3,
+            known_intrinsics: None,
+            refine_intrinsics: false,
+            simulate_from: None,
+            out: None,
+            neighbors: 8,
+            rotation_noise_deg: 0.0,
+            direction_noise_deg: 0.0,
+            baseline_noise: 0.0,
+            focal_noise: 0.05,
+            outlier_stars: 0.0,
+            swapped_members: 0.0,
+            scale_min: 0.1,
+            scale_max: 10.0,
+            seed: 1,
+        }
+    }
+
+    #[test]
+    fn manifest_round_trips_and_rejects_bad_input() {
+        let m = Manifest {
+            format: Some(FORMAT_NAME.into()),
+            version: Some(1),
+            stars: vec![ManifestStar {
+                model: "s0".into(),
+                images: Some(vec!["a/1.jpg".into(), "b.jpg".into()]),
+                center: None,
+                overlap: [("b.jpg".to_string(), 0.5)].into_iter().collect(),
+                triangulation_angle_deg: [("b.jpg".to_string(), 7.0)].into_iter().collect(),
+            }],
+        };
+        assert_eq!(Manifest::parse(&m.to_toml()).unwrap(), m);
+        let e = Manifest::parse("[[star]]\nimages = [\"a\"]\n").unwrap_err();
+        assert!(e.contains("star 0") && e.contains("missing `model`"), "{e}");
+        let e = Manifest::parse("[[star]]\nmodel = \"m\"\n[star.overlap]\nx = \"high\"\n").unwrap_err();
+        assert!(e.contains("not a number"), "{e}");
+        assert!(Manifest::parse("stars = 1").unwrap_err().contains("unknown key"));
+    }
+
+    /// Simulate → write → read → merge → evaluate, through the files.
+    #[test]
+    fn simulated_star_set_round_trips_through_files() {
+        let tmp = tempfile::tempdir().unwrap();
+        let gt = ring_scene(30, 5);
+        let gt_dir = tmp.path().join("gt");
+        write_model(&gt, &gt_dir, ModelFormat::Binary).unwrap();
+        let stars_dir = tmp.path().join("stars");
+        let mut a = args();
+        a.simulate_from = Some(gt_dir.clone());
+        a.out = Some(stars_dir.clone());
+        run(a).unwrap_or_else(|e| panic!("{e}"));
+        assert!(stars_dir.join(MANIFEST).is_file() && stars_dir.join("star_00000").is_dir());
+
+        let (set, names) = read_star_set(&stars_dir, IntrinsicsMode::Shared).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(set.stars.len(), 30);
+        assert_eq!(names[3], "star_00003");
+        assert_eq!(set.cameras.len(), 1);
+        assert!(set.stars[0].views[1].triangulation_angle_deg.is_some());
+
+        let out = tmp.path().join("model");
+        let mut a = args();
+        a.stars = Some(stars_dir.clone());
+        a.output = Some(out.clone());
+        run(a).unwrap_or_else(|e| panic!("{e}"));
+        let est = read_model(&out.join("0")).unwrap();
+        let report = evaluate(&gt, &est, Protocol::Colmap, &[1.0]).unwrap();
+        assert!(report.auc_at(1.0).unwrap() > 99.999, "{report}");
+        // Focal: the median of noisy samples stays near the truth (800).
+        let f = est.cameras.values().next().unwrap().mean_focal_length();
+        assert!((f - 800.0).abs() < 30.0, "focal {f}");
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("merge_report.json")).unwrap()).unwrap();
+        assert_eq!(json["components"][0]["num_images"], 30);
+        assert_eq!(json["components"][0]["star_scales"].as_object().unwrap().len(), 30);
+
+        // Known intrinsics replace the average.
+        let mut known = gt.clone();
+        known.cameras.get_mut(&1).unwrap().params[0] = 1234.0;
+        let known_dir = tmp.path().join("known");
+        write_model(&known, &known_dir, ModelFormat::Text).unwrap();
+        let mut a = args();
+        a.stars = Some(stars_dir);
+        a.output = Some(out.clone());
+        a.known_intrinsics = Some(known_dir);
+        run(a).unwrap_or_else(|e| panic!("{e}"));
+        let est = read_model(&out.join("0")).unwrap();
+        assert_eq!(est.cameras.values().next().unwrap().params[0], 1234.0);
+    }
 }
