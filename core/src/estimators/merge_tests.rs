@@ -181,3 +181,22 @@ fn disconnected_input_gives_one_model_per_component() {
         vec![(5000, DropReason::RotationComponent), (5001, DropReason::RotationComponent), (6000, DropReason::NoEdges)]
     );
 }
+
+/// A star whose edges are all below the triangulation-angle gate gets no residuals but still a
+/// scale (from the solved centres), consistent with the others up to the gauge.
+#[test]
+fn gated_star_still_gets_its_scale() {
+    let gt = ring_scene(30, 6);
+    let mut sim =
+        simulate_stars(&gt, &StarSimulationOptions { max_neighbors: 8, seed: 9, ..Default::default() }).unwrap();
+    for v in sim.stars.stars[4].views.iter_mut().skip(1) {
+        v.triangulation_angle_deg = Some(0.5);
+    }
+    let res = merge_stars(&sim.stars, &MergeOptions::default()).unwrap();
+    assert_eq!(res.stats.triangulation_gated, 8);
+    let comp = &res.components[0];
+    assert_eq!(comp.reconstruction.images.len(), 30);
+    let ratio = comp.star_scales[&0] / sim.scales[0];
+    let s4 = comp.star_scales[&4] / sim.scales[4];
+    assert!((s4 / ratio - 1.0).abs() < 1e-8, "gated star scale off by {}", s4 / ratio);
+}

@@ -359,6 +359,14 @@ pub fn merge_stars(set: &StarSet, options: &MergeOptions) -> Result<MergeResult,
     }
 
     // 7. Models.
+    let mut stars_by_center: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for (l, star) in set.stars.iter().enumerate() {
+        stars_by_center[index[&star.views[0].image_id]].push(l);
+    }
+    let mut edges_by_star: Vec<Vec<usize>> = vec![Vec::new(); set.stars.len()];
+    for (k, e) in edges.iter().enumerate() {
+        edges_by_star[e.star].push(k);
+    }
     let mut components = Vec::new();
     let mut placed = vec![false; n];
     for comp in &sa.components {
@@ -385,14 +393,19 @@ pub fn merge_stars(set: &StarSet, options: &MergeOptions) -> Result<MergeResult,
             comp.stars.iter().copied().zip(comp.scales.iter().copied()).collect();
         // Stars without inlier baselines here: median ‖b‖ / ‖c_j − c_i‖ over their edges.
         let mut extra: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
-        for e in edges.iter() {
-            if star_scales.contains_key(&e.star) {
-                continue;
-            }
-            if let (Some(ci), Some(cj)) = (centre_of.get(&e.i), centre_of.get(&e.j)) {
-                let d = (cj - ci).norm();
-                if d > 0.0 {
-                    extra.entry(e.star).or_default().push(e.position.norm() / d);
+        for v in &comp.nodes {
+            for &l in &stars_by_center[*v] {
+                if star_scales.contains_key(&l) {
+                    continue;
+                }
+                for &k in &edges_by_star[l] {
+                    let e = &edges[k];
+                    if let (Some(ci), Some(cj)) = (centre_of.get(&e.i), centre_of.get(&e.j)) {
+                        let d = (cj - ci).norm();
+                        if d > 0.0 {
+                            extra.entry(l).or_default().push(e.position.norm() / d);
+                        }
+                    }
                 }
             }
         }
