@@ -4,6 +4,7 @@
 //! cargo run --release -p gluemap-core --example motion_averaging_bench -- [N] [--neighbors K]
 //!     [--rotation-noise-deg 1] [--direction-noise-deg 2] [--outlier-stars 0.1] [--seed 1]
 //!     [--swapped-members 0] [--scene grid|ring] [--eval] [--anchor-dir DIR]
+//!     [--formulation scaled|convex] [--baseline-frame star-mean|member]
 //! ```
 //!
 //! Builds a synthetic scene of `N` cameras (grid: looking down at a ground plane; ring: looking
@@ -23,8 +24,9 @@ use std::io::Write;
 use std::path::Path;
 use std::time::Instant;
 
-use gluemap_core::estimators::motion_averaging::{merge_stars, MergeOptions};
+use gluemap_core::estimators::motion_averaging::{merge_stars, BaselineFrame, MergeOptions};
 use gluemap_core::estimators::rotation_averaging::{average_rotations, RelativeRotation, RotationAveragingOptions};
+use gluemap_core::estimators::similarity_averaging::Formulation;
 use gluemap_core::estimators::star_simulation::{grid_scene, ring_scene, simulate_stars, StarSimulationOptions};
 use gluemap_core::estimators::SimulatedStars;
 use gluemap_core::eval::{evaluate, Protocol};
@@ -51,6 +53,7 @@ fn main() {
     let mut scene = "grid".to_string();
     let mut eval = false;
     let mut anchor: Option<String> = None;
+    let mut merge_opts = MergeOptions::default();
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut val = || it.next().cloned().unwrap_or_else(|| panic!("{a} needs a value"));
@@ -64,6 +67,18 @@ fn main() {
             "--scene" => scene = val(),
             "--eval" => eval = true,
             "--anchor-dir" => anchor = Some(val()),
+            "--formulation" => {
+                merge_opts.similarity.formulation = match val().as_str() {
+                    "convex" => Formulation::Convex,
+                    _ => Formulation::Scaled,
+                }
+            }
+            "--baseline-frame" => {
+                merge_opts.baseline_frame = match val().as_str() {
+                    "member" => BaselineFrame::Member,
+                    _ => BaselineFrame::StarMean,
+                }
+            }
             s => n = s.parse().unwrap_or_else(|_| panic!("unknown argument {s}")),
         }
     }
@@ -76,7 +91,7 @@ fn main() {
         write_anchor(Path::new(dir), &gt, &sim);
     }
     let t = Instant::now();
-    let res = merge_stars(&sim.stars, &MergeOptions::default()).expect("merge");
+    let res = merge_stars(&sim.stars, &merge_opts).expect("merge");
     let merge_s = t.elapsed().as_secs_f64();
     let hwm_after = vm_hwm_mib();
     let s = &res.stats;
