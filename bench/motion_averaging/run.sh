@@ -14,12 +14,12 @@ trap 'rm -rf "$tmp"' EXIT
 echo "## robustness: 200-image ring, 1° rotation / 2° direction noise, 10 % outlier stars"
 "$bin" 200 --scene ring --eval --anchor-dir "$tmp/ring200"
 echo "## anchor (same edges as pycolmap)"
-"$py" bench/motion_averaging/pycolmap_anchor.py "$tmp/ring200" 2>/dev/null
+"$py" tests/python/motion_averaging_anchor.py "$tmp/ring200" 2>/dev/null
 
 echo "## scale: 1,000 images (grid), 25 neighbours"
 "$bin" 1000 --anchor-dir "$tmp/grid1000" --eval
-"$py" bench/motion_averaging/pycolmap_anchor.py "$tmp/grid1000" 2>/dev/null
+"$py" tests/python/motion_averaging_anchor.py "$tmp/grid1000" 2>/dev/null
 
 echo "## scale: 10,000 images (grid), 25 neighbours"
 "$bin" 10000 --anchor-dir "$tmp/grid10000"
-"$py" bench/motion_averaging/pycolmap_anchor.py "$tmp/grid10000" 2>/dev/null
+"$py" tests/python/motion_averaging_anchor.py "$tmp/grid10000" 2>/dev/null

@@ -13,7 +13,7 @@
 //! (`VmHWM` of /proc/self/status) before and after the merge. `--eval` also scores the result
 //! with the COLMAP protocol (AUC@1/3/5; all N² pairs, so slow and memory-hungry for large N).
 //! `--anchor-dir DIR` prepares the pycolmap rotation-averaging anchor
-//! (bench/motion_averaging/pycolmap_anchor.py): it writes the ground-truth rotations
+//! (tests/python/motion_averaging_anchor.py): it writes the ground-truth rotations
 //! (`gt.txt`), the relative rotations pycolmap gets (`pairs.txt`: per unordered pair the star
 //! edge of highest overlap, the reference's selection, reference-notes.md §11.1), and our
 //! rotation averaging's estimates on those same edges (`ours_pairs.txt`) and on all star

@@ -1,7 +1,9 @@
 """Anchor: COLMAP's rotation averaging (pycolmap `run_rotation_averaging`) vs ours, on identical
 relative rotations.
 
-Usage: pycolmap_anchor.py DIR   (DIR written by `motion_averaging_bench --anchor-dir DIR`)
+Usage: motion_averaging_anchor.py DIR [--json]
+(DIR written by `motion_averaging_bench --anchor-dir DIR` or tests/tests/motion_averaging_pycolmap.rs;
+--json prints one JSON object instead of the table).
 
 pycolmap gets one edge per unordered pair (`pairs.txt`, the star edge of highest overlap, as
 the official GLUEMAP code does, reference-notes.md §11.1) with `num_matches = max(int(1000 o), 1)`,
@@ -12,6 +14,7 @@ R_gt,i^T R_est,i and scored by the median / 90th percentile of the per-image ang
 method did not register count as 180 degrees.
 """
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -105,12 +108,18 @@ def main():
     for name, label in [("pairs", "gluemap (same pair edges)"), ("all", "gluemap (all star edges)")]:
         t = timing[name]
         rows.append((label, read_rotations(d / f"ours_{name}.txt"), float(t[0]), int(t[1])))
+    results = []
+    for label, e, s, n in rows:
+        med, p90, reg = score(gt, e)
+        results.append({"method": label, "edges": n, "registered": reg, "median_deg": med, "p90_deg": p90, "seconds": s})
+    if "--json" in sys.argv[2:]:
+        print(json.dumps({"images": len(gt), "results": results}))
+        return
     print(f"images: {len(gt)}")
     print("| method | edges | registered | median error (deg) | p90 error (deg) | time (s) |")
     print("| --- | --- | --- | --- | --- | --- |")
-    for label, e, s, n in rows:
-        med, p90, reg = score(gt, e)
-        print(f"| {label} | {n} | {reg} | {med:.4f} | {p90:.4f} | {s:.3f} |")
+    for r in results:
+        print(f"| {r['method']} | {r['edges']} | {r['registered']} | {r['median_deg']:.4f} | {r['p90_deg']:.4f} | {r['seconds']:.3f} |")
 
 
 if __name__ == "__main__":
