@@ -54,6 +54,9 @@ enum Command {
     /// List built-in and loaded plugins.
     #[command(subcommand)]
     Plugins(commands::plugins::PluginsCommand),
+    /// Merge local star reconstructions into global models (rotation + similarity averaging),
+    /// or simulate a star set from a ground-truth model.
+    MergeStars(commands::merge_stars::MergeStarsArgs),
 }
 
 fn init_logging(verbose: u8, quiet: bool) {
@@ -86,6 +89,7 @@ fn main() -> ExitCode {
         Some(Command::Eval(a)) => commands::eval::run(a),
         Some(Command::Config(a)) => commands::config::run(a),
         Some(Command::Plugins(c)) => commands::plugins::run(c),
+        Some(Command::MergeStars(a)) => commands::merge_stars::run(a),
         None => match cli.run.config {
             Some(path) => commands::run::run(&path, &cli.run.set),
             None => Err(CliError::usage("nothing to do: pass --config pipeline.toml or a subcommand (see --help)")),
