@@ -107,6 +107,8 @@ pub struct BundleAdjustmentOptions {
     pub image_ids: Option<BTreeSet<ImageId>>,
     pub constant_frames: BTreeSet<FrameId>,
     pub constant_cameras: BTreeSet<CameraId>,
+    /// Per-camera override of the three `refine_*` intrinsics flags.
+    pub camera_refinement: BTreeMap<CameraId, IntrinsicsRefinement>,
     pub constant_points: BTreeSet<Point3DId>,
     pub gauge: Gauge,
     /// Ceres solver options (default: COLMAP's, see [`SolverOptions::colmap_bundle_adjustment`]).
@@ -139,6 +141,7 @@ impl Default for BundleAdjustmentOptions {
             image_ids: None,
             constant_frames: BTreeSet::new(),
             constant_cameras: BTreeSet::new(),
+            camera_refinement: BTreeMap::new(),
             constant_points: BTreeSet::new(),
             gauge: Gauge::TwoCamsFromWorld,
             solver: SolverOptions::colmap_bundle_adjustment(),
@@ -169,6 +172,14 @@ impl std::fmt::Debug for BundleAdjustmentOptions {
             .field("num_threads", &self.num_threads)
             .finish_non_exhaustive()
     }
+}
+
+/// Which intrinsics of one camera are refined (overrides the global `refine_*` flags).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IntrinsicsRefinement {
+    pub focal_length: bool,
+    pub principal_point: bool,
+    pub extra_params: bool,
 }
 
 /// An observation of a virtual track.
@@ -417,9 +428,16 @@ fn run(
     let mut rig_has_ref: BTreeSet<RigId> = BTreeSet::new();
     let bad = |e: super::problem::ProblemError| BaError::Solve(SolveError::Problem(e));
 
+    let refine_of = |cid: CameraId| {
+        options.camera_refinement.get(&cid).copied().unwrap_or(IntrinsicsRefinement {
+            focal_length: options.refine_focal_length,
+            principal_point: options.refine_principal_point,
+            extra_params: options.refine_extra_params,
+        })
+    };
     let camera_constant = |cid: CameraId| {
-        options.constant_cameras.contains(&cid)
-            || !(options.refine_focal_length || options.refine_principal_point || options.refine_extra_params)
+        let r = refine_of(cid);
+        options.constant_cameras.contains(&cid) || !(r.focal_length || r.principal_point || r.extra_params)
     };
     for (&id, info) in &infos {
         if let std::collections::btree_map::Entry::Vacant(e) = frame_block.entry(info.frame_id) {
@@ -448,13 +466,14 @@ fn run(
                 problem.set_constant(b, true).map_err(bad)?;
             } else {
                 let mut fixed: Vec<usize> = Vec::new();
-                if !options.refine_focal_length {
+                let refine = refine_of(info.camera_id);
+                if !refine.focal_length {
                     fixed.extend_from_slice(cam.model.focal_length_idxs());
                 }
-                if !options.refine_principal_point {
+                if !refine.principal_point {
                     fixed.extend_from_slice(&cam.model.principal_point_idxs());
                 }
-                if !options.refine_extra_params {
+                if !refine.extra_params {
                     fixed.extend(cam.model.extra_params_idxs());
                 }
                 problem.set_constant_coordinates(b, &fixed).map_err(bad)?;

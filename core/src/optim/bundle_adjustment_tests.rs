@@ -417,6 +417,24 @@ fn bad_inputs_give_clear_errors_or_counts() {
 }
 
 #[test]
+fn per_camera_refinement_and_constant_cameras() {
+    let gt = synthetic_scene(CameraModelId::SimpleRadial, 6, 40, false, 71);
+    let mut rec = gt.clone();
+    add_pixel_noise(&mut rec, 0.5, 72);
+    let mut o = opts(1);
+    o.constant_cameras.insert(2);
+    o.camera_refinement
+        .insert(3, IntrinsicsRefinement { focal_length: false, principal_point: true, extra_params: false });
+    bundle_adjust(&mut rec, &o).unwrap();
+    assert_eq!(rec.cameras[&2].params, gt.cameras[&2].params);
+    let (c3, g3) = (&rec.cameras[&3].params, &gt.cameras[&3].params);
+    assert_eq!((c3[0], c3[3]), (g3[0], g3[3]), "focal and k of camera 3 must stay");
+    assert!(c3[1] != g3[1] && c3[2] != g3[2], "principal point of camera 3 must move");
+    let (c4, g4) = (&rec.cameras[&4].params, &gt.cameras[&4].params);
+    assert!(c4[0] != g4[0] && c4[3] != g4[3] && c4[1] == g4[1], "camera 4 follows the global flags");
+}
+
+#[test]
 fn gauge_two_cams_fixes_first_frame_and_one_coordinate() {
     let gt = synthetic_scene(CameraModelId::SimplePinhole, 6, 40, true, 61);
     let mut rec = gt.clone();

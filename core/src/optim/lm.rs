@@ -355,7 +355,7 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
         summary.time_evaluate_s += te.elapsed().as_secs_f64();
         // Parameter tolerance.
         let step_norm = norm(&delta);
-        let x_norm = norm(&x);
+        let x_norm = variable_norm(&program, &x);
         if step_norm <= options.parameter_tolerance * (x_norm + options.parameter_tolerance) {
             finish(
                 &mut summary,
@@ -429,6 +429,15 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
     program.write_back(&x, problem);
     summary.total_time_s = t0.elapsed().as_secs_f64();
     Ok(summary)
+}
+
+/// `‖x‖` over the variable blocks' ambient values (Ceres' reduced parameter vector).
+fn variable_norm(p: &Program, x: &[f64]) -> f64 {
+    (0..p.manifolds.len())
+        .filter(|&b| p.free_size[b] > 0)
+        .map(|b| p.block_values(x, b).iter().map(|v| v * v).sum::<f64>())
+        .sum::<f64>()
+        .sqrt()
 }
 
 fn norm(v: &[f64]) -> f64 {
