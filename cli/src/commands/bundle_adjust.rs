@@ -32,12 +32,16 @@ pub struct BundleAdjustArgs {
     /// Loss scale in pixels.
     #[arg(long, default_value_t = 1.0)]
     pub loss_scale: f64,
+    /// Refine the focal length(s) of every camera.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub refine_focal: bool,
+    /// Refine the principal point of every camera.
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub refine_principal_point: bool,
+    /// Refine the distortion (extra) parameters of every camera.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub refine_extra: bool,
+    /// Levenberg–Marquardt iteration cap.
     #[arg(long, default_value_t = 100)]
     pub max_iterations: usize,
     /// Worker threads (default: all cores).
