@@ -119,7 +119,9 @@ pub struct BundleAdjustmentOptions {
     pub max_num_images_direct_sparse_solver: usize,
     /// Worker threads (None: rayon's global pool).
     pub num_threads: Option<usize>,
-    /// Loss of virtual observations (GLUEMAP: Arctan(5)).
+    /// Loss of virtual observations. Default: GLUEMAP's `pyceres.ArctanLoss(5.0)`, i.e.
+    /// `ρ(s) = 5 atan(s / 5)`, which is our Arctan with scale `√5` px (our scale is in residual
+    /// units, `ρ(s) = a² atan(s / a²)`, see [`super::loss`]).
     pub virtual_loss: BuiltinLoss,
     /// Virtual observations closer than this to the image plane are skipped (degrees).
     pub virtual_min_angle_deg: f64,
@@ -149,7 +151,7 @@ impl Default for BundleAdjustmentOptions {
             max_num_images_direct_dense_solver: 50,
             max_num_images_direct_sparse_solver: 1000,
             num_threads: None,
-            virtual_loss: BuiltinLoss { kind: LossKind::Arctan, scale: 5.0 },
+            virtual_loss: BuiltinLoss { kind: LossKind::Arctan, scale: 5.0f64.sqrt() },
             virtual_min_angle_deg: 5.0,
         }
     }

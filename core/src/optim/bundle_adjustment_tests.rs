@@ -127,6 +127,10 @@ fn defaults_match_pycolmap() {
         (100, 200, 10)
     );
     assert_eq!((s.initial_trust_region_radius, s.min_relative_decrease, s.min_lm_diagonal), (1e4, 1e-3, 1e-6));
+    // GLUEMAP's virtual-track loss: pyceres ArctanLoss(5) = 5 atan(s / 5).
+    for s_ in [0.5, 3.0, 40.0] {
+        assert!((o.virtual_loss.rho(s_)[0] - 5.0 * (s_ / 5.0f64).atan()).abs() < 1e-12);
+    }
     let c = SolverOptions::default();
     assert_eq!((c.function_tolerance, c.gradient_tolerance, c.parameter_tolerance), (1e-6, 1e-10, 1e-8));
 }
