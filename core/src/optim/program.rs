@@ -8,8 +8,10 @@
 //! * Free (tangent) coordinates: F blocks first, then E blocks; `free_offset[b]` is where
 //!   block `b`'s free coordinates start. The reduced camera system is indexed by `[0, n_f)`.
 //! * Jacobian: per residual block `r` (rows `m_r`) and per variable parameter block of `r`, a
-//!   row-major `m_r × free_size` matrix, stored contiguously residual after residual. Columns
-//!   are the block's free tangent coordinates, multiplied by the Jacobi scaling.
+//!   row-major `m_r × free_size` matrix, stored contiguously residual after residual in the
+//!   *storage order* (residual blocks grouped by their eliminated block, like Ceres' Schur
+//!   program, so the per-point passes stream through memory). Columns are the block's free
+//!   tangent coordinates, multiplied by the Jacobi scaling.
 //!
 //! # Robust loss correction (Ceres' `Corrector`, Triggs et al. §4.3)
 //!

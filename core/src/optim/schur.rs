@@ -9,7 +9,7 @@
 //!   `b = −g_F + W (V + D_E²)⁻¹ g_E`;
 //! * back substitution `y_E = (V + D_E²)⁻¹ (−g_E − Wᵀ y_F)`.
 //!
-//! `V`, `W`, `U`, `g` are computed once per Jacobian evaluation ([`Linearization`]); each LM
+//! `V`, `W`, `U`, `g` are computed once per Jacobian evaluation (`Linearization`); each LM
 //! solve (the radius changes after a rejected step) only adds the damping, inverts the 3×3
 //! point blocks and forms or applies `S`. `S` is solved by
 //!
@@ -25,6 +25,16 @@
 //! All passes run in parallel with rayon: over eliminated blocks (their rows of `V`, `W`,
 //! back substitution) and over rows of `S` (each row owned by one thread), so no locks are
 //! needed and no per-element allocation happens.
+//!
+//! Two structural optimizations:
+//!
+//! * **Super-blocks**: consecutive reduced blocks that appear in exactly the same residual
+//!   blocks (in BA: a pose and the intrinsics of a camera used by that image only) form one
+//!   block of `S` (fewer, larger blocks; the linear algebra is unchanged).
+//! * **GEMM elimination** (dense solver, dense-enough tracks): with `(V_e + D_e²)⁻¹ = F_e F_eᵀ`,
+//!   `W V⁻¹ Wᵀ = Z Zᵀ` for `Z = [W_e F_e]_e`; `S` is updated by one triangular GEMM per chunk of
+//!   points instead of block by block
+//!   ([`SolverOptions::dense_gemm_min_density`](super::lm::SolverOptions::dense_gemm_min_density)).
 
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)] // index-heavy numeric kernels; `!(x > 0)` also rejects NaN
 
