@@ -414,6 +414,25 @@ fn bad_inputs_give_clear_errors_or_counts() {
     assert!(s.final_rms_px.is_finite() && s.final_rms_px < 1e-6);
     assert!(rec.points3d.values().all(|p| p.xyz.iter().all(|v| v.is_finite()) && p.error.is_finite()));
     assert_eq!(rec.frames[&4].rig_from_world, Some(flip));
+    // Tracks shorter than min_track_length are left out: here all of them.
+    let mut rec = gt.clone();
+    let o = BundleAdjustmentOptions { min_track_length: 6, ..opts(1) };
+    assert_eq!(bundle_adjust(&mut rec, &o), Err(BaError::NoObservations));
+    // A failing (plugin) loss stops the solve with its error, leaving the model untouched.
+    struct Failing;
+    impl RobustLoss for Failing {
+        fn evaluate(&self, _: f64) -> Result<[f64; 3], crate::optim::LossError> {
+            Err(crate::optim::LossError { loss: "failing".into(), message: "plugin crashed".into() })
+        }
+        fn describe(&self) -> String {
+            "failing".into()
+        }
+    }
+    let mut rec = gt.clone();
+    let o = BundleAdjustmentOptions { custom_loss: Some(Arc::new(Failing)), ..opts(1) };
+    let e = bundle_adjust(&mut rec, &o).unwrap_err();
+    assert!(e.to_string().contains("plugin crashed"), "{e}");
+    assert_eq!(rec, gt);
     // Bad option.
     let mut rec = gt.clone();
     let o = BundleAdjustmentOptions { loss: BuiltinLoss { kind: LossKind::Huber, scale: -1.0 }, ..opts(1) };
