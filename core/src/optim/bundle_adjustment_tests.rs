@@ -127,6 +127,10 @@ fn defaults_match_pycolmap() {
         (100, 200, 10)
     );
     assert_eq!((s.initial_trust_region_radius, s.min_relative_decrease, s.min_lm_diagonal), (1e4, 1e-3, 1e-6));
+    // GLUEMAP's virtual-track loss: pyceres ArctanLoss(5) = 5 atan(s / 5).
+    for s_ in [0.5, 3.0, 40.0] {
+        assert!((o.virtual_loss.rho(s_)[0] - 5.0 * (s_ / 5.0f64).atan()).abs() < 1e-12);
+    }
     let c = SolverOptions::default();
     assert_eq!((c.function_tolerance, c.gradient_tolerance, c.parameter_tolerance), (1e-6, 1e-10, 1e-8));
 }
@@ -410,10 +414,47 @@ fn bad_inputs_give_clear_errors_or_counts() {
     assert!(s.final_rms_px.is_finite() && s.final_rms_px < 1e-6);
     assert!(rec.points3d.values().all(|p| p.xyz.iter().all(|v| v.is_finite()) && p.error.is_finite()));
     assert_eq!(rec.frames[&4].rig_from_world, Some(flip));
+    // Tracks shorter than min_track_length are left out: here all of them.
+    let mut rec = gt.clone();
+    let o = BundleAdjustmentOptions { min_track_length: 6, ..opts(1) };
+    assert_eq!(bundle_adjust(&mut rec, &o), Err(BaError::NoObservations));
+    // A failing (plugin) loss stops the solve with its error, leaving the model untouched.
+    struct Failing;
+    impl RobustLoss for Failing {
+        fn evaluate(&self, _: f64) -> Result<[f64; 3], crate::optim::LossError> {
+            Err(crate::optim::LossError { loss: "failing".into(), message: "plugin crashed".into() })
+        }
+        fn describe(&self) -> String {
+            "failing".into()
+        }
+    }
+    let mut rec = gt.clone();
+    let o = BundleAdjustmentOptions { custom_loss: Some(Arc::new(Failing)), ..opts(1) };
+    let e = bundle_adjust(&mut rec, &o).unwrap_err();
+    assert!(e.to_string().contains("plugin crashed"), "{e}");
+    assert_eq!(rec, gt);
     // Bad option.
     let mut rec = gt.clone();
     let o = BundleAdjustmentOptions { loss: BuiltinLoss { kind: LossKind::Huber, scale: -1.0 }, ..opts(1) };
     assert!(matches!(bundle_adjust(&mut rec, &o), Err(BaError::InvalidOptions(_))));
+}
+
+#[test]
+fn per_camera_refinement_and_constant_cameras() {
+    let gt = synthetic_scene(CameraModelId::SimpleRadial, 6, 40, false, 71);
+    let mut rec = gt.clone();
+    add_pixel_noise(&mut rec, 0.5, 72);
+    let mut o = opts(1);
+    o.constant_cameras.insert(2);
+    o.camera_refinement
+        .insert(3, IntrinsicsRefinement { focal_length: false, principal_point: true, extra_params: false });
+    bundle_adjust(&mut rec, &o).unwrap();
+    assert_eq!(rec.cameras[&2].params, gt.cameras[&2].params);
+    let (c3, g3) = (&rec.cameras[&3].params, &gt.cameras[&3].params);
+    assert_eq!((c3[0], c3[3]), (g3[0], g3[3]), "focal and k of camera 3 must stay");
+    assert!(c3[1] != g3[1] && c3[2] != g3[2], "principal point of camera 3 must move");
+    let (c4, g4) = (&rec.cameras[&4].params, &gt.cameras[&4].params);
+    assert!(c4[0] != g4[0] && c4[3] != g4[3] && c4[1] == g4[1], "camera 4 follows the global flags");
 }
 
 #[test]
