@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Bundle-adjustment benchmark: gluemap (core/examples/ba_bench.rs) vs pycolmap 4.2.1 (Ceres).
+"""Bundle-adjustment benchmark: gluemap (interop/examples/ba_bench.rs) vs pycolmap 4.2.1 (Ceres).
 
 For every case a seeded synthetic problem is made with pycolmap's `synthesize_dataset` +
 `synthesize_noise`, written as a COLMAP binary model, and solved by both tools with the same
@@ -9,7 +9,7 @@ computed by the same code (`ba_bench rms`). Usage:
 
     python bench/ba/run_bench.py [--cases small,large] [--threads 2] [--out bench/ba/results.md]
 
-Needs `cargo build --profile bench-fast -p gluemap-core --example ba_bench` first (or pass
+Needs `cargo build --profile bench-fast -p gluemap-interop --example ba_bench` first (or pass
 --bin PATH).
 """
 import argparse

@@ -47,6 +47,8 @@ enum Command {
     /// Inspect and import COLMAP databases.
     #[command(subcommand)]
     Db(commands::db::DbCommand),
+    /// Bundle-adjust a COLMAP model (defaults = pycolmap 4.2.1's BundleAdjustmentOptions, Huber loss).
+    BundleAdjust(commands::bundle_adjust::BundleAdjustArgs),
     /// Score a model against ground truth (relative-pose AUC, ATE).
     Eval(commands::eval::EvalArgs),
     /// Print or check pipeline configuration files.
@@ -87,6 +89,7 @@ fn main() -> ExitCode {
         Some(Command::Model(c)) => commands::model::run(c),
         Some(Command::Db(c)) => commands::db::run(c),
         Some(Command::Eval(a)) => commands::eval::run(a),
+        Some(Command::BundleAdjust(a)) => commands::bundle_adjust::run(a),
         Some(Command::Config(a)) => commands::config::run(a),
         Some(Command::Plugins(c)) => commands::plugins::run(c),
         Some(Command::MergeStars(a)) => commands::merge_stars::run(a),

@@ -1,3 +1,4 @@
+pub mod bundle_adjust;
 pub mod config;
 pub mod db;
 pub mod eval;

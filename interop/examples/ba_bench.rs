@@ -13,100 +13,15 @@
 //! measured identically): `√(Σ‖π(X) − x‖² / N)` over all observations, a failed projection
 //! counting as 0 (COLMAP's residual convention).
 //!
-//! TEMPORARY: the minimal COLMAP binary reader below (trivial rigs only: poses are taken from
-//! `images.bin`) is to be replaced by `gluemap_interop::model::read_model` once that lands.
+//! Models are read with `gluemap_interop::model::read_model` (any COLMAP 3.x/4.x model).
 
 use std::path::Path;
 use std::time::Instant;
 
 use gluemap_core::optim::bundle_adjustment::{bundle_adjust, BundleAdjustmentOptions, LinearSolverSelection};
 use gluemap_core::optim::{BuiltinLoss, LossKind};
-use gluemap_core::scene::{Camera, CameraModelId, Image, Point2D, Point3D, Reconstruction, Rigid3, TrackElement};
-use nalgebra::{Vector2, Vector3};
+use gluemap_core::scene::Reconstruction;
 
-// ---- TEMPORARY minimal COLMAP binary reader (replace by gluemap_interop::model::read_model) ----
-struct Cur<'a> {
-    b: &'a [u8],
-    p: usize,
-    file: String,
-}
-impl Cur<'_> {
-    fn take(&mut self, n: usize) -> Result<&[u8], String> {
-        if self.p + n > self.b.len() {
-            return Err(format!("{}: truncated at byte {}", self.file, self.p));
-        }
-        let s = &self.b[self.p..self.p + n];
-        self.p += n;
-        Ok(s)
-    }
-    fn u64(&mut self) -> Result<u64, String> {
-        Ok(u64::from_le_bytes(self.take(8)?.try_into().unwrap()))
-    }
-    fn u32(&mut self) -> Result<u32, String> {
-        Ok(u32::from_le_bytes(self.take(4)?.try_into().unwrap()))
-    }
-    fn i32(&mut self) -> Result<i32, String> {
-        Ok(i32::from_le_bytes(self.take(4)?.try_into().unwrap()))
-    }
-    fn f64(&mut self) -> Result<f64, String> {
-        Ok(f64::from_le_bytes(self.take(8)?.try_into().unwrap()))
-    }
-}
-
-fn read_file(dir: &Path, name: &str) -> Result<Vec<u8>, String> {
-    std::fs::read(dir.join(name)).map_err(|e| format!("{}: {e}", dir.join(name).display()))
-}
-
-fn read_model_minimal(dir: &Path) -> Result<Reconstruction, String> {
-    let mut rec = Reconstruction::new();
-    let b = read_file(dir, "cameras.bin")?;
-    let mut c = Cur { b: &b, p: 0, file: "cameras.bin".into() };
-    for _ in 0..c.u64()? {
-        let id = c.u32()?;
-        let model = CameraModelId::from_id(c.i32()?).map_err(|e| e.to_string())?;
-        let (w, h) = (c.u64()?, c.u64()?);
-        let mut cam = Camera::new(id, model, 1.0, w, h);
-        for v in cam.params.iter_mut() {
-            *v = c.f64()?;
-        }
-        rec.cameras.insert(id, cam);
-    }
-    let b = read_file(dir, "images.bin")?;
-    let mut c = Cur { b: &b, p: 0, file: "images.bin".into() };
-    for _ in 0..c.u64()? {
-        let id = c.u32()?;
-        let q = [c.f64()?, c.f64()?, c.f64()?, c.f64()?];
-        let t = [c.f64()?, c.f64()?, c.f64()?];
-        let camera_id = c.u32()?;
-        let len = c.b[c.p..].iter().position(|&x| x == 0).ok_or("images.bin: unterminated name")?;
-        let name = String::from_utf8_lossy(c.take(len + 1)?).trim_end_matches('\0').to_string();
-        let n = c.u64()? as usize;
-        let mut points2d = Vec::with_capacity(n);
-        for _ in 0..n {
-            let (x, y, pid) = (c.f64()?, c.f64()?, c.u64()?);
-            points2d.push(Point2D { xy: Vector2::new(x, y), point3d_id: (pid != u64::MAX).then_some(pid) });
-        }
-        let image = Image { image_id: id, name, camera_id, frame_id: 0, points2d };
-        rec.add_image_with_trivial_frame(image, Some(Rigid3::from_colmap(q, t)));
-    }
-    let b = read_file(dir, "points3D.bin")?;
-    let mut c = Cur { b: &b, p: 0, file: "points3D.bin".into() };
-    for _ in 0..c.u64()? {
-        let id = c.u64()?;
-        let xyz = Vector3::new(c.f64()?, c.f64()?, c.f64()?);
-        let rgb = c.take(3)?;
-        let color = [rgb[0], rgb[1], rgb[2]];
-        let error = c.f64()?;
-        let n = c.u64()? as usize;
-        let mut track = Vec::with_capacity(n);
-        for _ in 0..n {
-            track.push(TrackElement { image_id: c.u32()?, point2d_idx: c.u32()? });
-        }
-        rec.points3d.insert(id, Point3D { xyz, color, error, track });
-    }
-    Ok(rec)
-}
-// ---- end of TEMPORARY reader ----
 
 /// RMS reprojection error over all observations (failed projection = 0).
 fn rms(rec: &Reconstruction) -> f64 {
@@ -140,7 +55,7 @@ fn main() -> Result<(), String> {
         return Err("usage: ba_bench solve|rms DIR [options]".into());
     }
     let dir = Path::new(&args[2]);
-    let mut rec = read_model_minimal(dir)?;
+    let mut rec = gluemap_interop::model::read_model(dir).map_err(|e| e.to_string())?;
     if args[1] == "rms" {
         println!("rms_px={:.9} observations={}", rms(&rec), rec.num_observations());
         return Ok(());
