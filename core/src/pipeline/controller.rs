@@ -13,8 +13,8 @@ pub const STAGES: &[StageInfo] = &[
     StageInfo { name: "retrieval", what: "candidate pairs (exhaustive / global descriptor kNN)", available: false, tracking: "issue #5" },
     StageInfo { name: "pair_scoring", what: "matching, geometric verification, pair scores, view graph", available: false, tracking: "issue #5" },
     StageInfo { name: "local", what: "star (local) reconstructions", available: false, tracking: "later issues" },
-    StageInfo { name: "motion_averaging", what: "intrinsics, rotation and similarity averaging", available: false, tracking: "issue #4" },
-    StageInfo { name: "bundle_adjustment", what: "augmented bundle adjustment", available: false, tracking: "issue #3" },
+    StageInfo { name: "motion_averaging", what: "intrinsics, rotation and similarity averaging", available: false, tracking: "issue #4; standalone: gluemap merge-stars" },
+    StageInfo { name: "bundle_adjustment", what: "augmented bundle adjustment", available: false, tracking: "issue #3; plain BA standalone: gluemap bundle-adjust" },
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq)]
