@@ -28,7 +28,12 @@ CASES = {
     "50img_5k_opencv": dict(images=50, points=5000, model="OPENCV", track_length=-1),
     "200img_20k_simple_radial": dict(images=200, points=20000, model="SIMPLE_RADIAL", track_length=12),
     "200img_20k_opencv": dict(images=200, points=20000, model="OPENCV", track_length=12),
+    # Large cases (not in the default set: Ceres needs many minutes here). Track length 8
+    # gives the 800k observations for 100k points.
+    "1000img_100k_simple_radial": dict(images=1000, points=100000, model="SIMPLE_RADIAL", track_length=8),
+    "1000img_100k_opencv": dict(images=1000, points=100000, model="OPENCV", track_length=8),
 }
+DEFAULT_CASES = [c for c in CASES if not c.startswith("1000img")]
 PARAMS = {
     "SIMPLE_RADIAL": [1280.0, 512.0, 384.0, 0.05],
     "OPENCV": [1280.0, 1270.0, 512.0, 384.0, 0.05, -0.01, 0.001, -0.0005],
@@ -71,7 +76,7 @@ def rms_of(binary, path):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--cases", default=",".join(DEFAULT_CASES), help="comma-separated; also: " + ", ".join(CASES))
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--max-iterations", type=int, default=100)
     ap.add_argument("--loss", default="huber")
