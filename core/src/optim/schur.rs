@@ -227,20 +227,24 @@ impl SchurStructure {
         let mut w_len = 0;
         let mut slot_pair = vec![NONE; p.slots.len()];
         let mut mark = vec![NONE; nfb];
-        for e in 0..ne {
-            e_pair_ptr.push(pair_f.len());
-            let start = pair_f.len();
-            for &(r, _) in &e_res[e_res_ptr[e]..e_res_ptr[e + 1]] {
+        // Appends to `out` each F super-block touched by `residuals` not yet marked with `key`.
+        let push_distinct_f_blocks = |residuals: &[(usize, usize)], key: usize, mark: &mut [usize], out: &mut Vec<usize>| {
+            for &(r, _) in residuals {
                 for s in p.slot_start[r]..p.slot_start[r + 1] {
                     if let Role::F(f) = p.slots[s].role {
                         let f = sup[f];
-                        if mark[f] != e {
-                            mark[f] = e;
-                            pair_f.push(f);
+                        if mark[f] != key {
+                            mark[f] = key;
+                            out.push(f);
                         }
                     }
                 }
             }
+        };
+        for e in 0..ne {
+            e_pair_ptr.push(pair_f.len());
+            let start = pair_f.len();
+            push_distinct_f_blocks(&e_res[e_res_ptr[e]..e_res_ptr[e + 1]], e, &mut mark, &mut pair_f);
             pair_f[start..].sort_unstable();
             for &f in &pair_f[start..] {
                 pair_w.push(w_len);
@@ -283,17 +287,7 @@ impl SchurStructure {
             let start = u_col.len();
             mark[f] = f;
             u_col.push(f);
-            for &(r, _) in &f_res[f_res_ptr[f]..f_res_ptr[f + 1]] {
-                for s in p.slot_start[r]..p.slot_start[r + 1] {
-                    if let Role::F(f2) = p.slots[s].role {
-                        let f2 = sup[f2];
-                        if mark[f2] != f {
-                            mark[f2] = f;
-                            u_col.push(f2);
-                        }
-                    }
-                }
-            }
+            push_distinct_f_blocks(&f_res[f_res_ptr[f]..f_res_ptr[f + 1]], f, &mut mark, &mut u_col);
             u_col[start..].sort_unstable();
             for &f2 in &u_col[start..] {
                 u_off.push(u_len);
