@@ -6,6 +6,8 @@
 
 pub mod estimators;
 pub mod eval;
+pub mod geometry;
+pub mod matching;
 pub mod optim;
 pub mod pipeline;
 pub mod plugin;
