@@ -23,15 +23,21 @@ import time
 
 import pycolmap
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import drop_unlinked_points2d  # noqa: E402
+
 CASES = {
     "50img_5k_simple_radial": dict(images=50, points=5000, model="SIMPLE_RADIAL", track_length=-1),
     "50img_5k_opencv": dict(images=50, points=5000, model="OPENCV", track_length=-1),
     "200img_20k_simple_radial": dict(images=200, points=20000, model="SIMPLE_RADIAL", track_length=12),
     "200img_20k_opencv": dict(images=200, points=20000, model="OPENCV", track_length=12),
     # Large cases (not in the default set: Ceres needs many minutes here). Track length 8
-    # gives the 800k observations for 100k points.
-    "1000img_100k_simple_radial": dict(images=1000, points=100000, model="SIMPLE_RADIAL", track_length=8),
-    "1000img_100k_opencv": dict(images=1000, points=100000, model="OPENCV", track_length=8),
+    # gives the 800k observations for 100k points. synthesize_dataset also stores a 2D
+    # point for every other projection (100M for 1,000 x 100k) that no track uses; they are
+    # dropped from the file (drop_unlinked_points2d.py) so the problem is the 800k observations.
+    "1000img_100k_simple_radial": dict(images=1000, points=100000, model="SIMPLE_RADIAL", track_length=8,
+                                       drop_unlinked=True),
+    "1000img_100k_opencv": dict(images=1000, points=100000, model="OPENCV", track_length=8, drop_unlinked=True),
 }
 DEFAULT_CASES = [c for c in CASES if not c.startswith("1000img")]
 PARAMS = {
@@ -60,6 +66,10 @@ def make_problem(case, seed, path):
     pycolmap.synthesize_noise(n, rec)
     os.makedirs(path, exist_ok=True)
     rec.write_binary(path)
+    if case.get("drop_unlinked"):
+        del rec
+        drop_unlinked_points2d.rewrite(path)
+        rec = pycolmap.Reconstruction(path)
     return rec
 
 

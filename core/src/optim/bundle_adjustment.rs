@@ -79,7 +79,9 @@ pub enum Gauge {
 /// Which linear solver to use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LinearSolverSelection {
-    /// COLMAP's rule on the number of images (see [`BundleAdjustmentOptions`]).
+    /// COLMAP's rule on the number of images (see [`BundleAdjustmentOptions`]), except that a
+    /// sparse choice whose Cholesky factor would be nearly full is solved dense
+    /// ([`crate::optim::lm::SolverOptions::dense_fill_switch`]).
     Auto,
     Dense,
     Sparse,
@@ -617,7 +619,7 @@ fn run(
         LinearSolverSelection::Sparse => LinearSolverChoice::Fixed(LinearSolverKind::SparseSchur),
         LinearSolverSelection::Iterative => LinearSolverChoice::Fixed(LinearSolverKind::IterativeSchur),
         LinearSolverSelection::Auto => {
-            LinearSolverChoice::Fixed(if n_images <= options.max_num_images_direct_dense_solver {
+            LinearSolverChoice::Preferred(if n_images <= options.max_num_images_direct_dense_solver {
                 LinearSolverKind::DenseSchur
             } else if n_images <= options.max_num_images_direct_sparse_solver {
                 LinearSolverKind::SparseSchur

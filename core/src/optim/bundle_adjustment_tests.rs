@@ -219,6 +219,49 @@ fn dense_sparse_and_pcg_agree() {
     assert_eq!(results[3].0.iterations, s0.iterations);
 }
 
+/// Keeps each point's observations only in a window of `w` consecutive images (a chain-like
+/// camera graph whose reduced camera matrix stays sparse).
+fn keep_window_observations(rec: &mut Reconstruction, w: u32) {
+    let n = rec.images.len() as u32;
+    for (&pid, p) in rec.points3d.iter_mut() {
+        let first = (pid as u32) % n;
+        p.track.retain(|t| (t.image_id - 1 + n - first) % n < w);
+    }
+    for (&iid, im) in rec.images.iter_mut() {
+        for p2 in im.points2d.iter_mut() {
+            if let Some(pid) = p2.point3d_id {
+                if (iid - 1 + n - (pid as u32) % n) % n >= w {
+                    p2.point3d_id = None;
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn auto_solves_a_nearly_full_reduced_system_dense() {
+    // 60 images: COLMAP's rule says sparse (> 50). Every point in every image → the factor is
+    // full and the automatic choice moves to the dense solver; an explicit choice is kept.
+    let gt = synthetic_scene(CameraModelId::SimplePinhole, 60, 120, false, 8);
+    let mut start = gt.clone();
+    perturb(&mut start, 9, 0.002, 0.01, 0.01, false);
+    let mut o = opts(2);
+    o.solver.max_num_iterations = 3;
+    let s = bundle_adjust(&mut start.clone(), &o).unwrap();
+    assert_eq!(s.linear_solver, Some(LinearSolverKind::DenseSchur));
+    o.linear_solver = LinearSolverSelection::Sparse;
+    let s = bundle_adjust(&mut start.clone(), &o).unwrap();
+    assert_eq!(s.linear_solver, Some(LinearSolverKind::SparseSchur));
+    // Chain-like visibility (each point in 3 consecutive images): sparse factor, kept sparse.
+    let mut chain = start.clone();
+    keep_window_observations(&mut chain, 3);
+    chain.check_consistency().unwrap();
+    let mut o = opts(2);
+    o.solver.max_num_iterations = 3;
+    let s = bundle_adjust(&mut chain, &o).unwrap();
+    assert_eq!(s.linear_solver, Some(LinearSolverKind::SparseSchur));
+}
+
 #[test]
 fn robust_loss_downweights_outliers() {
     let gt = synthetic_scene(CameraModelId::SimplePinhole, 8, 60, true, 21);

@@ -33,7 +33,7 @@ use rayon::prelude::*;
 use super::manifold::Manifold;
 use super::problem::{Problem, ProblemError};
 use super::program::{EvalFailure, Program};
-use super::schur::{LinearSolverKind, Linearization, SchurSolver, SchurStructure, SolveFailure, MAX_ELIMINATED_SIZE};
+use super::schur::{block_factor_fill, LinearSolverKind, Linearization, SchurSolver, SchurStructure, SolveFailure, MAX_ELIMINATED_SIZE};
 
 /// Which linear solver to use for the reduced camera system.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,6 +45,10 @@ pub enum LinearSolverChoice {
         sparse_max_f_blocks: usize,
     },
     Fixed(LinearSolverKind),
+    /// This kind (what an automatic rule such as COLMAP's image-count thresholds chose), except
+    /// that a sparse choice becomes dense when [`SolverOptions::dense_fill_switch`] says the
+    /// sparse factor would be nearly full.
+    Preferred(LinearSolverKind),
 }
 
 /// Solver options. [`SolverOptions::default`] is Ceres 2.2's `Solver::Options()` for the
@@ -72,7 +76,18 @@ pub struct SolverOptions {
     /// Dense Schur: eliminate the points with chunked GEMMs (`S −= Z Zᵀ`) when at least this
     /// fraction of `Z` is non-zero (dense tracks), else block by block.
     pub dense_gemm_min_density: f64,
+    /// Automatic choices only ([`LinearSolverChoice::Auto`] / [`LinearSolverChoice::Preferred`]):
+    /// a sparse Schur choice is solved dense instead when the AMD-ordered Cholesky factor of the
+    /// reduced camera matrix would have at least this fraction of its lower triangle non-zero
+    /// (block pattern) and the matrix has at most [`MAX_DENSE_SWITCH_UNKNOWNS`] unknowns. Such
+    /// a factor is dense work with sparse bookkeeping: the dense path needs less memory and time
+    /// (1,000 images / 100k points: 1.2 GB instead of 2.9 GB peak, see docs/benchmarks.md).
+    pub dense_fill_switch: f64,
 }
+
+/// Largest reduced camera system that the fill rule moves to the dense solver (its `n²` f64
+/// buffer is then at most 1.25 GB).
+pub const MAX_DENSE_SWITCH_UNKNOWNS: usize = 12_500;
 
 impl Default for SolverOptions {
     /// Ceres' defaults: tolerances 1e-6 / 1e-10 / 1e-8, 50 iterations, radius 1e4.
@@ -95,6 +110,7 @@ impl Default for SolverOptions {
             max_linear_solver_iterations: 500,
             eta: 1e-1,
             dense_gemm_min_density: 0.05,
+            dense_fill_switch: 0.5,
         }
     }
 }
@@ -215,18 +231,29 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
         return Ok(summary);
     }
     let st = SchurStructure::new(&program);
-    let kind = match options.linear_solver {
-        LinearSolverChoice::Fixed(k) => k,
+    let (kind, automatic) = match options.linear_solver {
+        LinearSolverChoice::Fixed(k) => (k, false),
+        LinearSolverChoice::Preferred(k) => (k, true),
         LinearSolverChoice::Auto { dense_max_f_blocks, sparse_max_f_blocks } => {
             let nf = st.num_f_blocks();
-            if nf <= dense_max_f_blocks {
+            let k = if nf <= dense_max_f_blocks {
                 LinearSolverKind::DenseSchur
             } else if nf <= sparse_max_f_blocks {
                 LinearSolverKind::SparseSchur
             } else {
                 LinearSolverKind::IterativeSchur
-            }
+            };
+            (k, true)
         }
+    };
+    let kind = if automatic
+        && kind == LinearSolverKind::SparseSchur
+        && st.n_f <= MAX_DENSE_SWITCH_UNKNOWNS
+        && block_factor_fill(&st).map_err(SolveError::LinearSolver)? >= options.dense_fill_switch
+    {
+        LinearSolverKind::DenseSchur
+    } else {
+        kind
     };
     summary.linear_solver = Some(kind);
     let mut solver =

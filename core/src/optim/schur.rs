@@ -1400,7 +1400,9 @@ impl RowTarget<'_> {
 }
 
 /// Builds the block-sparse lower structure of `S`, its CSC form and the symbolic factorization.
-fn build_sparse(st: &SchurStructure) -> Result<SparseState, String> {
+/// Block pattern of `S`'s lower triangle: per F row, the sorted F columns ≤ row that are
+/// structurally non-zero (shared residual blocks or shared eliminated blocks).
+fn lower_block_pattern(st: &SchurStructure) -> (Vec<usize>, Vec<usize>) {
     let nfb = st.num_f_blocks();
     let mut s_ptr = Vec::with_capacity(nfb + 1);
     let mut s_col = Vec::new();
@@ -1430,6 +1432,34 @@ fn build_sparse(st: &SchurStructure) -> Result<SparseState, String> {
         s_col[start..].sort_unstable();
     }
     s_ptr.push(s_col.len());
+    (s_ptr, s_col)
+}
+
+/// Fraction of the lower triangle of `S`'s Cholesky factor that is non-zero after AMD ordering,
+/// computed on the block pattern (one node per F block, so it is cheap even when the scalar
+/// factor would be large). Close to 1 means the sparse factorization does dense work with
+/// sparse bookkeeping: more memory and time than the dense one.
+pub(crate) fn block_factor_fill(st: &SchurStructure) -> Result<f64, String> {
+    let nfb = st.num_f_blocks();
+    if nfb == 0 {
+        return Ok(0.0);
+    }
+    let (s_ptr, s_col) = lower_block_pattern(st);
+    // Lower triangle by rows = upper triangle by columns.
+    let pattern = SymbolicSparseColMat::new_checked(nfb, nfb, s_ptr, None, s_col);
+    // Simplicial structure: `len_val` is then exactly nnz(L) (supernodal storage pads blocks).
+    let params = CholeskySymbolicParams {
+        supernodal_flop_ratio_threshold: faer::sparse::linalg::SupernodalThreshold::FORCE_SIMPLICIAL,
+        ..Default::default()
+    };
+    let symbolic = factorize_symbolic_cholesky(pattern.as_ref(), Side::Upper, SymmetricOrdering::Amd, params)
+        .map_err(|e| format!("block symbolic Cholesky failed: {e:?}"))?;
+    Ok(symbolic.len_val() as f64 / (nfb * (nfb + 1) / 2) as f64)
+}
+
+fn build_sparse(st: &SchurStructure) -> Result<SparseState, String> {
+    let nfb = st.num_f_blocks();
+    let (s_ptr, s_col) = lower_block_pattern(st);
     let mut s_off = Vec::with_capacity(s_col.len() + 1);
     let mut len = 0;
     for f1 in 0..nfb {
