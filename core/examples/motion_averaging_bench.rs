@@ -185,8 +185,7 @@ fn write_anchor(dir: &Path, gt: &Reconstruction, sim: &SimulatedStars) {
     let mut timing = String::new();
     for (name, edges) in [("pairs", &pairs), ("all", &all)] {
         let t = Instant::now();
-        let res =
-            average_rotations(ids.len(), edges, &RotationAveragingOptions::default()).expect("rotation averaging");
+        let res = average_rotations(ids.len(), edges, &ra_options()).expect("rotation averaging");
         let secs = t.elapsed().as_secs_f64();
         let mut rots = BTreeMap::new();
         if let Some(c) = res.components.first() {
@@ -198,4 +197,14 @@ fn write_anchor(dir: &Path, gt: &Reconstruction, sim: &SimulatedStars) {
         timing.push_str(&format!("{name} {secs} {} {}\n", edges.len(), res.iterations));
     }
     std::fs::write(dir.join("ours_timing.txt"), timing).expect("write timing");
+}
+
+/// Rotation-averaging options of the anchor runs; `GLUEMAP_RA_STEP_TOLERANCE` (radians) overrides
+/// the step tolerance for tolerance studies.
+fn ra_options() -> RotationAveragingOptions {
+    let mut o = RotationAveragingOptions::default();
+    if let Some(t) = std::env::var("GLUEMAP_RA_STEP_TOLERANCE").ok().and_then(|v| v.parse().ok()) {
+        o.step_tolerance_rad = t;
+    }
+    o
 }

@@ -73,6 +73,12 @@ pub struct RotationAveragingOptions {
     pub max_iterations: usize,
     /// A robust stage stops when the largest update `‖δ‖` is below this (radians). Default 1e-8.
     pub step_tolerance_rad: f64,
+    /// ... or when the robust cost decreased by less than this fraction of itself in one IRLS
+    /// step (Ceres' `function_tolerance` rule). Default 1e-6. Needed because IRLS moves nodes whose
+    /// edges sit in the loss's linear (outlier) region only linearly slowly: on one edge per pair
+    /// a few such nodes kept the step criterion from firing for the whole 100-iteration budget
+    /// while the cost had stopped changing (bench/motion_averaging, 1,000 images).
+    pub function_tolerance: f64,
     /// Edges with a larger final error are outliers (non-finite or ≤ 0 disables). Default 5°.
     pub max_rotation_error_deg: f64,
     /// Components with fewer images are dropped (and reported). Default 3.
@@ -88,6 +94,7 @@ impl Default for RotationAveragingOptions {
             l1_iterations: 10,
             max_iterations: 100,
             step_tolerance_rad: 1e-8,
+            function_tolerance: 1e-6,
             max_rotation_error_deg: 5.0,
             min_component_size: 3,
             solver: SpdSolverOptions::default(),
@@ -401,12 +408,16 @@ fn irls(
     let mut values = vec![0.0; solver.pattern().nnz()];
     let mut rhs = vec![0.0; 3 * n];
     let mut done = 0;
+    let mut previous_cost = f64::INFINITY;
     for _ in 0..iterations {
-        done += 1;
         values.iter_mut().for_each(|v| *v = 0.0);
         rhs.iter_mut().for_each(|v| *v = 0.0);
+        let mut cost = 0.0;
         for (e, s) in edges.iter().zip(&slots) {
             let r = edge_residual(&rot[e.i], &rot[e.j], &e.rel);
+            if stage == Stage::Robust {
+                cost += robust_cost(options, e.o, r.norm_squared());
+            }
             let w = weight(stage, options, e.o, r.norm_squared());
             if w <= 0.0 {
                 continue;
@@ -430,6 +441,14 @@ fn irls(
                 values[s[2]] -= w;
             }
         }
+        // Converged when the last update lowered the cost by (almost) nothing; an increase (the
+        // rotation manifold is not linear) continues.
+        let decrease = previous_cost - cost;
+        if stage == Stage::Robust && (0.0..=options.function_tolerance * cost).contains(&decrease) {
+            break;
+        }
+        previous_cost = cost;
+        done += 1;
         // A node whose edges all have zero weight would make the Laplacian singular.
         for v in 0..n {
             let d = solver.pattern().diag_slot(v);
@@ -457,6 +476,17 @@ fn irls(
         }
     }
     Ok(done)
+}
+
+/// Robust cost of an edge with overlap `o` and squared residual `s` (rad²): `ρ(o² s)` (eq. 8)
+/// or `o · ρ(s)` (reference Ceres path).
+#[inline]
+fn robust_cost(options: &RotationAveragingOptions, o: f64, s: f64) -> f64 {
+    if options.overlap_inside_loss {
+        options.loss.rho(o * o * s)[0]
+    } else {
+        o * options.loss.rho(s)[0]
+    }
 }
 
 /// IRLS weight of an edge with overlap `o` and squared residual `s` (rad²).
@@ -529,6 +559,35 @@ mod tests {
             assert!(err < 1e-9, "max error {err}° (max_factor_entries {max_factor_entries})");
             assert!(res.inlier.iter().all(|&b| b));
         }
+    }
+
+    #[test]
+    fn function_tolerance_stops_slow_outlier_nodes_without_changing_the_result() {
+        // A sparse graph (4 edges per node) with 20 % outliers: IRLS moves a few nodes with
+        // outlier-dominated edges only slowly; the cost criterion stops when nothing changes.
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let n = 150;
+        let (gt, pairs) = graph(n, &mut rng);
+        let edges: Vec<_> = pairs
+            .iter()
+            .enumerate()
+            .map(|(k, &(i, j))| {
+                let rel = if k % 5 == 2 {
+                    random_rotation(&mut rng, 3.0)
+                } else {
+                    random_rotation(&mut rng, 1f64.to_radians()) * gt[j] * gt[i].inverse()
+                };
+                RelativeRotation { i, j, rotation: rel, weight: 1.0 }
+            })
+            .collect();
+        let step_only = RotationAveragingOptions { function_tolerance: 0.0, ..Default::default() };
+        let slow = average_rotations(n, &edges, &step_only).unwrap();
+        let fast = average_rotations(n, &edges, &RotationAveragingOptions::default()).unwrap();
+        assert!(fast.iterations < slow.iterations, "{} vs {} iterations", fast.iterations, slow.iterations);
+        assert_eq!(fast.components.len(), slow.components.len());
+        assert_eq!(fast.components[0].nodes, slow.components[0].nodes);
+        let (ef, es) = (max_error(&gt, &fast.components[0]), max_error(&gt, &slow.components[0]));
+        assert!((ef - es).abs() < 1e-3, "max error {ef}° vs {es}°");
     }
 
     #[test]

@@ -33,7 +33,9 @@ use rayon::prelude::*;
 use super::manifold::Manifold;
 use super::problem::{Problem, ProblemError};
 use super::program::{EvalFailure, Program};
-use super::schur::{block_factor_fill, LinearSolverKind, Linearization, SchurSolver, SchurStructure, SolveFailure, MAX_ELIMINATED_SIZE};
+use super::schur::{
+    block_factor_fill, LinearSolverKind, Linearization, SchurSolver, SchurStructure, SolveFailure, MAX_ELIMINATED_SIZE,
+};
 
 /// Which linear solver to use for the reduced camera system.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

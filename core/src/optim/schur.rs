@@ -228,19 +228,20 @@ impl SchurStructure {
         let mut slot_pair = vec![NONE; p.slots.len()];
         let mut mark = vec![NONE; nfb];
         // Appends to `out` each F super-block touched by `residuals` not yet marked with `key`.
-        let push_distinct_f_blocks = |residuals: &[(usize, usize)], key: usize, mark: &mut [usize], out: &mut Vec<usize>| {
-            for &(r, _) in residuals {
-                for s in p.slot_start[r]..p.slot_start[r + 1] {
-                    if let Role::F(f) = p.slots[s].role {
-                        let f = sup[f];
-                        if mark[f] != key {
-                            mark[f] = key;
-                            out.push(f);
+        let push_distinct_f_blocks =
+            |residuals: &[(usize, usize)], key: usize, mark: &mut [usize], out: &mut Vec<usize>| {
+                for &(r, _) in residuals {
+                    for s in p.slot_start[r]..p.slot_start[r + 1] {
+                        if let Role::F(f) = p.slots[s].role {
+                            let f = sup[f];
+                            if mark[f] != key {
+                                mark[f] = key;
+                                out.push(f);
+                            }
                         }
                     }
                 }
-            }
-        };
+            };
         for e in 0..ne {
             e_pair_ptr.push(pair_f.len());
             let start = pair_f.len();
