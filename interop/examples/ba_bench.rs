@@ -4,6 +4,7 @@
 //! ba_bench solve DIR [--loss trivial|huber|cauchy|soft_l1] [--loss-scale 1] [--threads 2]
 //!                    [--max-iterations 100] [--solver auto|dense|sparse|iterative]
 //!                    [--refine-focal true] [--refine-principal-point false] [--refine-extra true]
+//!                    [--mixed-precision true]
 //! ba_bench rms DIR
 //! ```
 //!
@@ -21,7 +22,6 @@ use std::time::Instant;
 use gluemap_core::optim::bundle_adjustment::{bundle_adjust, BundleAdjustmentOptions, LinearSolverSelection};
 use gluemap_core::optim::{BuiltinLoss, LossKind};
 use gluemap_core::scene::Reconstruction;
-
 
 /// RMS reprojection error over all observations (failed projection = 0).
 fn rms(rec: &Reconstruction) -> f64 {
@@ -74,6 +74,7 @@ fn main() -> Result<(), String> {
             "--refine-focal" => o.refine_focal_length = parse_bool(v)?,
             "--refine-principal-point" => o.refine_principal_point = parse_bool(v)?,
             "--refine-extra" => o.refine_extra_params = parse_bool(v)?,
+            "--mixed-precision" => o.solver.dense_mixed_precision = parse_bool(v)?,
             "--solver" => {
                 o.linear_solver = match v.as_str() {
                     "auto" => LinearSolverSelection::Auto,

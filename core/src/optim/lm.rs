@@ -85,6 +85,10 @@ pub struct SolverOptions {
     /// a factor is dense work with sparse bookkeeping: the dense path needs less memory and time
     /// (1,000 images / 100k points: 1.2 GB instead of 2.9 GB peak, see docs/benchmarks.md).
     pub dense_fill_switch: f64,
+    /// Dense Schur with at least [`MIXED_PRECISION_MIN_UNKNOWNS`] unknowns: factor the reduced
+    /// matrix in f32 and refine the solution in f64 to a relative residual of 1e-10, falling back
+    /// to the f64 factorization when that fails. Default true.
+    pub dense_mixed_precision: bool,
 }
 
 /// Largest reduced camera system that the fill rule moves to the dense solver (its `n²` f64
@@ -113,6 +117,7 @@ impl Default for SolverOptions {
             eta: 1e-1,
             dense_gemm_min_density: 0.05,
             dense_fill_switch: 0.5,
+            dense_mixed_precision: true,
         }
     }
 }
@@ -258,9 +263,15 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
         kind
     };
     summary.linear_solver = Some(kind);
-    let mut solver =
-        SchurSolver::new(&st, kind, options.max_linear_solver_iterations, options.eta, options.dense_gemm_min_density)
-            .map_err(SolveError::LinearSolver)?;
+    let mut solver = SchurSolver::new(
+        &st,
+        kind,
+        options.max_linear_solver_iterations,
+        options.eta,
+        options.dense_gemm_min_density,
+        options.dense_mixed_precision,
+    )
+    .map_err(SolveError::LinearSolver)?;
     let mut jac = vec![0.0; program.jac_len];
     let mut lin = Linearization::new(&st);
 
