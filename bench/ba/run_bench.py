@@ -74,8 +74,15 @@ def make_problem(case, seed, path):
 
 
 def run_ours(binary, path, args):
-    out = subprocess.run([binary, "solve", path] + args, check=True, capture_output=True, text=True).stdout
+    """Runs `ba_bench solve`; also returns its peak resident memory (MiB) in vals["peak_rss_mib"]."""
+    proc = subprocess.Popen([binary, "solve", path] + args, stdout=subprocess.PIPE, text=True)
+    out = proc.stdout.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{binary} solve {path} exited with {proc.returncode}")
     vals = dict(re.findall(r"(\w+)=(\S+)", out))
+    vals["peak_rss_mib"] = usage.ru_maxrss / 1024.0
     return float(vals["time_s"]), float(vals["final_rms_px"]), int(vals["iterations"]), vals
 
 
@@ -95,14 +102,23 @@ def main():
     ap.add_argument("--bin", default="target/bench-fast/examples/ba_bench")
     ap.add_argument("--out", default=None)
     ap.add_argument("--repeat", type=int, default=3, help="alternating runs per tool; the minimum time is reported")
+    ap.add_argument("--problem-cache", default=None,
+                    help="directory holding CASE/problem (made there if missing, reused if present: same seed)")
     a = ap.parse_args()
     rows = []
     tmp = tempfile.mkdtemp(prefix="ba_bench_")
     try:
         for name in a.cases.split(","):
             case = CASES[name]
-            prob = os.path.join(tmp, name, "problem")
-            rec = make_problem(case, a.seed, prob)
+            if a.problem_cache:
+                prob = os.path.join(a.problem_cache, f"{name}_seed{a.seed}")
+                if os.path.exists(os.path.join(prob, "points3D.bin")):
+                    rec = pycolmap.Reconstruction(prob)
+                else:
+                    rec = make_problem(case, a.seed, prob)
+            else:
+                prob = os.path.join(tmp, name, "problem")
+                rec = make_problem(case, a.seed, prob)
             nobs = rec.compute_num_observations()
             opts = pycolmap.BundleAdjustmentOptions()
             opts.print_summary = False
@@ -135,17 +151,17 @@ def main():
             initial_rms = rms_of(a.bin, prob)
             row = dict(case=name, obs=nobs, initial=initial_rms, ceres_time=ceres_time, ceres_rms=ceres_rms,
                        our_time=our_time, our_rms=our_rms, our_iters=our_iters, solver=vals.get("solver"),
-                       term=vals.get("termination"))
+                       term=vals.get("termination"), rss=vals["peak_rss_mib"])
             rows.append(row)
             print(row, flush=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    lines = ["| case | observations | initial RMS px | Ceres time s | Ceres final RMS px | gluemap time s | gluemap final RMS px | time ratio | RMS ratio | gluemap iters / solver |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| case | observations | initial RMS px | Ceres time s | Ceres final RMS px | gluemap time s | gluemap final RMS px | time ratio | RMS ratio | gluemap iters / solver | gluemap peak RSS MiB |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['case']} | {r['obs']} | {r['initial']:.4f} | {r['ceres_time']:.2f} | {r['ceres_rms']:.6f} | "
                      f"{r['our_time']:.2f} | {r['our_rms']:.6f} | {r['our_time'] / r['ceres_time']:.3f} | "
-                     f"{r['our_rms'] / r['ceres_rms']:.6f} | {r['our_iters']} / {r['solver']} |")
+                     f"{r['our_rms'] / r['ceres_rms']:.6f} | {r['our_iters']} / {r['solver']} | {r['rss']:.0f} |")
     table = "\n".join(lines)
     print(table)
     if a.out:
