@@ -74,7 +74,11 @@ fn main() -> Result<(), String> {
             "--refine-focal" => o.refine_focal_length = parse_bool(v)?,
             "--refine-principal-point" => o.refine_principal_point = parse_bool(v)?,
             "--refine-extra" => o.refine_extra_params = parse_bool(v)?,
-            "--mixed-precision" => o.solver.dense_mixed_precision = parse_bool(v)?,
+            "--mixed-precision" => {
+                if !parse_bool(v)? {
+                    o.solver.dense_mixed_precision_min_unknowns = usize::MAX;
+                }
+            }
             "--solver" => {
                 o.linear_solver = match v.as_str() {
                     "auto" => LinearSolverSelection::Auto,

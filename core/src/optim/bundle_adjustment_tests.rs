@@ -189,16 +189,19 @@ fn dense_sparse_and_pcg_agree() {
     add_pixel_noise(&mut start, 0.5, 4);
     perturb(&mut start, 5, 0.005, 0.02, 0.02, true);
     let mut results = Vec::new();
-    for (sel, gemm) in [
-        (LinearSolverSelection::Dense, 0.05),
-        (LinearSolverSelection::Sparse, 0.05),
-        (LinearSolverSelection::Iterative, 0.05),
-        (LinearSolverSelection::Dense, 2.0),
+    for (sel, gemm, mixed) in [
+        (LinearSolverSelection::Dense, 0.05, usize::MAX),
+        (LinearSolverSelection::Sparse, 0.05, usize::MAX),
+        (LinearSolverSelection::Iterative, 0.05, usize::MAX),
+        (LinearSolverSelection::Dense, 2.0, usize::MAX),
+        // Mixed precision (f32 factor + f64 refinement) forced on this small system.
+        (LinearSolverSelection::Dense, 2.0, 0),
     ] {
         let mut rec = start.clone();
         let mut o = opts(2);
         o.linear_solver = sel;
         o.solver.dense_gemm_min_density = gemm;
+        o.solver.dense_mixed_precision_min_unknowns = mixed;
         o.solver.gradient_tolerance = 1e-10;
         o.solver.function_tolerance = 1e-12;
         let s = bundle_adjust(&mut rec, &o).unwrap();
@@ -217,6 +220,8 @@ fn dense_sparse_and_pcg_agree() {
     // Dense (GEMM or block elimination) and sparse solve the same linear systems: same paths.
     assert_eq!(results[1].0.iterations, s0.iterations);
     assert_eq!(results[3].0.iterations, s0.iterations);
+    assert_eq!(results[4].0.linear_solver, Some(LinearSolverKind::DenseSchur));
+    assert_eq!(results[4].0.iterations, s0.iterations);
 }
 
 /// Keeps each point's observations only in a window of `w` consecutive images (a chain-like

@@ -85,10 +85,11 @@ pub struct SolverOptions {
     /// a factor is dense work with sparse bookkeeping: the dense path needs less memory and time
     /// (1,000 images / 100k points: 1.2 GB instead of 2.9 GB peak, see docs/benchmarks.md).
     pub dense_fill_switch: f64,
-    /// Dense Schur with at least [`MIXED_PRECISION_MIN_UNKNOWNS`] unknowns: factor the reduced
-    /// matrix in f32 and refine the solution in f64 to a relative residual of 1e-10, falling back
-    /// to the f64 factorization when that fails. Default true.
-    pub dense_mixed_precision: bool,
+    /// Dense Schur with at least this many unknowns: assemble and factor the reduced matrix in
+    /// f32 and refine the solution in f64 to a relative residual of 1e-10, falling back to the
+    /// f64 factorization when that fails. Default 2,000 (below, f64 is cheap); `usize::MAX`
+    /// disables it. Measured on 1,000 images / 100k points (docs/benchmarks.md).
+    pub dense_mixed_precision_min_unknowns: usize,
 }
 
 /// Largest reduced camera system that the fill rule moves to the dense solver (its `n²` f64
@@ -117,7 +118,7 @@ impl Default for SolverOptions {
             eta: 1e-1,
             dense_gemm_min_density: 0.05,
             dense_fill_switch: 0.5,
-            dense_mixed_precision: true,
+            dense_mixed_precision_min_unknowns: 2_000,
         }
     }
 }
@@ -269,7 +270,7 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
         options.max_linear_solver_iterations,
         options.eta,
         options.dense_gemm_min_density,
-        options.dense_mixed_precision,
+        options.dense_mixed_precision_min_unknowns,
     )
     .map_err(SolveError::LinearSolver)?;
     let mut jac = vec![0.0; program.jac_len];

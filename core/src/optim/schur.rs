@@ -69,15 +69,15 @@ impl LinearSolverKind {
 
 /// A raw pointer that may be shared between threads writing *disjoint* ranges.
 #[derive(Clone, Copy)]
-struct SyncPtr(*mut f64);
-unsafe impl Send for SyncPtr {}
-unsafe impl Sync for SyncPtr {}
-impl SyncPtr {
+struct SyncPtr<T = f64>(*mut T);
+unsafe impl<T> Send for SyncPtr<T> {}
+unsafe impl<T> Sync for SyncPtr<T> {}
+impl<T> SyncPtr<T> {
     /// # Safety
     /// `off..off + len` must be in bounds and not accessed by any other thread meanwhile.
     #[inline]
     #[allow(clippy::mut_from_ref)]
-    unsafe fn slice(&self, off: usize, len: usize) -> &mut [f64] {
+    unsafe fn slice(&self, off: usize, len: usize) -> &mut [T] {
         std::slice::from_raw_parts_mut(self.0.add(off), len)
     }
 }
@@ -688,9 +688,6 @@ pub(crate) enum SolveFailure {
     NonFinite,
 }
 
-/// Smallest reduced camera system solved in mixed precision (below it the f64 factorization
-/// is cheap and the f32 copy would not pay).
-pub const MIXED_PRECISION_MIN_UNKNOWNS: usize = 2_000;
 /// Iterative-refinement steps before the mixed-precision solve gives up (then f64 decides).
 const MIXED_PRECISION_MAX_STEPS: usize = 10;
 /// Relative residual `‖b − S x‖ / ‖b‖` at which a mixed-precision solution is accepted: the
@@ -698,57 +695,71 @@ const MIXED_PRECISION_MAX_STEPS: usize = 10;
 const MIXED_PRECISION_TOLERANCE: f64 = 1e-10;
 
 /// Mixed-precision solve of the dense reduced system `S x = b` (Higham, "Accuracy and Stability
-/// of Numerical Algorithms", §12.1, iterative refinement): `S` is rounded to f32 and factored
-/// `S ≈ L Lᵀ` there (half the memory traffic and twice the SIMD width of f64), then
-/// `x ← x + (L Lᵀ)⁻¹ (b − S x)` with the residual in f64 until `‖b − S x‖ ≤ 10⁻¹⁰ ‖b‖`. Each
-/// step gains a factor ≈ κ(S)·2⁻²⁴; with Jacobi scaling a few steps reach f64 accuracy, and a
-/// matrix too ill-conditioned for that is left to the f64 factorization.
+/// of Numerical Algorithms", §12.1, iterative refinement): each block row of `S` is assembled in
+/// f64 and stored rounded to f32, `S ≈ L Lᵀ` is factored there (half the memory and memory
+/// traffic, twice the SIMD width of f64), then `x ← x + (L Lᵀ)⁻¹ (b − S x)` with the residual
+/// in f64 from the implicit product `S x = (U + D²) x − W (V + D²)⁻¹ Wᵀ x` (no f64 copy of `S`)
+/// until `‖b − S x‖ ≤ 10⁻¹⁰ ‖b‖`. Each step gains a factor ≈ κ(S)·2⁻²⁴; with Jacobi scaling a
+/// few steps reach f64 accuracy, and a matrix too ill-conditioned for that is left to the f64
+/// factorization.
 struct MixedPrecision {
-    /// `L` (f32), same row-major lower-triangle layout as the f64 buffer.
+    /// `S`, then `L` (f32): row-major lower triangle of an `n × n` buffer.
     factor: Vec<f32>,
     mem: MemBuffer,
     r32: Vec<f32>,
     residual: Vec<f64>,
-    /// Per row band: a partial product `S x` of length n (the scatter of the upper triangle).
-    partial: Vec<Vec<f64>>,
-    bands: Vec<std::ops::Range<usize>>,
+    sx: Vec<f64>,
+    t_e: Vec<f64>,
 }
 
 impl MixedPrecision {
-    fn new(n: usize) -> Self {
+    fn new(st: &SchurStructure) -> Self {
+        let n = st.n_f;
         let req =
             faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f32>(n, Par::rayon(0), Default::default());
-        // Row bands of equal triangle area, a few per thread for balance.
-        let k = (4 * rayon::current_num_threads()).clamp(1, n.max(1));
-        let total = (n * (n + 1) / 2) as f64;
-        let mut bands = Vec::with_capacity(k);
-        let mut start = 0;
-        for b in 1..=k {
-            // Rows [0, e) cover area e²/2 ≈ total·b/k.
-            let e = if b == k { n } else { ((2.0 * total * b as f64 / k as f64).sqrt() as usize).clamp(start, n) };
-            if e > start {
-                bands.push(start..e);
-                start = e;
-            }
-        }
         Self {
             factor: vec![0.0; n * n],
             mem: MemBuffer::new(req),
             r32: vec![0.0; n],
             residual: vec![0.0; n],
-            partial: vec![vec![0.0; n]; bands.len()],
-            bands,
+            sx: vec![0.0; n],
+            t_e: vec![0.0; st.n_e_free],
         }
     }
 
-    /// `x` solves `S x = b` to [`MIXED_PRECISION_TOLERANCE`]; false when it could not.
-    fn solve(&mut self, s: &[f64], b: &[f64], x: &mut [f64]) -> bool {
-        let n = b.len();
-        self.factor.par_chunks_mut(n).zip(s.par_chunks(n)).enumerate().for_each(|(i, (f, row))| {
-            for j in 0..=i {
-                f[j] = row[j] as f32;
-            }
-        });
+    /// Assembles `S` (f32) and `b` (`rhs`, f64), then `x` solves `S x = b` to
+    /// [`MIXED_PRECISION_TOLERANCE`]; false when it could not.
+    fn solve(
+        &mut self,
+        st: &SchurStructure,
+        lin: &Linearization,
+        vinv: &[f64],
+        d2: &[f64],
+        rhs: &mut [f64],
+        x: &mut [f64],
+    ) -> bool {
+        let n = st.n_f;
+        let fp = SyncPtr(self.factor.as_mut_ptr());
+        let rp = SyncPtr(rhs.as_mut_ptr());
+        let max_d = SchurSolver::max_f_dim(st);
+        (0..st.num_f_blocks()).into_par_iter().for_each_init(
+            || (vec![0.0; max_d * MAX_ELIMINATED_SIZE], vec![0.0; max_d * n]),
+            |(tbuf, slab), f1| {
+                let d1 = st.f_dim[f1];
+                let row0 = st.f_off[f1];
+                // SAFETY: rows row0..row0+d1 of the f32 matrix and of rhs belong to this task.
+                let r = unsafe { rp.slice(row0, d1) };
+                let out = unsafe { fp.slice(row0 * n, d1 * n) };
+                let mut target = RowTarget::Dense { slab: &mut slab[..d1 * n], n, row_cols: row0 + d1 };
+                SchurSolver::assemble_row(st, lin, vinv, d2, f1, &mut target, Some(r), tbuf, false);
+                for a in 0..d1 {
+                    let i = row0 + a;
+                    for (o, v) in out[a * n..a * n + i + 1].iter_mut().zip(&slab[a * n..a * n + i + 1]) {
+                        *o = *v as f32;
+                    }
+                }
+            },
+        );
         let a = MatMut::from_column_major_slice_mut(&mut self.factor, n, n).transpose_mut();
         let par = Par::rayon(0);
         if faer::linalg::cholesky::llt::factor::cholesky_in_place(
@@ -762,12 +773,12 @@ impl MixedPrecision {
         {
             return false;
         }
+        let b: &[f64] = rhs;
         let b_norm = dot(b, b).sqrt();
+        x.iter_mut().for_each(|v| *v = 0.0);
         if b_norm == 0.0 {
-            x.iter_mut().for_each(|v| *v = 0.0);
             return true;
         }
-        x.iter_mut().for_each(|v| *v = 0.0);
         self.residual.copy_from_slice(b);
         for _ in 0..MIXED_PRECISION_MAX_STEPS {
             // x += (L Lᵀ)⁻¹ r in f32.
@@ -782,15 +793,11 @@ impl MixedPrecision {
                 *xi += *zi as f64;
             }
             // r = b − S x in f64.
-            self.symmetric_product(s, x);
+            SchurSolver::implicit_matvec(st, lin, vinv, d2, &mut self.t_e, x, &mut self.sx);
             let mut r_norm2 = 0.0;
-            for i in 0..n {
-                let mut sx = 0.0;
-                for p in &self.partial {
-                    sx += p[i];
-                }
-                self.residual[i] = b[i] - sx;
-                r_norm2 += self.residual[i] * self.residual[i];
+            for ((r, bi), sx) in self.residual.iter_mut().zip(b).zip(&self.sx) {
+                *r = bi - sx;
+                r_norm2 += *r * *r;
             }
             if !r_norm2.is_finite() {
                 return false;
@@ -800,25 +807,6 @@ impl MixedPrecision {
             }
         }
         false
-    }
-
-    /// `partial[band] = (rows of band of S) x` where `S` is given by its lower triangle
-    /// (row-major): row i contributes `S_ij x_j` to `y_i` and `S_ij x_i` to `y_j` (j < i).
-    fn symmetric_product(&mut self, s: &[f64], x: &[f64]) {
-        let n = x.len();
-        self.partial.par_iter_mut().zip(self.bands.par_iter()).for_each(|(y, band)| {
-            y.iter_mut().for_each(|v| *v = 0.0);
-            for i in band.clone() {
-                let row = &s[i * n..i * n + i];
-                let xi = x[i];
-                let mut acc = s[i * n + i] * xi;
-                for ((yj, sij), xj) in y[..i].iter_mut().zip(row).zip(&x[..i]) {
-                    acc += sij * xj;
-                    *yj += sij * xi;
-                }
-                y[i] += acc;
-            }
-        });
     }
 }
 
@@ -874,7 +862,7 @@ impl SchurSolver {
         max_cg_iterations: usize,
         eta: f64,
         gemm_min_density: f64,
-        mixed_precision: bool,
+        mixed_precision_min_unknowns: usize,
     ) -> Result<Self, String> {
         let n_f = st.n_f;
         let mut s = Self {
@@ -901,16 +889,12 @@ impl SchurSolver {
         };
         match kind {
             LinearSolverKind::DenseSchur => {
-                s.dense = vec![0.0; n_f * n_f];
                 let req = faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f64>(
                     n_f,
                     Par::rayon(0),
                     Default::default(),
                 );
                 s.dense_mem = Some(MemBuffer::new(req));
-                if n_f >= MIXED_PRECISION_MIN_UNKNOWNS && mixed_precision {
-                    s.mixed = Some(MixedPrecision::new(n_f));
-                }
                 // Fraction of Z = [W_e L_e⁻ᵀ]_e that is non-zero.
                 let ne = st.num_e_blocks();
                 let filled: usize = (0..ne)
@@ -925,6 +909,11 @@ impl SchurSolver {
                     s.zbuf = vec![0.0; n_f * cols * s.gemm_chunk];
                     s.zv = vec![0.0; cols * s.gemm_chunk];
                     s.vfac = vec![0.0; st.v_len];
+                }
+                if !s.use_gemm && n_f >= mixed_precision_min_unknowns {
+                    s.mixed = Some(MixedPrecision::new(st));
+                } else {
+                    s.dense = vec![0.0; n_f * n_f];
                 }
             }
             LinearSolverKind::SparseSchur => s.sparse = Some(build_sparse(st)?),
@@ -1141,6 +1130,16 @@ impl SchurSolver {
         yf: &mut [f64],
     ) -> Result<(), SolveFailure> {
         let n = st.n_f;
+        if let Some(mixed) = self.mixed.as_mut() {
+            if mixed.solve(st, lin, &self.vinv, d2, &mut self.rhs, yf) {
+                return Ok(());
+            }
+            // Not positive definite in f32 or the refinement stalled: the f64 factorization
+            // decides (its buffer is made on first need).
+            if self.dense.is_empty() {
+                self.dense = vec![0.0; n * n];
+            }
+        }
         let dp = SyncPtr(self.dense.as_mut_ptr());
         let rp = SyncPtr(self.rhs.as_mut_ptr());
         let vinv = &self.vinv;
@@ -1160,12 +1159,6 @@ impl SchurSolver {
         );
         if use_gemm {
             self.eliminate_with_gemm(st, lin);
-        }
-        if let Some(mixed) = self.mixed.as_mut() {
-            if mixed.solve(&self.dense, &self.rhs, yf) {
-                return Ok(());
-            }
-            // Not positive definite in f32 or refinement stalled: the f64 factorization decides.
         }
         // The buffer holds S's lower triangle row-major = the upper triangle of a column-major
         // matrix; its transpose view has S's lower triangle, which faer factors in place.
@@ -1665,80 +1658,4 @@ fn build_sparse(st: &SchurStructure) -> Result<SparseState, String> {
         s_vals: vec![0.0; len],
         mem: MemBuffer::new(req),
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use rand::{Rng, SeedableRng};
-    use rand_chacha::ChaCha8Rng;
-
-    /// Row-major `S = A Aᵀ + c I` (full storage; the solver reads the lower triangle only).
-    fn spd(n: usize, c: f64, rng: &mut ChaCha8Rng) -> Vec<f64> {
-        let a: Vec<f64> = (0..n * n).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let mut s = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..=i {
-                let v: f64 = (0..n).map(|k| a[i * n + k] * a[j * n + k]).sum();
-                s[i * n + j] = v + if i == j { c } else { 0.0 };
-                s[j * n + i] = s[i * n + j];
-            }
-        }
-        s
-    }
-
-    fn residual_norm(s: &[f64], b: &[f64], x: &[f64]) -> f64 {
-        let n = b.len();
-        (0..n).map(|i| (b[i] - (0..n).map(|j| s[i * n + j] * x[j]).sum::<f64>()).powi(2)).sum::<f64>().sqrt()
-    }
-
-    #[test]
-    fn mixed_precision_reaches_f64_accuracy_or_declines() {
-        let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let n = 150;
-        let b: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let b_norm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
-        // Well conditioned: accepted, residual at the f64 level.
-        let s = spd(n, 1.0, &mut rng);
-        let mut mp = MixedPrecision::new(n);
-        let mut x = vec![0.0; n];
-        assert!(mp.solve(&s, &b, &mut x));
-        assert!(residual_norm(&s, &b, &x) <= 2.0 * MIXED_PRECISION_TOLERANCE * b_norm);
-        // Reused buffers, second system.
-        let s2 = spd(n, 10.0, &mut rng);
-        assert!(mp.solve(&s2, &b, &mut x));
-        assert!(residual_norm(&s2, &b, &x) <= 2.0 * MIXED_PRECISION_TOLERANCE * b_norm);
-        // Singular in f32 (rank-deficient A Aᵀ with a 1e-9 shift): declined, never a wrong answer.
-        let mut a = vec![0.0; n * n];
-        for v in a.iter_mut().take(n * 10) {
-            *v = rng.random_range(-1.0..1.0);
-        }
-        let mut s3 = vec![0.0; n * n];
-        for i in 0..n {
-            for j in 0..n {
-                s3[i * n + j] =
-                    (0..n).map(|k| a[k * n + i] * a[k * n + j]).sum::<f64>() + if i == j { 1e-9 } else { 0.0 };
-            }
-        }
-        let mut x3 = vec![0.0; n];
-        if mp.solve(&s3, &b, &mut x3) {
-            assert!(residual_norm(&s3, &b, &x3) <= 2.0 * MIXED_PRECISION_TOLERANCE * b_norm);
-        }
-    }
-
-    #[test]
-    fn symmetric_product_from_the_lower_triangle() {
-        let mut rng = ChaCha8Rng::seed_from_u64(9);
-        for n in [1, 2, 7, 64] {
-            let s = spd(n, 0.5, &mut rng);
-            let x: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let mut mp = MixedPrecision::new(n);
-            mp.symmetric_product(&s, &x);
-            for i in 0..n {
-                let want: f64 = (0..n).map(|j| s[i * n + j] * x[j]).sum();
-                let got: f64 = mp.partial.iter().map(|p| p[i]).sum();
-                assert!((got - want).abs() <= 1e-12 * (1.0 + want.abs()), "n={n} i={i}: {got} vs {want}");
-            }
-        }
-    }
 }
