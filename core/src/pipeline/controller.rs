@@ -9,37 +9,12 @@ use crate::plugin::{PluginError, PluginRegistry};
 
 /// The stages of a run, in order (ARCHITECTURE.md, "What the program does").
 pub const STAGES: &[StageInfo] = &[
-    StageInfo {
-        name: "features",
-        what: "SIFT keypoints and descriptors into the COLMAP database",
-        available: false,
-        tracking: "issue #5",
-    },
-    StageInfo {
-        name: "retrieval",
-        what: "candidate pairs (exhaustive / global descriptor kNN)",
-        available: false,
-        tracking: "issue #5",
-    },
-    StageInfo {
-        name: "pair_scoring",
-        what: "matching, geometric verification, pair scores, view graph",
-        available: false,
-        tracking: "issue #5",
-    },
+    StageInfo { name: "features", what: "SIFT keypoints and descriptors into the COLMAP database", available: false, tracking: "issue #5" },
+    StageInfo { name: "retrieval", what: "candidate pairs (exhaustive / global descriptor kNN)", available: false, tracking: "issue #5" },
+    StageInfo { name: "pair_scoring", what: "matching, geometric verification, pair scores, view graph", available: false, tracking: "issue #5" },
     StageInfo { name: "local", what: "star (local) reconstructions", available: false, tracking: "later issues" },
-    StageInfo {
-        name: "motion_averaging",
-        what: "intrinsics, rotation and similarity averaging",
-        available: false,
-        tracking: "issue #4; standalone: gluemap merge-stars",
-    },
-    StageInfo {
-        name: "bundle_adjustment",
-        what: "augmented bundle adjustment",
-        available: false,
-        tracking: "issue #3; plain BA standalone: gluemap bundle-adjust",
-    },
+    StageInfo { name: "motion_averaging", what: "intrinsics, rotation and similarity averaging", available: false, tracking: "issue #4; standalone: gluemap merge-stars" },
+    StageInfo { name: "bundle_adjustment", what: "augmented bundle adjustment", available: false, tracking: "issue #3; plain BA standalone: gluemap bundle-adjust" },
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -87,10 +62,7 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
     }
     let output: PathBuf = cfg.resolve(&cfg.run.output);
     if output.exists() && !output.is_dir() {
-        return Err(PipelineError::BadInput(format!(
-            "[run] output: {} exists and is not a directory",
-            output.display()
-        )));
+        return Err(PipelineError::BadInput(format!("[run] output: {} exists and is not a directory", output.display())));
     }
     let registry = PluginRegistry::with_dynamic(&cfg.plugins.load, &cfg.base_dir)?;
     let ba = &cfg.bundle_adjustment;
@@ -108,11 +80,7 @@ pub fn run(cfg: &PipelineConfig) -> Result<(), PipelineError> {
     let _registry = validate(cfg)?;
     for stage in STAGES {
         if !stage.available {
-            return Err(PipelineError::StageUnavailable {
-                stage: stage.name,
-                what: stage.what,
-                tracking: stage.tracking,
-            });
+            return Err(PipelineError::StageUnavailable { stage: stage.name, what: stage.what, tracking: stage.tracking });
         }
     }
     Ok(())

@@ -148,16 +148,9 @@ impl PluginRegistry {
 
     /// A robust loss by name: a built-in (`trivial`, `huber`, …) or a loaded plugin.
     /// `scale` is passed to built-ins and, as `scale = …`, to plugins (merged into `options`).
-    pub fn create_loss(
-        &self,
-        name: &str,
-        scale: f64,
-        options: &toml::Table,
-    ) -> Result<Box<dyn RobustLoss>, PluginError> {
+    pub fn create_loss(&self, name: &str, scale: f64, options: &toml::Table) -> Result<Box<dyn RobustLoss>, PluginError> {
         if let Ok(kind) = name.parse::<LossKind>() {
-            return BuiltinLoss::new(kind, scale)
-                .map(|l| Box::new(l) as Box<dyn RobustLoss>)
-                .map_err(PluginError::BadOption);
+            return BuiltinLoss::new(kind, scale).map(|l| Box::new(l) as Box<dyn RobustLoss>).map_err(PluginError::BadOption);
         }
         if let Some(p) = self.dynamic.iter().find(|p| p.name == name) {
             let mut cfg = options.clone();
@@ -166,11 +159,7 @@ impl PluginRegistry {
         }
         let available: Vec<String> =
             self.list().into_iter().filter(|i| i.kind == PluginKind::RobustLoss).map(|i| i.name).collect();
-        Err(PluginError::UnknownName {
-            kind: PluginKind::RobustLoss,
-            name: name.to_string(),
-            available: available.join(", "),
-        })
+        Err(PluginError::UnknownName { kind: PluginKind::RobustLoss, name: name.to_string(), available: available.join(", ") })
     }
 }
 
