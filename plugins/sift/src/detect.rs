@@ -1,0 +1,253 @@
+//! Scale-space extrema of the difference of Gaussians and their sub-pixel refinement
+//! (Lowe 2004, §3–4; VLFeat `vl_sift_detect`).
+//!
+//! With Gaussian levels `G_s` of one octave (`s = s_min..=s_max`), the DoG is `D_s = G_{s+1} - G_s`
+//! (computed on the fly from the levels, bit-identical to VLFeat's stored DoG). A pixel `(x, y, s)`,
+//! `s ∈ [s_min+1, s_max-2]`, `1 ≤ x ≤ w-2`, `1 ≤ y ≤ h-2`, is a candidate when `D ≥ 0.8·t_p` and `D`
+//! is strictly larger than its 26 neighbours, or `D ≤ -0.8·t_p` and strictly smaller.
+//!
+//! Refinement (up to 5 iterations): central differences give the gradient `g` and Hessian `H` of `D`
+//! in `(x, y, s)`; the offset `b = -H⁻¹ g` (Gauss elimination with partial pivoting, `b = 0` when a
+//! pivot is below 1e-10). If `|b_x| > 0.6` the sample moves one pixel in x (staying inside
+//! `[1, w-2]`), likewise in y; s never moves; stop when nothing moves. The keypoint is kept when
+//! `|D + ½ gᵀb| > t_p`, the edge score `(D_xx + D_yy)² / (D_xx D_yy - D_xy²)` lies in
+//! `[0, (t_e+1)²/t_e)`, `|b_i| < 1.5`, and the refined position lies inside the octave and
+//! `s + b_s ∈ [s_min, s_max]`. Its frame is `x = (x+b_x)·2^o`, `y = (y+b_y)·2^o`,
+//! `σ = σ₀·2^{(s+b_s)/S}·2^o` (stored in single precision, as VLFeat's `VlSiftKeypoint`).
+
+use rayon::prelude::*;
+
+use crate::scale_space::Plane;
+
+/// A refined keypoint in VLFeat's conventions: coordinates in pixels of the (possibly
+/// downscaled) input with the centre of the top-left pixel at (0, 0).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Detection {
+    /// Octave index `o`.
+    pub o: i32,
+    /// Integer DoG level `is` where the extremum was found.
+    pub is: i32,
+    pub x: f32,
+    pub y: f32,
+    pub sigma: f32,
+}
+
+/// Scale-space parameters shared by all octaves.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ScaleParams {
+    /// Levels per octave `S`.
+    pub s: i32,
+    pub s_min: i32,
+    pub s_max: i32,
+    /// `σ₀ = 1.6·2^{1/S}`.
+    pub sigma0: f64,
+    pub peak_thresh: f64,
+    pub edge_thresh: f64,
+}
+
+/// Finds and refines the DoG extrema of one octave (`levels[i]` is `G_{s_min + i}`), in VLFeat's
+/// order: by level, then row, then column.
+pub(crate) fn detect_octave(levels: &[Plane], o: i32, p: &ScaleParams) -> Vec<Detection> {
+    let (w, h) = (levels[0].w, levels[0].h);
+    if w < 3 || h < 3 {
+        return Vec::new();
+    }
+    let mut candidates: Vec<(usize, usize, i32)> = Vec::new();
+    for s in p.s_min + 1..=p.s_max - 2 {
+        let li = (s - p.s_min) as usize;
+        let rows: Vec<Vec<(usize, usize, i32)>> = (1..h - 1)
+            .into_par_iter()
+            .map_init(
+                || vec![0.0f32; w],
+                |centre, y| {
+                    let mut found = Vec::new();
+                    scan_row(levels, li, w, y, p.peak_thresh, centre, |x| found.push((x, y, s)));
+                    found
+                },
+            )
+            .collect();
+        candidates.extend(rows.into_iter().flatten());
+    }
+    let xper = 2f64.powi(o);
+    candidates.into_par_iter().with_min_len(64).filter_map(|(x, y, s)| refine(levels, o, x, y, s, xper, p)).collect()
+}
+
+/// Scans row `y` of DoG level `li` (index of `G_s` in `levels`) for strict 26-neighbourhood
+/// extrema and reports their x.
+#[inline]
+fn scan_row(
+    levels: &[Plane],
+    li: usize,
+    w: usize,
+    y: usize,
+    peak_thresh: f64,
+    centre: &mut [f32],
+    mut report: impl FnMut(usize),
+) {
+    let g = |l: usize, yy: usize| &levels[l].data[yy * w..(yy + 1) * w];
+    let (g0, g1) = (g(li, y), g(li + 1, y));
+    for ((c, &a), &b) in centre.iter_mut().zip(g0).zip(g1) {
+        *c = b - a;
+    }
+    let thr = 0.8 * peak_thresh;
+    // DoG rows of the 3 levels (li-1, li, li+1) at y-1, y, y+1, computed only around candidates.
+    for x in 1..w - 1 {
+        let v = centre[x];
+        let vd = v as f64;
+        let is_max = vd >= thr;
+        let is_min = vd <= -thr;
+        if !is_max && !is_min {
+            continue;
+        }
+        let mut ok = true;
+        'outer: for dl in 0..3usize {
+            let l = li + dl - 1;
+            for dy in 0..3usize {
+                let yy = y + dy - 1;
+                let (ra, rb) = (g(l, yy), g(l + 1, yy));
+                for xx in x - 1..=x + 1 {
+                    if dl == 1 && dy == 1 && xx == x {
+                        continue;
+                    }
+                    let n = rb[xx] - ra[xx];
+                    if (is_max && !(v > n)) || (is_min && !(v < n)) {
+                        ok = false;
+                        break 'outer;
+                    }
+                }
+            }
+        }
+        if ok {
+            report(x);
+        }
+    }
+}
+
+/// VLFeat's refinement of one candidate (see the module docs). Returns `None` when rejected.
+fn refine(levels: &[Plane], o: i32, x0: usize, y0: usize, s: i32, xper: f64, p: &ScaleParams) -> Option<Detection> {
+    let (w, h) = (levels[0].w as i64, levels[0].h as i64);
+    let li = (s - p.s_min) as i64;
+    // DoG D_{s+ds} at (x+dx, y+dy).
+    let at = |x: i64, y: i64, ds: i64| -> f64 {
+        let l = (li + ds) as usize;
+        let idx = (y * w + x) as usize;
+        (levels[l + 1].data[idx] - levels[l].data[idx]) as f64
+    };
+    let (mut x, mut y) = (x0 as i64, y0 as i64);
+    let (mut dx, mut dy) = (0i64, 0i64);
+    let mut b = [0.0f64; 3];
+    let (mut gx, mut gy, mut gs) = (0.0, 0.0, 0.0);
+    let (mut dxx, mut dyy, mut dxy) = (0.0, 0.0, 0.0);
+    for _ in 0..5 {
+        x += dx;
+        y += dy;
+        let c = at(x, y, 0);
+        gx = 0.5 * (at(x + 1, y, 0) - at(x - 1, y, 0));
+        gy = 0.5 * (at(x, y + 1, 0) - at(x, y - 1, 0));
+        gs = 0.5 * (at(x, y, 1) - at(x, y, -1));
+        dxx = at(x + 1, y, 0) + at(x - 1, y, 0) - 2.0 * c;
+        dyy = at(x, y + 1, 0) + at(x, y - 1, 0) - 2.0 * c;
+        let dss = at(x, y, 1) + at(x, y, -1) - 2.0 * c;
+        dxy = 0.25 * (at(x + 1, y + 1, 0) + at(x - 1, y - 1, 0) - at(x - 1, y + 1, 0) - at(x + 1, y - 1, 0));
+        let dxs = 0.25 * (at(x + 1, y, 1) + at(x - 1, y, -1) - at(x - 1, y, 1) - at(x + 1, y, -1));
+        let dys = 0.25 * (at(x, y + 1, 1) + at(x, y - 1, -1) - at(x, y - 1, 1) - at(x, y + 1, -1));
+        // Column-major A as in VLFeat (symmetric, so the layout only matters for the pivoting order).
+        let mut a = [[dxx, dxy, dxs], [dxy, dyy, dys], [dxs, dys, dss]];
+        b = [-gx, -gy, -gs];
+        solve3(&mut a, &mut b);
+        dx = if b[0] > 0.6 && x < w - 2 { 1 } else { 0 } + if b[0] < -0.6 && x > 1 { -1 } else { 0 };
+        dy = if b[1] > 0.6 && y < h - 2 { 1 } else { 0 } + if b[1] < -0.6 && y > 1 { -1 } else { 0 };
+        if dx == 0 && dy == 0 {
+            break;
+        }
+    }
+    let val = at(x, y, 0) + 0.5 * (gx * b[0] + gy * b[1] + gs * b[2]);
+    let score = (dxx + dyy) * (dxx + dyy) / (dxx * dyy - dxy * dxy);
+    let (xn, yn, sn) = (x as f64 + b[0], y as f64 + b[1], s as f64 + b[2]);
+    let te = p.edge_thresh;
+    let good = val.abs() > p.peak_thresh
+        && score < (te + 1.0) * (te + 1.0) / te
+        && score >= 0.0
+        && b[0].abs() < 1.5
+        && b[1].abs() < 1.5
+        && b[2].abs() < 1.5
+        && xn >= 0.0
+        && xn <= (w - 1) as f64
+        && yn >= 0.0
+        && yn <= (h - 1) as f64
+        && sn >= p.s_min as f64
+        && sn <= p.s_max as f64;
+    good.then(|| Detection {
+        o,
+        is: s,
+        x: (xn * xper) as f32,
+        y: (yn * xper) as f32,
+        sigma: (p.sigma0 * 2f64.powf(sn / p.s as f64) * xper) as f32,
+    })
+}
+
+/// VLFeat's 3×3 Gauss elimination with partial pivoting followed by back substitution; `b` becomes
+/// the solution, or 0 when a pivot magnitude is below 1e-10. `a[i][j]` is row i, column j.
+fn solve3(a: &mut [[f64; 3]; 3], b: &mut [f64; 3]) {
+    for j in 0..3 {
+        let (mut maxa, mut maxabsa, mut maxi) = (0.0f64, 0.0f64, usize::MAX);
+        for (i, row) in a.iter().enumerate().skip(j) {
+            let v = row[j];
+            if v.abs() > maxabsa {
+                maxa = v;
+                maxabsa = v.abs();
+                maxi = i;
+            }
+        }
+        if maxabsa < 1e-10f32 as f64 {
+            *b = [0.0; 3];
+            break;
+        }
+        let i = maxi;
+        for jj in j..3 {
+            let t = a[i][jj];
+            a[i][jj] = a[j][jj];
+            a[j][jj] = t;
+            a[j][jj] /= maxa;
+        }
+        b.swap(i, j);
+        b[j] /= maxa;
+        for ii in j + 1..3 {
+            let f = a[ii][j];
+            for jj in j..3 {
+                a[ii][jj] -= f * a[j][jj];
+            }
+            b[ii] -= f * b[j];
+        }
+    }
+    for i in (1..3).rev() {
+        let f = b[i];
+        for ii in (0..i).rev() {
+            b[ii] -= f * a[ii][i];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn solve3_solves_a_pivoting_system_and_gives_up_on_singular_ones() {
+        let m = [[0.0, 2.0, 1.0], [1.0, 1.0, 0.0], [3.0, 0.0, 1.0]];
+        let x = [1.0, -2.0, 0.5];
+        let mut b = [0.0; 3];
+        for i in 0..3 {
+            b[i] = (0..3).map(|j| m[i][j] * x[j]).sum();
+        }
+        let mut a = m;
+        solve3(&mut a, &mut b);
+        for i in 0..3 {
+            assert!((b[i] - x[i]).abs() < 1e-12, "{b:?}");
+        }
+        let mut a = [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 0.0]];
+        let mut b = [1.0, 2.0, 3.0];
+        solve3(&mut a, &mut b);
+        assert_eq!(b, [0.0; 3]);
+    }
+}
