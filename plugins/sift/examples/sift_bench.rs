@@ -5,7 +5,8 @@
 //! cargo run -p gluemap-sift --profile bench-fast --example sift_bench -- \
 //!     [--threads N] [--parallel-images] [--dump DIR] IMAGE...
 //! ```
-//! Grey conversion as COLMAP's reader: 8-bit luma (`image`'s Rec. 709 weights, rounded), then /255.
+//! Grey conversion as COLMAP's (pycolmap 4.2.1's) reader: `round(0.2126 R + 0.7152 G + 0.0722 B)` on the 8-bit
+//! RGB values (`image`'s own `to_luma8` truncates instead of rounding), then /255.
 //! `--threads N` sizes the rayon pool; `--parallel-images` extracts several images at once (nested
 //! rayon), otherwise images run one after the other with parallelism inside each.
 //! `--dump DIR` writes `<stem>.pgm` (the grey image), `<stem>.kp.f32` (x, y, scale, orientation per
@@ -38,7 +39,7 @@ fn main() {
     let t_load = Instant::now();
     let images: Vec<(PathBuf, image::GrayImage)> = paths
         .iter()
-        .map(|p| (p.clone(), image::open(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())).to_luma8()))
+        .map(|p| (p.clone(), colmap_grey(&image::open(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))))
         .collect();
     eprintln!("decoded {} images in {:.3} s", images.len(), t_load.elapsed().as_secs_f64());
     let sift = Sift::new(SiftOptions::default());
@@ -71,6 +72,16 @@ fn main() {
         rayon::current_num_threads(),
         if parallel_images { "parallel images" } else { "sequential images" }
     );
+}
+
+/// COLMAP's 8-bit grey: Rec. 709 luma of the 8-bit RGB values, rounded to nearest.
+fn colmap_grey(img: &image::DynamicImage) -> image::GrayImage {
+    let rgb = img.to_rgb8();
+    image::GrayImage::from_fn(rgb.width(), rgb.height(), |x, y| {
+        let [r, g, b] = rgb.get_pixel(x, y).0;
+        let l = 0.2126 * r as f64 + 0.7152 * g as f64 + 0.0722 * b as f64;
+        image::Luma([l.round().clamp(0.0, 255.0) as u8])
+    })
 }
 
 fn write_dump(dir: &Path, path: &Path, img: &image::GrayImage, f: &gluemap_core::pipeline::stages::Features) {

@@ -16,7 +16,9 @@
 
 use std::f64::consts::PI;
 
-use crate::fastmath::{mod_2pi, ExpnTable, EPSILON_F};
+#[cfg(test)]
+use crate::fastmath::mod_2pi;
+use crate::fastmath::{ExpnTable, EPSILON_F, TWO_PI_F};
 use crate::options::Normalization;
 use crate::orientation::Gradient;
 
@@ -24,15 +26,39 @@ pub(crate) const DESCRIPTOR_DIM: usize = 128;
 const NBO: i32 = 8;
 const NBP: i32 = 4;
 
-/// VLFeat's `vl_floor_f`.
+/// VLFeat's `vl_floor_f` (inline; `f32::floor` is a libm call on baseline x86-64).
 #[inline(always)]
-fn floor_f(x: f32) -> i32 {
-    x.floor() as i32
+pub(crate) fn floor_f(x: f32) -> i32 {
+    let i = x as i32;
+    i - ((i as f32) > x) as i32
 }
+
+/// Per-row scratch of [`raw_descriptor`] (reused across keypoints by the caller).
+#[derive(Default)]
+pub(crate) struct DescriptorScratch {
+    /// `win · |∇I|`, 0 for samples outside the bins.
+    base: Vec<f32>,
+    rx: Vec<f32>,
+    ry: Vec<f32>,
+    rt: Vec<f32>,
+    /// Index of the lower-left-lower bin in the padded 6×6×8 histogram.
+    cell: Vec<u32>,
+    /// Orientation bins `bint % 8` and `(bint + 1) % 8`.
+    t0: Vec<u8>,
+    t1: Vec<u8>,
+}
+
+/// Side of the padded spatial grid: bins -3..=2 (the 4 real bins are -2..=1).
+const PAD_NBP: usize = 6;
 
 /// VLFeat's raw (L2 / clamp / L2) descriptor of the keypoint at octave coordinates `(x, y)`, octave
 /// scale `sigma`, orientation `angle0`. Returns `false` (leaving `descr` untouched, as VLFeat does)
 /// when the keypoint is outside `[0, w) × [0, h-1)`.
+///
+/// Accumulation runs on a histogram padded by one spatial bin on each side so that the trilinear
+/// spreading needs no bound checks; the padding is dropped afterwards. Each real bin receives the
+/// same additions in the same order as in VLFeat.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn raw_descriptor(
     grad: &Gradient,
     expn: &ExpnTable,
@@ -41,6 +67,7 @@ pub(crate) fn raw_descriptor(
     sigma: f64,
     angle0: f64,
     magnif: f64,
+    scratch: &mut DescriptorScratch,
     descr: &mut [f32; DESCRIPTOR_DIM],
 ) -> bool {
     let (w, h) = (grad.w as i64, grad.h as i64);
@@ -53,9 +80,7 @@ pub(crate) fn raw_descriptor(
     let ct0 = angle0.cos();
     let sbp = magnif * sigma + f64::EPSILON;
     let wr = (2f64.sqrt() * sbp * (NBP + 1) as f64 / 2.0 + 0.5).floor() as i64;
-    let wsigma = (NBP / 2) as f32;
-    let win_den = 2.0 * wsigma as f64 * wsigma as f64;
-    descr.fill(0.0);
+    let mut padded = [0.0f32; PAD_NBP * PAD_NBP * NBO as usize];
     let half = 2.5 * sbp;
     for dyi in (-wr).max(1 - yi)..=wr.min(h - yi - 2) {
         let dy = ((yi + dyi) as f64 - y) as f32;
@@ -70,55 +95,23 @@ pub(crate) fn raw_descriptor(
             }
         }
         // Offsets dx = xi + dxi - x.
-        let dxi_lo = (lo + x - xi as f64).floor() as i64 - 1;
-        let dxi_hi = (hi + x - xi as f64).ceil() as i64 + 1;
-        let start = (-wr).max(1 - xi).max(dxi_lo.max(-(1 << 30)));
-        let end = wr.min(w - xi - 2).min(dxi_hi.min(1 << 30));
+        let dxi_lo = (lo + x - xi as f64).floor().max(-1e9) as i64 - 1;
+        let dxi_hi = (hi + x - xi as f64).ceil().min(1e9) as i64 + 1;
+        let start = (-wr).max(1 - xi).max(dxi_lo);
+        let end = wr.min(w - xi - 2).min(dxi_hi);
         if start > end {
             continue;
         }
         let row = &grad.data[(2 * (yi + dyi) * w) as usize..(2 * (yi + dyi + 1) * w) as usize];
-        for dxi in start..=end {
-            let px = (2 * (xi + dxi)) as usize;
-            let m = row[px];
-            let angle = row[px + 1];
-            let dx = ((xi + dxi) as f64 - x) as f32;
-            let nx = ((ct0 * dx as f64 + st0 * dy as f64) / sbp) as f32;
-            let ny = ((-st0 * dx as f64 + ct0 * dy as f64) / sbp) as f32;
-            if nx.abs() >= 2.5 || ny.abs() >= 2.5 {
-                continue;
-            }
-            let theta = mod_2pi((angle as f64 - angle0) as f32);
-            let nt = (((NBO as f32) * theta) as f64 / (2.0 * PI)) as f32;
-            let win = expn.expn((nx * nx + ny * ny) as f64 / win_den) as f32;
-            let binx = floor_f((nx as f64 - 0.5) as f32);
-            let biny = floor_f((ny as f64 - 0.5) as f32);
-            let bint = floor_f(nt);
-            let rbinx = (nx as f64 - (binx as f64 + 0.5)) as f32;
-            let rbiny = (ny as f64 - (biny as f64 + 0.5)) as f32;
-            let rbint = nt - bint as f32;
-            for dbinx in 0..2 {
-                let bx = binx + dbinx;
-                if !(-(NBP / 2)..NBP / 2).contains(&bx) {
-                    continue;
-                }
-                for dbiny in 0..2 {
-                    let by = biny + dbiny;
-                    if !(-(NBP / 2)..NBP / 2).contains(&by) {
-                        continue;
-                    }
-                    for dbint in 0..2 {
-                        let weight = win
-                            * m
-                            * ((1 - dbinx) as f32 - rbinx).abs()
-                            * ((1 - dbiny) as f32 - rbiny).abs()
-                            * ((1 - dbint) as f32 - rbint).abs();
-                        let t = (bint + dbint) % NBO;
-                        let idx = ((by + NBP / 2) * NBO * NBP + (bx + NBP / 2) * NBO + t) as usize;
-                        descr[idx] += weight;
-                    }
-                }
-            }
+        let samples = &row[(2 * (xi + start)) as usize..(2 * (xi + end + 1)) as usize];
+        sample_row(samples, (xi + start) as f64, x, dyd, ct0, st0, sbp, angle0, expn, scratch);
+        accumulate_row(scratch, &mut padded);
+    }
+    for by in 0..NBP as usize {
+        for bx in 0..NBP as usize {
+            let src = ((by + 1) * PAD_NBP + bx + 1) * NBO as usize;
+            let dst = (by * NBP as usize + bx) * NBO as usize;
+            descr[dst..dst + NBO as usize].copy_from_slice(&padded[src..src + NBO as usize]);
         }
     }
     normalize_l2_vlfeat(descr);
@@ -129,6 +122,132 @@ pub(crate) fn raw_descriptor(
     }
     normalize_l2_vlfeat(descr);
     true
+}
+
+/// Phase 1 of a descriptor row: per sample the rotated normalised position `(nx, ny)`, the
+/// orientation bin coordinate `nt`, the Gaussian window and the trilinear bins and weights, with
+/// VLFeat's precision (no branches, so the loop vectorizes).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn sample_row_impl(
+    samples: &[f32],
+    first_x: f64,
+    x: f64,
+    dy: f64,
+    ct0: f64,
+    st0: f64,
+    sbp: f64,
+    angle0: f64,
+    expn: &ExpnTable,
+    s: &mut DescriptorScratch,
+) {
+    let n = samples.len() / 2;
+    s.base.resize(n, 0.0);
+    s.rx.resize(n, 0.0);
+    s.ry.resize(n, 0.0);
+    s.rt.resize(n, 0.0);
+    s.cell.resize(n, 0);
+    s.t0.resize(n, 0);
+    s.t1.resize(n, 0);
+    let (st_dy, ct_dy) = (st0 * dy, ct0 * dy);
+    let two_pi = 2.0 * PI;
+    for k in 0..n {
+        let m = samples[2 * k];
+        let angle = samples[2 * k + 1];
+        // dx = xi + dxi - x, exactly as VLFeat (integer + integer - double, then single precision).
+        let dx = ((first_x + k as f64) - x) as f32 as f64;
+        let nx = ((ct0 * dx + st_dy) / sbp) as f32;
+        let ny = ((-st0 * dx + ct_dy) / sbp) as f32;
+        // vl_mod_2pi_f of angle - angle0 ∈ (-2π, 2π): at most one correction either way.
+        let mut theta = (angle as f64 - angle0) as f32;
+        theta = if theta > TWO_PI_F { theta - TWO_PI_F } else { theta };
+        theta = if theta < 0.0 { theta + TWO_PI_F } else { theta };
+        let nt = (((NBO as f32) * theta) as f64 / two_pi) as f32;
+        // (nx² + ny²) / (2.0 · wsigma²) with wsigma = 2: the division by 8 is exact as a product.
+        let win = expn.expn_in_range((nx * nx + ny * ny) as f64 * 0.125) as f32;
+        let inside = nx.abs() < 2.5 && ny.abs() < 2.5;
+        let binx = floor_f((nx as f64 - 0.5) as f32);
+        let biny = floor_f((ny as f64 - 0.5) as f32);
+        let bint = floor_f(nt);
+        s.rx[k] = (nx as f64 - (binx as f64 + 0.5)) as f32;
+        s.ry[k] = (ny as f64 - (biny as f64 + 0.5)) as f32;
+        s.rt[k] = nt - bint as f32;
+        s.base[k] = if inside { win * m } else { 0.0 };
+        let (bx, by) = if inside { (binx + 3, biny + 3) } else { (0, 0) };
+        s.cell[k] = ((by * PAD_NBP as i32 + bx) * NBO) as u32;
+        s.t0[k] = (bint & (NBO - 1)) as u8;
+        s.t1[k] = ((bint + 1) & (NBO - 1)) as u8;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn sample_row_avx2(
+    samples: &[f32],
+    first_x: f64,
+    x: f64,
+    dy: f64,
+    ct0: f64,
+    st0: f64,
+    sbp: f64,
+    angle0: f64,
+    expn: &ExpnTable,
+    s: &mut DescriptorScratch,
+) {
+    sample_row_impl(samples, first_x, x, dy, ct0, st0, sbp, angle0, expn, s)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn sample_row(
+    samples: &[f32],
+    first_x: f64,
+    x: f64,
+    dy: f64,
+    ct0: f64,
+    st0: f64,
+    sbp: f64,
+    angle0: f64,
+    expn: &ExpnTable,
+    s: &mut DescriptorScratch,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::scale_space::has_avx2() {
+        // SAFETY: the CPU supports AVX2 (checked at run time).
+        return unsafe { sample_row_avx2(samples, first_x, x, dy, ct0, st0, sbp, angle0, expn, s) };
+    }
+    sample_row_impl(samples, first_x, x, dy, ct0, st0, sbp, angle0, expn, s)
+}
+
+/// Phase 2 of a descriptor row: trilinear accumulation into the padded 6×6×8 histogram,
+/// `weight = win·mod·|1-dbinx-rbinx|·|1-dbiny-rbiny|·|1-dbint-rbint|` multiplied left to right,
+/// bins in VLFeat's order (dbinx, dbiny, dbint).
+#[inline]
+fn accumulate_row(s: &DescriptorScratch, hist: &mut [f32; PAD_NBP * PAD_NBP * NBO as usize]) {
+    const ROW: usize = PAD_NBP * NBO as usize;
+    const COL: usize = NBO as usize;
+    for k in 0..s.base.len() {
+        let base = s.base[k];
+        if base == 0.0 {
+            continue;
+        }
+        let (rx, ry) = (s.rx[k], s.ry[k]);
+        let rt = s.rt[k];
+        let wt0 = (1.0 - rt).abs();
+        let wt1 = (0.0 - rt).abs();
+        let (t0, t1) = (s.t0[k] as usize, s.t1[k] as usize);
+        let c = s.cell[k] as usize;
+        let wx = [base * (1.0 - rx).abs(), base * (0.0 - rx).abs()];
+        let wy = [(1.0 - ry).abs(), (0.0 - ry).abs()];
+        for (dbx, &wbx) in wx.iter().enumerate() {
+            for (dby, &wyv) in wy.iter().enumerate() {
+                let wxy = wbx * wyv;
+                let cell = c + dby * ROW + dbx * COL;
+                hist[cell + t0] += wxy * wt0;
+                hist[cell + t1] += wxy * wt1;
+            }
+        }
+    }
 }
 
 /// VLFeat's `normalize_histogram`: divide by `vl_fast_sqrt_f(Σv²) + ε_f`.
@@ -199,7 +318,8 @@ mod tests {
         let expn = ExpnTable::new();
         for &(x, y, s, a) in &[(31.3, 30.7, 2.1, 0.3), (20.0, 40.2, 3.0, 2.9), (33.0, 33.0, 1.7, 5.5)] {
             let mut fast = [0.0f32; DESCRIPTOR_DIM];
-            assert!(raw_descriptor(&g, &expn, x, y, s, a, 3.0, &mut fast));
+            let mut scratch = DescriptorScratch::default();
+            assert!(raw_descriptor(&g, &expn, x, y, s, a, 3.0, &mut scratch, &mut fast));
             let full = reference_descriptor(&g, &expn, x, y, s, a);
             for i in 0..DESCRIPTOR_DIM {
                 assert!((fast[i] - full[i]).abs() < 1e-6, "{i}: {} vs {}", fast[i], full[i]);

@@ -84,33 +84,30 @@ fn scan_row(
     centre: &mut [f32],
     mut report: impl FnMut(usize),
 ) {
-    let g = |l: usize, yy: usize| &levels[l].data[yy * w..(yy + 1) * w];
-    let (g0, g1) = (g(li, y), g(li + 1, y));
-    for ((c, &a), &b) in centre.iter_mut().zip(g0).zip(g1) {
+    let row = |l: usize, yy: usize| &levels[l].data[yy * w..(yy + 1) * w];
+    // g[k][r]: row y-1+r of Gaussian level li-1+k, k = 0..4 (DoG level li-1+k' = g[k'+1] - g[k']).
+    let g: [[&[f32]; 3]; 4] = std::array::from_fn(|k| std::array::from_fn(|r| row(li - 1 + k, y - 1 + r)));
+    for ((c, &a), &b) in centre.iter_mut().zip(g[1][1]).zip(g[2][1]) {
         *c = b - a;
     }
     let thr = 0.8 * peak_thresh;
-    // DoG rows of the 3 levels (li-1, li, li+1) at y-1, y, y+1, computed only around candidates.
     for x in 1..w - 1 {
         let v = centre[x];
         let vd = v as f64;
         let is_max = vd >= thr;
-        let is_min = vd <= -thr;
-        if !is_max && !is_min {
+        if !is_max && vd > -thr {
             continue;
         }
         let mut ok = true;
-        'outer: for dl in 0..3usize {
-            let l = li + dl - 1;
-            for dy in 0..3usize {
-                let yy = y + dy - 1;
-                let (ra, rb) = (g(l, yy), g(l + 1, yy));
+        'outer: for k in 0..3usize {
+            for r in 0..3usize {
+                let (ra, rb) = (g[k][r], g[k + 1][r]);
                 for xx in x - 1..=x + 1 {
-                    if dl == 1 && dy == 1 && xx == x {
+                    if k == 1 && r == 1 && xx == x {
                         continue;
                     }
                     let n = rb[xx] - ra[xx];
-                    if (is_max && !(v > n)) || (is_min && !(v < n)) {
+                    if (is_max && !(v > n)) || (!is_max && !(v < n)) {
                         ok = false;
                         break 'outer;
                     }

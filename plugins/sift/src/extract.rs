@@ -22,7 +22,7 @@ use gluemap_core::pipeline::stages::{Features, Keypoint};
 use nalgebra::Vector2;
 use rayon::prelude::*;
 
-use crate::descriptor::{colmap_normalize, raw_descriptor, to_colmap_bytes, DESCRIPTOR_DIM};
+use crate::descriptor::{colmap_normalize, raw_descriptor, to_colmap_bytes, DescriptorScratch, DESCRIPTOR_DIM};
 use crate::detect::{detect_octave, Detection, ScaleParams};
 use crate::fastmath::ExpnTable;
 use crate::orientation::{compute_gradient, keypoint_orientations, Gradient};
@@ -218,7 +218,7 @@ fn describe(octaves: Vec<OctaveResult>, opts: &SiftOptions) -> Vec<Vec<RawFeatur
         let feats: Vec<Vec<RawFeature>> = oct.detections[a..b]
             .par_iter()
             .with_min_len(16)
-            .map(|det| {
+            .map_init(DescriptorScratch::default, |scratch, det| {
                 let (x, y, sigma) = (det.x as f64 / xper, det.y as f64 / xper, det.sigma as f64 / xper);
                 let mut angles = [0.0f64; 4];
                 let n =
@@ -227,7 +227,7 @@ fn describe(octaves: Vec<OctaveResult>, opts: &SiftOptions) -> Vec<Vec<RawFeatur
                     .iter()
                     .map(|&angle| {
                         let mut d = Box::new([0.0f32; DESCRIPTOR_DIM]);
-                        let ok = raw_descriptor(grad_ref, expn_ref, x, y, sigma, angle, MAGNIF, &mut d);
+                        let ok = raw_descriptor(grad_ref, expn_ref, x, y, sigma, angle, MAGNIF, scratch, &mut d);
                         RawFeature { det: *det, angle, descr: ok.then_some(d) }
                     })
                     .collect()
@@ -267,4 +267,99 @@ fn finish(raw: Vec<Vec<RawFeature>>, opts: &SiftOptions, scale_x: f32, scale_y: 
         }
     }
     Features { keypoints, descriptor_dim: DESCRIPTOR_DIM, descriptors }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic textured test image: Gaussian blobs of varied size, contrast and position.
+    pub(crate) fn blobs(w: usize, h: usize, n: usize, seed: u64) -> Vec<f32> {
+        let mut state = seed;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let blobs: Vec<(f64, f64, f64, f64)> =
+            (0..n).map(|_| (next() * w as f64, next() * h as f64, 1.5 + 6.0 * next(), next() - 0.5)).collect();
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+                let v: f64 = blobs
+                    .iter()
+                    .map(|&(cx, cy, s, a)| a * (-((x - cx).powi(2) + (y - cy).powi(2)) / (2.0 * s * s)).exp())
+                    .sum();
+                (0.5 + 0.5 * v).clamp(0.0, 1.0) as f32
+            })
+            .collect()
+    }
+
+    #[test]
+    fn max_image_size_equals_extracting_on_the_resampled_image() {
+        let (w, h) = (240, 180);
+        let data = blobs(w, h, 60, 7);
+        let opts = SiftOptions { max_image_size: 120, ..Default::default() };
+        let limited = extract(w, h, &data, &opts).expect("limited");
+        let small = resize(&Plane { w, h, data: data.clone() }, 120, 90);
+        let direct =
+            extract(120, 90, &small.data, &SiftOptions { max_image_size: 0, ..Default::default() }).expect("direct");
+        assert!(limited.keypoints.len() > 20);
+        assert_eq!(limited.keypoints.len(), direct.keypoints.len());
+        assert_eq!(limited.descriptors, direct.descriptors);
+        for (a, b) in limited.keypoints.iter().zip(&direct.keypoints) {
+            assert_eq!(a.xy, b.xy * 2.0);
+            assert_eq!(a.scale, b.scale * 2.0);
+            assert_eq!(a.orientation, b.orientation);
+        }
+    }
+
+    /// The truncation rule, checked on the groups themselves: the kept detections are the last
+    /// groups, their count exceeds max_num_features, and without the first kept group it would not.
+    #[test]
+    fn truncation_keeps_the_shortest_group_suffix_exceeding_the_limit() {
+        let (w, h) = (200, 160);
+        let data = blobs(w, h, 400, 3);
+        for max in [5usize, 30, 80] {
+            let opts = SiftOptions { max_num_features: max, ..Default::default() };
+            let octaves = build_and_detect(Plane { w, h, data: data.clone() }, &opts);
+            let mut sizes = Vec::new();
+            for oct in &octaves {
+                let mut run = 0;
+                for (i, d) in oct.detections.iter().enumerate() {
+                    if i > 0 && d.is != oct.detections[i - 1].is {
+                        sizes.push(run);
+                        run = 0;
+                    }
+                    run += 1;
+                }
+                if run > 0 {
+                    sizes.push(run);
+                }
+            }
+            let total: usize = sizes.iter().sum();
+            assert!(total > 100, "test image too plain: {total} detections");
+            let kept: usize = describe(octaves, &opts)
+                .iter()
+                .flatten()
+                .map(|f| (f.det.x, f.det.y, f.det.sigma))
+                .fold((0usize, None), |(n, prev), k| if prev == Some(k) { (n, prev) } else { (n + 1, Some(k)) })
+                .0;
+            // Suffix sums of the group sizes: the kept count is the first that exceeds max.
+            let mut acc = 0;
+            let mut expected = total;
+            for &s in sizes.iter().rev() {
+                acc += s;
+                if acc > max {
+                    expected = acc;
+                    break;
+                }
+            }
+            // Keypoints without an orientation produce no feature; allow for those.
+            assert!(
+                kept <= expected && kept + expected / 50 + 1 >= expected,
+                "max {max}: kept {kept}, expected {expected}"
+            );
+            assert!(expected > max || expected == total);
+        }
+    }
 }

@@ -55,7 +55,8 @@ pub(crate) fn fast_sqrt(x: f32) -> f32 {
     }
 }
 
-/// `vl_mod_2pi_f`.
+/// `vl_mod_2pi_f` (the descriptor inlines it as two selects; kept as the reference).
+#[cfg(test)]
 #[inline(always)]
 pub(crate) fn mod_2pi(mut x: f32) -> f32 {
     while x > TWO_PI_F {
@@ -85,15 +86,17 @@ const EXPN_MAX: f64 = 25.0;
 
 /// The `fast_expn` table: `exp(-k · 25/256)`, `k = 0..=256`.
 pub(crate) struct ExpnTable {
-    tab: [f64; EXPN_SZ + 1],
+    /// One extra copy of the last entry so that `i + 1` never needs a bound check.
+    tab: [f64; EXPN_SZ + 2],
 }
 
 impl ExpnTable {
     pub(crate) fn new() -> Self {
-        let mut tab = [0.0; EXPN_SZ + 1];
-        for (k, t) in tab.iter_mut().enumerate() {
+        let mut tab = [0.0; EXPN_SZ + 2];
+        for (k, t) in tab.iter_mut().enumerate().take(EXPN_SZ + 1) {
             *t = (-(k as f64) * (EXPN_MAX / EXPN_SZ as f64)).exp();
         }
+        tab[EXPN_SZ + 1] = tab[EXPN_SZ];
         Self { tab }
     }
 
@@ -104,11 +107,23 @@ impl ExpnTable {
             return 0.0;
         }
         let x = x * (EXPN_SZ as f64 / EXPN_MAX);
-        let i = x.floor() as usize;
+        let i = x as usize; // x >= 0: truncation is the floor
         let r = x - i as f64;
         let a = self.tab[i];
         // x == EXPN_MAX gives i == EXPN_SZ with r == 0 (VLFeat reads the entry past the table there).
-        let b = self.tab[(i + 1).min(EXPN_SZ)];
+        let b = self.tab[i + 1];
+        a + r * (b - a)
+    }
+
+    /// `fast_expn(x)` for `x` in `[0, 25]` without the range branch (arguments outside are clamped
+    /// into the table, callers discard those results).
+    #[inline(always)]
+    pub(crate) fn expn_in_range(&self, x: f64) -> f64 {
+        let x = x * (EXPN_SZ as f64 / EXPN_MAX);
+        let i = (x as i32).clamp(0, EXPN_SZ as i32) as usize;
+        let r = x - i as f64;
+        let a = self.tab[i];
+        let b = self.tab[i + 1];
         a + r * (b - a)
     }
 }

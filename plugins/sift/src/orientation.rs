@@ -113,6 +113,13 @@ fn gradient_row(
     gradient_row_impl(row, up, down, interior_y, gxs, gys, out)
 }
 
+/// `vl_floor_d` for arguments in `[-1, 2^31)` (inline; `f64::floor` is a libm call on baseline x86-64).
+#[inline(always)]
+fn floor_d(x: f64) -> i64 {
+    let i = x as i64;
+    i - ((i as f64) > x) as i64
+}
+
 /// Up to four dominant orientations of the keypoint at octave coordinates `(x, y)` with octave
 /// scale `sigma`, in VLFeat's order. Returns the number written to `angles`.
 pub(crate) fn keypoint_orientations(
@@ -148,7 +155,7 @@ pub(crate) fn keypoint_orientations(
             let m = row[px] as f64;
             let ang = row[px + 1] as f64;
             let fbin = NBINS as f64 * ang / (2.0 * std::f64::consts::PI);
-            let bin = (fbin - 0.5).floor() as i64;
+            let bin = floor_d(fbin - 0.5);
             let rbin = fbin - bin as f64 - 0.5;
             hist[((bin + NBINS as i64) % NBINS as i64) as usize] += (1.0 - rbin) * m * wgt;
             hist[((bin + 1) % NBINS as i64) as usize] += rbin * m * wgt;

@@ -327,10 +327,13 @@ mod tests {
         let (w, h) = (40, 20);
         let src = Plane { w, h, data: (0..w * h).map(|i| (i % w) as f32).collect() };
         let out = resize(&src, 16, 8);
-        // A linear ramp stays linear at the mapped pixel centres (away from the borders).
+        // A ramp maps to the ramp at the mapped pixel centres (away from the borders), up to the
+        // first-moment error of a sampled tent at fractional offsets (< 0.02 px here).
         for x in 3..13 {
             let expected = (x as f32 + 0.5) * 2.5 - 0.5;
-            assert!((out.at(x, 4) - expected).abs() < 1e-3, "{x}: {} vs {expected}", out.at(x, 4));
+            assert!((out.at(x, 4) - expected).abs() < 0.02, "{x}: {} vs {expected}", out.at(x, 4));
         }
+        let c = resize(&Plane { w, h, data: vec![0.7; w * h] }, 16, 8);
+        assert!(c.data.iter().all(|&v| (v - 0.7).abs() < 1e-6));
     }
 }
