@@ -26,11 +26,14 @@ pub(crate) const DESCRIPTOR_DIM: usize = 128;
 const NBO: i32 = 8;
 const NBP: i32 = 4;
 
-/// VLFeat's `vl_floor_f` (inline; `f32::floor` is a libm call on baseline x86-64).
+/// VLFeat's `vl_floor_f` (inline; `f32::floor` is a libm call on baseline x86-64). Arguments are
+/// clamped into ±2^24 first so the truncating conversion needs no saturation code.
 #[inline(always)]
 pub(crate) fn floor_f(x: f32) -> i32 {
-    let i = x as i32;
-    i - ((i as f32) > x) as i32
+    let c = x.clamp(-16_777_216.0, 16_777_216.0);
+    // SAFETY: c is finite (NaN cannot occur: inputs are validated finite) and within i32 range.
+    let i: i32 = unsafe { c.to_int_unchecked() };
+    i - ((i as f32) > c) as i32
 }
 
 /// Per-row scratch of [`raw_descriptor`] (reused across keypoints by the caller).
@@ -42,10 +45,10 @@ pub(crate) struct DescriptorScratch {
     ry: Vec<f32>,
     rt: Vec<f32>,
     /// Index of the lower-left-lower bin in the padded 6×6×8 histogram.
-    cell: Vec<u32>,
+    cell: Vec<i32>,
     /// Orientation bins `bint % 8` and `(bint + 1) % 8`.
-    t0: Vec<u8>,
-    t1: Vec<u8>,
+    t0: Vec<i32>,
+    t1: Vec<i32>,
 }
 
 /// Side of the padded spatial grid: bins -3..=2 (the 4 real bins are -2..=1).
@@ -126,10 +129,10 @@ pub(crate) fn raw_descriptor(
 
 /// Phase 1 of a descriptor row: per sample the rotated normalised position `(nx, ny)`, the
 /// orientation bin coordinate `nt`, the Gaussian window and the trilinear bins and weights, with
-/// VLFeat's precision (no branches, so the loop vectorizes).
+/// VLFeat's precision. Samples `k_from..` of the row (the scratch is already sized).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn sample_row_impl(
+fn sample_row_scalar(
     samples: &[f32],
     first_x: f64,
     x: f64,
@@ -140,18 +143,12 @@ fn sample_row_impl(
     angle0: f64,
     expn: &ExpnTable,
     s: &mut DescriptorScratch,
+    k_from: usize,
 ) {
     let n = samples.len() / 2;
-    s.base.resize(n, 0.0);
-    s.rx.resize(n, 0.0);
-    s.ry.resize(n, 0.0);
-    s.rt.resize(n, 0.0);
-    s.cell.resize(n, 0);
-    s.t0.resize(n, 0);
-    s.t1.resize(n, 0);
     let (st_dy, ct_dy) = (st0 * dy, ct0 * dy);
     let two_pi = 2.0 * PI;
-    for k in 0..n {
+    for k in k_from..n {
         let m = samples[2 * k];
         let angle = samples[2 * k + 1];
         // dx = xi + dxi - x, exactly as VLFeat (integer + integer - double, then single precision).
@@ -174,12 +171,14 @@ fn sample_row_impl(
         s.rt[k] = nt - bint as f32;
         s.base[k] = if inside { win * m } else { 0.0 };
         let (bx, by) = if inside { (binx + 3, biny + 3) } else { (0, 0) };
-        s.cell[k] = ((by * PAD_NBP as i32 + bx) * NBO) as u32;
-        s.t0[k] = (bint & (NBO - 1)) as u8;
-        s.t1[k] = ((bint + 1) & (NBO - 1)) as u8;
+        s.cell[k] = (by * PAD_NBP as i32 + bx) * NBO;
+        s.t0[k] = bint & (NBO - 1);
+        s.t1[k] = (bint + 1) & (NBO - 1);
     }
 }
 
+/// [`sample_row_scalar`] four samples at a time with AVX2 (same operations, same precision; the
+/// conversions and IEEE divisions are exact counterparts, no fused multiply-adds).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[allow(clippy::too_many_arguments)]
@@ -195,7 +194,93 @@ unsafe fn sample_row_avx2(
     expn: &ExpnTable,
     s: &mut DescriptorScratch,
 ) {
-    sample_row_impl(samples, first_x, x, dy, ct0, st0, sbp, angle0, expn, s)
+    use std::arch::x86_64::*;
+    let n = samples.len() / 2;
+    let n4 = n / 4 * 4;
+    let tab = expn.table();
+    let (st_dy, ct_dy) = (st0 * dy, ct0 * dy);
+    let v_ct0 = _mm256_set1_pd(ct0);
+    let v_mst0 = _mm256_set1_pd(-st0);
+    let v_st_dy = _mm256_set1_pd(st_dy);
+    let v_ct_dy = _mm256_set1_pd(ct_dy);
+    let v_sbp = _mm256_set1_pd(sbp);
+    let v_x = _mm256_set1_pd(x);
+    let v_angle0 = _mm256_set1_pd(angle0);
+    let v_two_pi = _mm256_set1_pd(2.0 * PI);
+    let v_2pi_f = _mm_set1_ps(TWO_PI_F);
+    let v_zero_f = _mm_setzero_ps();
+    let v_eight_f = _mm_set1_ps(NBO as f32);
+    let v_eighth = _mm256_set1_pd(0.125);
+    let v_scale = _mm256_set1_pd(256.0 / 25.0);
+    let v_tab_max = _mm256_set1_pd(256.0);
+    let v_zero_d = _mm256_setzero_pd();
+    let v_half_d = _mm256_set1_pd(0.5);
+    let v_lim = _mm_set1_ps(2.5);
+    let v_abs = _mm_castsi128_ps(_mm_set1_epi32(0x7fff_ffff));
+    let v_three = _mm_set1_epi32(3);
+    let v_six = _mm_set1_epi32(PAD_NBP as i32);
+    let v_seven = _mm_set1_epi32(NBO - 1);
+    let v_one_i = _mm_set1_epi32(1);
+    let deinterleave = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
+    let mut k = 0;
+    while k < n4 {
+        let raw = _mm256_loadu_ps(samples.as_ptr().add(2 * k));
+        let sep = _mm256_permutevar8x32_ps(raw, deinterleave);
+        let m = _mm256_castps256_ps128(sep);
+        let angle = _mm256_extractf128_ps(sep, 1);
+        let kx = _mm256_setr_pd(
+            first_x + k as f64,
+            first_x + (k + 1) as f64,
+            first_x + (k + 2) as f64,
+            first_x + (k + 3) as f64,
+        );
+        let dx = _mm256_cvtps_pd(_mm256_cvtpd_ps(_mm256_sub_pd(kx, v_x)));
+        let nx = _mm256_cvtpd_ps(_mm256_div_pd(_mm256_add_pd(_mm256_mul_pd(v_ct0, dx), v_st_dy), v_sbp));
+        let ny = _mm256_cvtpd_ps(_mm256_div_pd(_mm256_add_pd(_mm256_mul_pd(v_mst0, dx), v_ct_dy), v_sbp));
+        let mut theta = _mm256_cvtpd_ps(_mm256_sub_pd(_mm256_cvtps_pd(angle), v_angle0));
+        let gt = _mm_cmpgt_ps(theta, v_2pi_f);
+        theta = _mm_blendv_ps(theta, _mm_sub_ps(theta, v_2pi_f), gt);
+        let lt = _mm_cmplt_ps(theta, v_zero_f);
+        theta = _mm_blendv_ps(theta, _mm_add_ps(theta, v_2pi_f), lt);
+        let nt = _mm256_cvtpd_ps(_mm256_div_pd(_mm256_cvtps_pd(_mm_mul_ps(v_eight_f, theta)), v_two_pi));
+        // fast_expn((nx² + ny²) / 8).
+        let r2 = _mm_add_ps(_mm_mul_ps(nx, nx), _mm_mul_ps(ny, ny));
+        let xq = _mm256_mul_pd(_mm256_mul_pd(_mm256_cvtps_pd(r2), v_eighth), v_scale);
+        let xc = _mm256_min_pd(_mm256_max_pd(xq, v_zero_d), v_tab_max);
+        let idx = _mm256_cvttpd_epi32(xc);
+        let r = _mm256_sub_pd(xq, _mm256_cvtepi32_pd(idx));
+        let a = _mm256_i32gather_pd::<8>(tab.as_ptr(), idx);
+        let b = _mm256_i32gather_pd::<8>(tab.as_ptr(), _mm_add_epi32(idx, v_one_i));
+        let win = _mm256_cvtpd_ps(_mm256_add_pd(a, _mm256_mul_pd(r, _mm256_sub_pd(b, a))));
+        let inside = _mm_and_ps(_mm_cmplt_ps(_mm_and_ps(nx, v_abs), v_lim), _mm_cmplt_ps(_mm_and_ps(ny, v_abs), v_lim));
+        let nx_d = _mm256_cvtps_pd(nx);
+        let ny_d = _mm256_cvtps_pd(ny);
+        let fbx = _mm_floor_ps(_mm256_cvtpd_ps(_mm256_sub_pd(nx_d, v_half_d)));
+        let fby = _mm_floor_ps(_mm256_cvtpd_ps(_mm256_sub_pd(ny_d, v_half_d)));
+        let fbt = _mm_floor_ps(nt);
+        let binx = _mm_cvttps_epi32(fbx);
+        let biny = _mm_cvttps_epi32(fby);
+        let bint = _mm_cvttps_epi32(fbt);
+        let rx = _mm256_cvtpd_ps(_mm256_sub_pd(nx_d, _mm256_add_pd(_mm256_cvtepi32_pd(binx), v_half_d)));
+        let ry = _mm256_cvtpd_ps(_mm256_sub_pd(ny_d, _mm256_add_pd(_mm256_cvtepi32_pd(biny), v_half_d)));
+        let rt = _mm_sub_ps(nt, _mm_cvtepi32_ps(bint));
+        let base = _mm_and_ps(_mm_mul_ps(win, m), inside);
+        let inside_i = _mm_castps_si128(inside);
+        let bx = _mm_and_si128(_mm_add_epi32(binx, v_three), inside_i);
+        let by = _mm_and_si128(_mm_add_epi32(biny, v_three), inside_i);
+        let cell = _mm_slli_epi32::<3>(_mm_add_epi32(_mm_mullo_epi32(by, v_six), bx));
+        let t0 = _mm_and_si128(bint, v_seven);
+        let t1 = _mm_and_si128(_mm_add_epi32(bint, v_one_i), v_seven);
+        _mm_storeu_ps(s.rx.as_mut_ptr().add(k), rx);
+        _mm_storeu_ps(s.ry.as_mut_ptr().add(k), ry);
+        _mm_storeu_ps(s.rt.as_mut_ptr().add(k), rt);
+        _mm_storeu_ps(s.base.as_mut_ptr().add(k), base);
+        _mm_storeu_si128(s.cell.as_mut_ptr().add(k) as *mut __m128i, cell);
+        _mm_storeu_si128(s.t0.as_mut_ptr().add(k) as *mut __m128i, t0);
+        _mm_storeu_si128(s.t1.as_mut_ptr().add(k) as *mut __m128i, t1);
+        k += 4;
+    }
+    sample_row_scalar(samples, first_x, x, dy, ct0, st0, sbp, angle0, expn, s, n4);
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -211,12 +296,25 @@ fn sample_row(
     expn: &ExpnTable,
     s: &mut DescriptorScratch,
 ) {
+    let n = samples.len() / 2;
+    s.base.resize(n, 0.0);
+    s.rx.resize(n, 0.0);
+    s.ry.resize(n, 0.0);
+    s.rt.resize(n, 0.0);
+    s.cell.resize(n, 0);
+    s.t0.resize(n, 0);
+    s.t1.resize(n, 0);
     #[cfg(target_arch = "x86_64")]
-    if crate::scale_space::has_avx2() {
-        // SAFETY: the CPU supports AVX2 (checked at run time).
+    if crate::scale_space::has_avx2() && !FORCE_SCALAR.with(|f| f.get()) {
+        // SAFETY: the CPU supports AVX2 (checked at run time); the scratch holds n entries.
         return unsafe { sample_row_avx2(samples, first_x, x, dy, ct0, st0, sbp, angle0, expn, s) };
     }
-    sample_row_impl(samples, first_x, x, dy, ct0, st0, sbp, angle0, expn, s)
+    sample_row_scalar(samples, first_x, x, dy, ct0, st0, sbp, angle0, expn, s, 0)
+}
+
+thread_local! {
+    /// Test hook: run the scalar path even where AVX2 is available.
+    static FORCE_SCALAR: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
 /// Phase 2 of a descriptor row: trilinear accumulation into the padded 6×6×8 histogram,
@@ -374,6 +472,33 @@ mod tests {
         }
         normalize_l2_vlfeat(&mut d);
         d
+    }
+
+    #[test]
+    fn vector_and_scalar_sampling_agree_bit_for_bit() {
+        let (w, h) = (80, 70);
+        let level = Plane {
+            w,
+            h,
+            data: (0..w * h)
+                .map(|i| (((i % w) as f32 * 0.41).sin() * ((i / w) as f32 * 0.29).cos() + 1.0) * 0.4)
+                .collect(),
+        };
+        let mut g = Gradient::empty();
+        compute_gradient(&level, &mut g);
+        let expn = ExpnTable::new();
+        for &(x, y, s, a) in
+            &[(40.3, 35.7, 2.1, 0.3), (30.0, 40.2, 4.0, 2.9), (43.0, 33.0, 1.7, 6.1), (39.5, 34.5, 3.3, 0.0)]
+        {
+            let mut scratch = DescriptorScratch::default();
+            let mut v = [0.0f32; DESCRIPTOR_DIM];
+            assert!(raw_descriptor(&g, &expn, x, y, s, a, 3.0, &mut scratch, &mut v));
+            FORCE_SCALAR.with(|f| f.set(true));
+            let mut sc = [0.0f32; DESCRIPTOR_DIM];
+            assert!(raw_descriptor(&g, &expn, x, y, s, a, 3.0, &mut scratch, &mut sc));
+            FORCE_SCALAR.with(|f| f.set(false));
+            assert_eq!(v, sc);
+        }
     }
 
     #[test]

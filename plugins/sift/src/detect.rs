@@ -91,12 +91,40 @@ fn scan_row(
         *c = b - a;
     }
     let thr = 0.8 * peak_thresh;
-    for x in 1..w - 1 {
+    // The smallest f32 t with t ≥ thr in double precision: |v| ≥ t ⟺ v ≥ thr or v ≤ -thr.
+    let mut t32 = thr as f32;
+    if (t32 as f64) < thr {
+        t32 = f32::from_bits(t32.to_bits() + 1);
+    }
+    let mut x0 = 1;
+    while x0 < w - 1 {
+        let x1 = (x0 + 32).min(w - 1);
+        // Branch-free test of a whole chunk (vectorizes); most chunks hold no candidate.
+        let any = centre[x0..x1].iter().fold(false, |a, v| a | (v.abs() >= t32));
+        if any {
+            for x in x0..x1 {
+                check_pixel(&g, centre, x, thr, &mut report);
+            }
+        }
+        x0 = x1;
+    }
+}
+
+/// The full 26-neighbour test of pixel x (row buffers as in [`scan_row`]).
+#[inline(always)]
+fn check_pixel(g: &[[&[f32]; 3]; 4], centre: &[f32], x: usize, thr: f64, report: &mut impl FnMut(usize)) {
+    {
         let v = centre[x];
         let vd = v as f64;
         let is_max = vd >= thr;
         if !is_max && vd > -thr {
-            continue;
+            return;
+        }
+        // Cheap early rejection by the two neighbours in the same row (the order of the 26
+        // comparisons does not change the outcome).
+        let (l, r) = (centre[x - 1], centre[x + 1]);
+        if (is_max && !(v > l && v > r)) || (!is_max && !(v < l && v < r)) {
+            return;
         }
         let mut ok = true;
         'outer: for k in 0..3usize {

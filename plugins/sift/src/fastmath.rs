@@ -100,6 +100,12 @@ impl ExpnTable {
         Self { tab }
     }
 
+    /// The table (`EXPN_SZ + 2` entries, the last one duplicated).
+    #[inline(always)]
+    pub(crate) fn table(&self) -> &[f64] {
+        &self.tab
+    }
+
     /// `fast_expn(x)` ≈ `exp(-x)` for `x ≥ 0`.
     #[inline(always)]
     pub(crate) fn expn(&self, x: f64) -> f64 {
@@ -120,7 +126,8 @@ impl ExpnTable {
     #[inline(always)]
     pub(crate) fn expn_in_range(&self, x: f64) -> f64 {
         let x = x * (EXPN_SZ as f64 / EXPN_MAX);
-        let i = (x as i32).clamp(0, EXPN_SZ as i32) as usize;
+        // SAFETY: the clamped value is finite and within [0, 256].
+        let i = unsafe { x.clamp(0.0, EXPN_SZ as f64).to_int_unchecked::<i32>() } as usize;
         let r = x - i as f64;
         let a = self.tab[i];
         let b = self.tab[i + 1];

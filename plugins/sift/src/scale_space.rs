@@ -87,14 +87,32 @@ pub(crate) fn smooth(src: &Plane, dst: &mut Plane, tmp: &mut Vec<f32>, kernel: &
     );
 }
 
+/// Output pixels per register-blocked chunk of the convolution loops (8 AVX2 registers).
+const CHUNK: usize = 64;
+
 #[inline(always)]
 fn vertical_row_impl(src: &[f32], w: usize, h: usize, y: usize, kernel: &[f32], out: &mut [f32]) {
     let radius = (kernel.len() / 2) as isize;
-    out.fill(0.0);
-    for (j, &c) in kernel.iter().enumerate() {
+    let row_at = |j: usize| {
         let yy = (y as isize + j as isize - radius).clamp(0, h as isize - 1) as usize;
-        let row = &src[yy * w..yy * w + w];
-        for (o, &v) in out.iter_mut().zip(row) {
+        &src[yy * w..yy * w + w]
+    };
+    // Register-blocked chunks: all taps of CHUNK outputs accumulate in registers, in tap order.
+    let full = w / CHUNK * CHUNK;
+    for start in (0..full).step_by(CHUNK) {
+        let mut acc = [0.0f32; CHUNK];
+        for (j, &c) in kernel.iter().enumerate() {
+            let row: &[f32; CHUNK] = row_at(j)[start..start + CHUNK].try_into().expect("chunk");
+            for i in 0..CHUNK {
+                acc[i] += row[i] * c;
+            }
+        }
+        out[start..start + CHUNK].copy_from_slice(&acc);
+    }
+    let tail = &mut out[full..];
+    tail.fill(0.0);
+    for (j, &c) in kernel.iter().enumerate() {
+        for (o, &v) in tail.iter_mut().zip(&row_at(j)[full..]) {
             *o += v * c;
         }
     }
@@ -108,10 +126,21 @@ fn horizontal_row_impl(row: &[f32], kernel: &[f32], pad: &mut [f32], out: &mut [
     pad[..radius].fill(first);
     pad[radius..radius + w].copy_from_slice(row);
     pad[radius + w..radius + w + radius].fill(last);
-    out.fill(0.0);
+    let full = w / CHUNK * CHUNK;
+    for start in (0..full).step_by(CHUNK) {
+        let mut acc = [0.0f32; CHUNK];
+        for (j, &c) in kernel.iter().enumerate() {
+            let shifted: &[f32; CHUNK] = pad[start + j..start + j + CHUNK].try_into().expect("chunk");
+            for i in 0..CHUNK {
+                acc[i] += shifted[i] * c;
+            }
+        }
+        out[start..start + CHUNK].copy_from_slice(&acc);
+    }
+    let tail = &mut out[full..];
+    tail.fill(0.0);
     for (j, &c) in kernel.iter().enumerate() {
-        let shifted = &pad[j..j + w];
-        for (o, &v) in out.iter_mut().zip(shifted) {
+        for (o, &v) in tail.iter_mut().zip(&pad[full + j..w + j]) {
             *o += v * c;
         }
     }
