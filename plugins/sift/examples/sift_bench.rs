@@ -86,7 +86,13 @@ fn colmap_grey(img: &image::DynamicImage) -> image::GrayImage {
 
 fn write_dump(dir: &Path, path: &Path, img: &image::GrayImage, f: &gluemap_core::pipeline::stages::Features) {
     std::fs::create_dir_all(dir).expect("dump dir");
+    // <scene>_<image stem>, the scene being the folder above `images/`.
+    let scene = path.parent().and_then(|p| p.parent()).and_then(|p| p.file_name());
     let stem = path.file_stem().expect("file name").to_string_lossy().into_owned();
+    let stem = match scene {
+        Some(s) => format!("{}_{stem}", s.to_string_lossy()),
+        None => stem,
+    };
     let mut pgm = std::fs::File::create(dir.join(format!("{stem}.pgm"))).expect("pgm");
     write!(pgm, "P5\n{} {}\n255\n", img.width(), img.height()).expect("pgm");
     pgm.write_all(img.as_raw()).expect("pgm");

@@ -9,11 +9,22 @@ import pycolmap
 
 
 def read_pgm(path):
+    """Binary PGM (P5, maxval 255) with single-whitespace-separated header fields."""
     with open(path, "rb") as f:
         data = f.read()
-    parts = data.split(maxsplit=4)
-    w, h = int(parts[1]), int(parts[2])
-    return np.frombuffer(parts[4][: w * h], dtype=np.uint8).reshape(h, w).copy()
+    fields, pos = [], 0
+    while len(fields) < 4:
+        while data[pos : pos + 1].isspace():
+            pos += 1
+        end = pos
+        while not data[end : end + 1].isspace():
+            end += 1
+        fields.append(data[pos:end])
+        pos = end
+    assert fields[0] == b"P5" and fields[3] == b"255", path
+    w, h = int(fields[1]), int(fields[2])
+    pos += 1  # the single whitespace byte after maxval
+    return np.frombuffer(data[pos : pos + w * h], dtype=np.uint8).reshape(h, w).copy()
 
 
 img = read_pgm(sys.argv[1])
