@@ -111,6 +111,7 @@ fn scan_row(
 }
 
 /// The full 26-neighbour test of pixel x (row buffers as in [`scan_row`]).
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
 fn check_pixel(g: &[[&[f32]; 3]; 4], centre: &[f32], x: usize, thr: f64, report: &mut impl FnMut(usize)) {
     {
@@ -123,7 +124,8 @@ fn check_pixel(g: &[[&[f32]; 3]; 4], centre: &[f32], x: usize, thr: f64, report:
         // Cheap early rejection by the two neighbours in the same row (the order of the 26
         // comparisons does not change the outcome).
         let (l, r) = (centre[x - 1], centre[x + 1]);
-        if (is_max && !(v > l && v > r)) || (!is_max && !(v < l && v < r)) {
+        let beats_row = if is_max { v > l && v > r } else { v < l && v < r };
+        if !beats_row {
             return;
         }
         let mut ok = true;
@@ -135,7 +137,8 @@ fn check_pixel(g: &[[&[f32]; 3]; 4], centre: &[f32], x: usize, thr: f64, report:
                         continue;
                     }
                     let n = rb[xx] - ra[xx];
-                    if (is_max && !(v > n)) || (!is_max && !(v < n)) {
+                    let beats = if is_max { v > n } else { v < n };
+                    if !beats {
                         ok = false;
                         break 'outer;
                     }
@@ -213,6 +216,7 @@ fn refine(levels: &[Plane], o: i32, x0: usize, y0: usize, s: i32, xper: f64, p: 
 
 /// VLFeat's 3×3 Gauss elimination with partial pivoting followed by back substitution; `b` becomes
 /// the solution, or 0 when a pivot magnitude is below 1e-10. `a[i][j]` is row i, column j.
+#[allow(clippy::needless_range_loop)]
 fn solve3(a: &mut [[f64; 3]; 3], b: &mut [f64; 3]) {
     for j in 0..3 {
         let (mut maxa, mut maxabsa, mut maxi) = (0.0f64, 0.0f64, usize::MAX);

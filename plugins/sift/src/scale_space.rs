@@ -296,7 +296,7 @@ mod tests {
     fn kernel_is_normalised_symmetric_with_vlfeat_radius() {
         for &s in &[0.3, 1.2490, 1.6, 3.09] {
             let k = gaussian_kernel(s);
-            let r = ((4.0 * s as f64).ceil() as usize).max(1);
+            let r = ((4.0 * s).ceil() as usize).max(1);
             assert_eq!(k.len(), 2 * r + 1);
             let sum: f32 = k.iter().sum();
             assert!((sum - 1.0).abs() < 1e-5);
