@@ -26,7 +26,7 @@ use crate::descriptor::{colmap_normalize, raw_descriptor, to_colmap_bytes, Descr
 use crate::detect::{detect_octave, Detection, ScaleParams};
 use crate::fastmath::ExpnTable;
 use crate::orientation::{compute_gradient, keypoint_orientations, Gradient};
-use crate::scale_space::{downsample2, gaussian_kernel, resize, smooth, upsample2, Plane};
+use crate::scale_space::{downsample2, gaussian_kernel, resize, smooth, upsample2, BufferPool, Plane};
 use crate::{SiftError, SiftOptions};
 
 /// Descriptor magnification factor `m` (VLFeat default, used by COLMAP).
@@ -49,7 +49,13 @@ struct RawFeature {
 }
 
 /// Extracts SIFT features from a row-major image with values in [0, 1].
-pub(crate) fn extract(width: usize, height: usize, data: &[f32], opts: &SiftOptions) -> Result<Features, SiftError> {
+pub(crate) fn extract(
+    width: usize,
+    height: usize,
+    data: &[f32],
+    opts: &SiftOptions,
+    pool: &BufferPool,
+) -> Result<Features, SiftError> {
     opts.validate()?;
     if width == 0 || height == 0 {
         return Err(SiftError::InvalidImage(format!("image has zero size ({width}x{height})")));
@@ -69,19 +75,21 @@ pub(crate) fn extract(width: usize, height: usize, data: &[f32], opts: &SiftOpti
             data[i]
         )));
     }
-    let full = Plane { w: width, h: height, data: data.to_vec() };
+    let mut full = pool.plane(width, height);
+    full.data.copy_from_slice(data);
     // COLMAP's image resizer: fit the larger side into max_image_size (truncating the new size).
     let (image, scale_x, scale_y) = if opts.max_image_size > 0 && width.max(height) > opts.max_image_size {
         let scale = opts.max_image_size as f64 / width.max(height) as f64;
         let nw = ((width as f64 * scale) as usize).max(1);
         let nh = ((height as f64 * scale) as usize).max(1);
         let small = resize(&full, nw, nh);
+        pool.give(full.data);
         (small, width as f32 / nw as f32, height as f32 / nh as f32)
     } else {
         (full, 1.0f32, 1.0f32)
     };
-    let octaves = build_and_detect(image, opts);
-    let raw = describe(octaves, opts);
+    let octaves = build_and_detect(image, opts, pool);
+    let raw = describe(octaves, opts, pool);
     Ok(finish(raw, opts, scale_x, scale_y))
 }
 
@@ -102,7 +110,7 @@ fn scale_params(opts: &SiftOptions) -> (ScaleParams, f64, f64) {
 }
 
 /// Builds the octaves one by one, detects their keypoints and keeps the keypoint-bearing levels.
-fn build_and_detect(image: Plane, opts: &SiftOptions) -> Vec<OctaveResult> {
+fn build_and_detect(image: Plane, opts: &SiftOptions, pool: &BufferPool) -> Vec<OctaveResult> {
     let (p, sigmak, dsigma0) = scale_params(opts);
     let o_min = opts.first_octave;
     let nlevels = (p.s_max - p.s_min + 1) as usize;
@@ -112,15 +120,18 @@ fn build_and_detect(image: Plane, opts: &SiftOptions) -> Vec<OctaveResult> {
 
     // First octave base.
     let mut base = if o_min < 0 {
-        let mut b = upsample2(&image);
+        let mut b = upsample2(&image, pool);
+        pool.give(image.data);
         for _ in 0..(-o_min - 1) {
-            b = upsample2(&b);
+            let next = upsample2(&b, pool);
+            pool.give(std::mem::replace(&mut b, next).data);
         }
         b
     } else {
         let mut b = image;
         for _ in 0..o_min {
-            b = downsample2(&b);
+            let next = downsample2(&b, pool);
+            pool.give(std::mem::replace(&mut b, next).data);
         }
         b
     };
@@ -128,7 +139,8 @@ fn build_and_detect(image: Plane, opts: &SiftOptions) -> Vec<OctaveResult> {
         let sa = p.sigma0 * sigmak.powi(p.s_min);
         let sb = 0.5 * 2f64.powi(-o_min);
         if sa > sb {
-            base = smoothed(&base, (sa * sa - sb * sb).sqrt(), &mut tmp);
+            let next = smoothed(&base, (sa * sa - sb * sb).sqrt(), &mut tmp, pool);
+            pool.give(std::mem::replace(&mut base, next).data);
         }
     }
     for o in o_min..o_min + opts.num_octaves as i32 {
@@ -141,39 +153,55 @@ fn build_and_detect(image: Plane, opts: &SiftOptions) -> Vec<OctaveResult> {
             let sa = p.sigma0 * (sigmak as f32).powf(p.s_min as f32) as f64;
             let sb = p.sigma0 * (sigmak as f32).powf((s_best - p.s) as f32) as f64;
             if sa > sb {
-                base = smoothed(&base, (sa * sa - sb * sb).sqrt(), &mut tmp);
+                let next = smoothed(&base, (sa * sa - sb * sb).sqrt(), &mut tmp, pool);
+                pool.give(std::mem::replace(&mut base, next).data);
             }
         }
         let mut levels: Vec<Plane> = Vec::with_capacity(nlevels);
         levels.push(base);
         for s in p.s_min + 1..=p.s_max {
             let sd = dsigma0 * sigmak.powi(s);
-            let next = smoothed(levels.last().expect("level s-1 exists"), sd, &mut tmp);
+            let next = smoothed(levels.last().expect("level s-1 exists"), sd, &mut tmp, pool);
             levels.push(next);
         }
         let detections = detect_octave(&levels, o, &p);
-        base = downsample2(&levels[(s_best - p.s_min) as usize]);
+        base = downsample2(&levels[(s_best - p.s_min) as usize], pool);
         let keep = |li: usize| {
             let s = p.s_min + li as i32;
             s > p.s_min && s < p.s_max - 1
         };
-        let levels: Vec<Option<Plane>> =
-            levels.into_iter().enumerate().map(|(li, l)| if keep(li) { Some(l) } else { None }).collect();
+        let levels: Vec<Option<Plane>> = levels
+            .into_iter()
+            .enumerate()
+            .map(|(li, l)| {
+                if keep(li) {
+                    Some(l)
+                } else {
+                    pool.give(l.data);
+                    None
+                }
+            })
+            .collect();
         results.push(OctaveResult { o, levels, detections });
     }
+    pool.give(base.data);
+    pool.give(tmp);
     results
 }
 
-fn smoothed(src: &Plane, sigma: f64, tmp: &mut Vec<f32>) -> Plane {
+fn smoothed(src: &Plane, sigma: f64, tmp: &mut Vec<f32>, pool: &BufferPool) -> Plane {
     let kernel = gaussian_kernel(sigma);
-    let mut dst = Plane::new(0, 0);
+    if tmp.capacity() < src.w * src.h {
+        pool.give(std::mem::replace(tmp, pool.take(src.w * src.h)));
+    }
+    let mut dst = pool.plane(src.w, src.h);
     smooth(src, &mut dst, tmp, &kernel);
     dst
 }
 
 /// Applies COLMAP's level truncation, then computes orientations and raw descriptors of the kept
 /// groups (in order).
-fn describe(octaves: Vec<OctaveResult>, opts: &SiftOptions) -> Vec<Vec<RawFeature>> {
+fn describe(octaves: Vec<OctaveResult>, opts: &SiftOptions, pool: &BufferPool) -> Vec<Vec<RawFeature>> {
     // Groups (octave index, start, end) of consecutive detections with the same level.
     let mut groups: Vec<(usize, usize, usize)> = Vec::new();
     for (oi, oct) in octaves.iter().enumerate() {
@@ -195,7 +223,7 @@ fn describe(octaves: Vec<OctaveResult>, opts: &SiftOptions) -> Vec<Vec<RawFeatur
         }
     }
     let expn = ExpnTable::new();
-    let mut grad = Gradient::empty();
+    let mut grad = Gradient { w: 0, h: 0, data: Vec::new() };
     let mut per_octave: Vec<Vec<RawFeature>> = Vec::new();
     let (p, _, _) = scale_params(opts);
     let mut octaves: Vec<Option<OctaveResult>> = octaves.into_iter().map(Some).collect();
@@ -203,7 +231,7 @@ fn describe(octaves: Vec<OctaveResult>, opts: &SiftOptions) -> Vec<Vec<RawFeatur
     for &(oi, a, b) in &groups[first_kept..] {
         if current != Some(oi) {
             if let Some(prev) = current {
-                octaves[prev] = None; // free the previous octave's levels
+                release(octaves[prev].take(), pool); // the previous octave's levels are done
             }
             current = Some(oi);
             per_octave.push(Vec::new());
@@ -211,6 +239,9 @@ fn describe(octaves: Vec<OctaveResult>, opts: &SiftOptions) -> Vec<Vec<RawFeatur
         let oct = octaves[oi].as_ref().expect("octave still alive");
         let is = oct.detections[a].is;
         let level = oct.levels[(is - p.s_min) as usize].as_ref().expect("keypoint levels are kept");
+        if grad.data.capacity() < 2 * level.w * level.h {
+            pool.give(std::mem::replace(&mut grad.data, pool.take(2 * level.w * level.h)));
+        }
         compute_gradient(level, &mut grad);
         let xper = 2f64.powi(oct.o);
         let grad_ref = &grad;
@@ -235,7 +266,17 @@ fn describe(octaves: Vec<OctaveResult>, opts: &SiftOptions) -> Vec<Vec<RawFeatur
             .collect();
         per_octave.last_mut().expect("pushed above").extend(feats.into_iter().flatten());
     }
+    for oct in octaves {
+        release(oct, pool);
+    }
+    pool.give(grad.data);
     per_octave
+}
+
+fn release(octave: Option<OctaveResult>, pool: &BufferPool) {
+    for level in octave.into_iter().flat_map(|o| o.levels).flatten() {
+        pool.give(level.data);
+    }
 }
 
 /// COLMAP's descriptor post-processing and keypoint conversion (to original-image pixels).
@@ -299,10 +340,11 @@ mod tests {
         let (w, h) = (240, 180);
         let data = blobs(w, h, 60, 7);
         let opts = SiftOptions { max_image_size: 120, ..Default::default() };
-        let limited = extract(w, h, &data, &opts).expect("limited");
+        let pool = BufferPool::default();
+        let limited = extract(w, h, &data, &opts, &pool).expect("limited");
         let small = resize(&Plane { w, h, data: data.clone() }, 120, 90);
-        let direct =
-            extract(120, 90, &small.data, &SiftOptions { max_image_size: 0, ..Default::default() }).expect("direct");
+        let direct = extract(120, 90, &small.data, &SiftOptions { max_image_size: 0, ..Default::default() }, &pool)
+            .expect("direct");
         assert!(limited.keypoints.len() > 20);
         assert_eq!(limited.keypoints.len(), direct.keypoints.len());
         assert_eq!(limited.descriptors, direct.descriptors);
@@ -321,7 +363,8 @@ mod tests {
         let data = blobs(w, h, 400, 3);
         for max in [5usize, 30, 80] {
             let opts = SiftOptions { max_num_features: max, ..Default::default() };
-            let octaves = build_and_detect(Plane { w, h, data: data.clone() }, &opts);
+            let pool = BufferPool::default();
+            let octaves = build_and_detect(Plane { w, h, data: data.clone() }, &opts, &pool);
             let mut sizes = Vec::new();
             for oct in &octaves {
                 let mut run = 0;
@@ -338,7 +381,7 @@ mod tests {
             }
             let total: usize = sizes.iter().sum();
             assert!(total > 100, "test image too plain: {total} detections");
-            let kept: usize = describe(octaves, &opts)
+            let kept: usize = describe(octaves, &opts, &pool)
                 .iter()
                 .flatten()
                 .map(|f| (f.det.x, f.det.y, f.det.sigma))

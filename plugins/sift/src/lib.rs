@@ -60,6 +60,8 @@ pub enum SiftError {
 pub struct Sift {
     options: SiftOptions,
     pool: Option<Arc<rayon::ThreadPool>>,
+    /// Image buffers reused across extractions (see [`Sift::release_buffers`]).
+    buffers: Arc<scale_space::BufferPool>,
 }
 
 impl Sift {
@@ -72,7 +74,7 @@ impl Sift {
     pub fn new(options: SiftOptions) -> Self {
         match Self::try_new(options.clone()) {
             Ok(s) => s,
-            Err(_) => Self { options, pool: None },
+            Err(_) => Self { options, pool: None, buffers: Arc::default() },
         }
     }
 
@@ -89,7 +91,7 @@ impl Sift {
         } else {
             None
         };
-        Ok(Self { options, pool })
+        Ok(Self { options, pool, buffers: Arc::default() })
     }
 
     pub fn options(&self) -> &SiftOptions {
@@ -99,11 +101,18 @@ impl Sift {
     /// Extracts features from a row-major single-channel image with values in [0, 1] (COLMAP: the
     /// 8-bit grey image divided by 255).
     pub fn extract_features(&self, width: usize, height: usize, data: &[f32]) -> Result<Features, SiftError> {
-        let run = || extract::extract(width, height, data, &self.options);
+        let run = || extract::extract(width, height, data, &self.options, &self.buffers);
         match &self.pool {
             Some(pool) => pool.install(run),
             None => run(),
         }
+    }
+
+    /// Frees the image buffers kept for reuse. An extractor keeps the buffers of its extractions
+    /// (up to 24, about the working set of two concurrent extractions: ~1 GB each at 3200 px) so
+    /// that the next image does not page-fault fresh memory; clones share them.
+    pub fn release_buffers(&self) {
+        self.buffers.clear();
     }
 
     /// Extracts features from a [`GrayImage`].

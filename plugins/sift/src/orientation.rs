@@ -25,6 +25,7 @@ pub(crate) struct Gradient {
 }
 
 impl Gradient {
+    #[cfg(test)]
     pub(crate) fn empty() -> Self {
         Self { w: 0, h: 0, data: Vec::new() }
     }

@@ -9,6 +9,8 @@
 //! IEEE hardware. The loops are written so LLVM vectorizes them across pixels; on x86-64 an
 //! AVX2 copy is selected at run time.
 
+use std::sync::Mutex;
+
 use rayon::prelude::*;
 
 /// A single-channel f32 image, row-major.
@@ -32,6 +34,69 @@ impl Plane {
     #[inline(always)]
     pub(crate) fn row(&self, y: usize) -> &[f32] {
         &self.data[y * self.w..(y + 1) * self.w]
+    }
+}
+
+/// Most buffers a [`BufferPool`] keeps (one extraction at the default options holds ~10 at once).
+const MAX_POOLED: usize = 24;
+
+/// Image buffers reused across the levels, octaves and images of one extractor. Fresh multi-MB
+/// allocations are served by `mmap` and page-faulted (zeroed by the kernel) on first touch; for a
+/// 3200-pixel image that costs as much system time as the whole blur. Taking a pooled buffer costs a
+/// `memset` instead.
+#[derive(Default)]
+pub(crate) struct BufferPool {
+    bufs: Mutex<Vec<Vec<f32>>>,
+}
+
+impl std::fmt::Debug for BufferPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = self.bufs.lock().map(|b| b.len()).unwrap_or(0);
+        f.debug_struct("BufferPool").field("buffers", &n).finish()
+    }
+}
+
+impl BufferPool {
+    /// A zeroed buffer of `len` values: the smallest pooled one that is large enough, or a new one.
+    pub(crate) fn take(&self, len: usize) -> Vec<f32> {
+        let pooled = {
+            let mut bufs = self.bufs.lock().unwrap_or_else(|e| e.into_inner());
+            let pick = bufs
+                .iter()
+                .enumerate()
+                .filter(|(_, v)| v.capacity() >= len)
+                .min_by_key(|(_, v)| v.capacity())
+                .map(|(i, _)| i);
+            pick.map(|i| bufs.swap_remove(i))
+        };
+        let mut v = pooled.unwrap_or_default();
+        v.clear();
+        v.resize(len, 0.0);
+        v
+    }
+
+    /// A zeroed `w × h` plane.
+    pub(crate) fn plane(&self, w: usize, h: usize) -> Plane {
+        Plane { w, h, data: self.take(w * h) }
+    }
+
+    /// Returns a buffer to the pool (the smallest one is dropped beyond [`MAX_POOLED`]).
+    pub(crate) fn give(&self, v: Vec<f32>) {
+        if v.capacity() == 0 {
+            return;
+        }
+        let mut bufs = self.bufs.lock().unwrap_or_else(|e| e.into_inner());
+        bufs.push(v);
+        if bufs.len() > MAX_POOLED {
+            if let Some(i) = bufs.iter().enumerate().min_by_key(|(_, v)| v.capacity()).map(|(i, _)| i) {
+                bufs.swap_remove(i);
+            }
+        }
+    }
+
+    /// Frees all pooled buffers.
+    pub(crate) fn clear(&self) {
+        self.bufs.lock().unwrap_or_else(|e| e.into_inner()).clear();
     }
 }
 
@@ -190,11 +255,11 @@ fn horizontal_row(row: &[f32], kernel: &[f32], pad: &mut [f32], out: &mut [f32])
 
 /// VLFeat's `copy_and_upsample_rows` applied twice (rows, then columns): a 2× upsampling by linear
 /// interpolation, `u(2i) = v(i)`, `u(2i+1) = ½(v(i) + v(i+1))`, the last sample replicated.
-pub(crate) fn upsample2(src: &Plane) -> Plane {
+pub(crate) fn upsample2(src: &Plane, pool: &BufferPool) -> Plane {
     let (w, h) = (src.w, src.h);
     let (w2, h2) = (2 * w, 2 * h);
     // Along x.
-    let mut ux = Plane::new(w2, h);
+    let mut ux = pool.plane(w2, h);
     ux.data.par_chunks_mut(w2).enumerate().for_each(|(y, out)| {
         let row = src.row(y);
         for x in 0..w.saturating_sub(1) {
@@ -206,7 +271,7 @@ pub(crate) fn upsample2(src: &Plane) -> Plane {
         out[w2 - 1] = row[w - 1];
     });
     // Along y.
-    let mut out = Plane::new(w2, h2);
+    let mut out = pool.plane(w2, h2);
     out.data.par_chunks_mut(2 * w2).enumerate().for_each(|(y, pair)| {
         let (even, odd) = pair.split_at_mut(w2);
         let a = ux.row(y);
@@ -220,13 +285,14 @@ pub(crate) fn upsample2(src: &Plane) -> Plane {
             odd.copy_from_slice(a);
         }
     });
+    pool.give(ux.data);
     out
 }
 
 /// VLFeat's `copy_and_downsample` by 2: `out(x, y) = in(2x, 2y)`, size `⌊w/2⌋ × ⌊h/2⌋`.
-pub(crate) fn downsample2(src: &Plane) -> Plane {
+pub(crate) fn downsample2(src: &Plane, pool: &BufferPool) -> Plane {
     let (w, h) = (src.w / 2, src.h / 2);
-    let mut out = Plane::new(w, h);
+    let mut out = pool.plane(w, h);
     if w == 0 || h == 0 {
         return out;
     }
@@ -336,17 +402,23 @@ mod tests {
     #[test]
     fn up_and_down_sampling_follow_vlfeat() {
         let src = Plane { w: 3, h: 2, data: vec![0.0, 1.0, 3.0, 2.0, 2.0, 2.0] };
-        let up = upsample2(&src);
+        let pool = BufferPool::default();
+        let up = upsample2(&src, &pool);
         assert_eq!((up.w, up.h), (6, 4));
         assert_eq!(up.row(0), &[0.0, 0.5, 1.0, 2.0, 3.0, 3.0]);
         assert_eq!(up.row(1), &[1.0, 1.25, 1.5, 2.0, 2.5, 2.5]);
         assert_eq!(up.row(2), &[2.0, 2.0, 2.0, 2.0, 2.0, 2.0]);
         assert_eq!(up.row(3), up.row(2));
-        let down = downsample2(&up);
+        let down = downsample2(&up, &pool);
         assert_eq!((down.w, down.h), (3, 2));
         assert_eq!(down.row(0), &[0.0, 1.0, 3.0]);
         let odd = Plane { w: 5, h: 3, data: (0..15).map(|v| v as f32).collect() };
-        let d = downsample2(&odd);
+        let d = downsample2(&odd, &pool);
+        // Pooled buffers come back zeroed and sized.
+        pool.give(vec![1.0; 1000]);
+        let v = pool.take(10);
+        assert_eq!(v, vec![0.0; 10]);
+        assert!(v.capacity() >= 1000);
         assert_eq!((d.w, d.h), (2, 1));
         assert_eq!(d.data, vec![0.0, 2.0]);
     }
