@@ -1,2 +1,24 @@
 //! Multi-view geometry: minimal solvers (essential, fundamental, homography, absolute pose),
 //! RANSAC, triangulation and two-view geometry estimation (COLMAP's configuration decision).
+//!
+//! Everything here is written for gluemap (no external geometry crate); see `README.md` in this
+//! folder for the decisions and measured timings.
+
+pub mod config;
+pub mod essential;
+pub mod fundamental;
+pub mod homography;
+pub mod linear;
+pub mod poly;
+pub mod ransac;
+pub mod relative_pose;
+pub mod sampson;
+pub mod sampson_refine;
+pub mod translation;
+pub mod triangulation;
+pub mod two_view;
+
+#[cfg(test)]
+pub(crate) mod test_util;
+
+pub use config::TwoViewGeometryConfig;

@@ -1,0 +1,252 @@
+//! Non-linear refinement of a fundamental or essential matrix on its inliers by minimizing the
+//! sum of squared Sampson errors (Hartley & Zisserman 2nd ed., §11.4.3; pycolmap 4.2.1's
+//! `TwoViewGeometryOptions.use_sampson_refinement`).
+//!
+//! The matrix stays on its manifold: `F = U diag(1, σ, 0) Vᵀ` with `U, V ∈ SO(3)` updated
+//! multiplicatively, `U ← U exp([ω_U]ₓ)`, `V ← V exp([ω_V]ₓ)`, and `σ ← σ + δ` (7 parameters, so
+//! rank 2 holds at every step); an essential matrix keeps `σ = 1` (6 parameters, one of them a
+//! gauge freedom that the Levenberg–Marquardt damping absorbs). Jacobian: the analytic
+//! `∂r/∂F` of [`sampson_residual_and_gradient`] times
+//! `∂F/∂ω_U,k = U [e_k]ₓ D Vᵀ`, `∂F/∂ω_V,k = −U D [e_k]ₓ Vᵀ`, `∂F/∂σ = U diag(0, 1, 0) Vᵀ`.
+
+use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, Vector2, Vector3};
+
+use super::sampson::sampson_residual_and_gradient;
+
+/// Which manifold the matrix lives on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EpipolarKind {
+    /// Rank 2 (7 degrees of freedom).
+    Fundamental,
+    /// Rank 2 with two equal singular values (5 degrees of freedom).
+    Essential,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampsonRefineOptions {
+    pub max_iterations: usize,
+    /// Stop when the relative decrease of the cost falls below this.
+    pub function_tolerance: f64,
+}
+
+impl Default for SampsonRefineOptions {
+    fn default() -> Self {
+        Self { max_iterations: 20, function_tolerance: 1e-10 }
+    }
+}
+
+#[inline]
+fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v[2], v[1], v[2], 0.0, -v[0], -v[1], v[0], 0.0)
+}
+
+struct State {
+    u: Matrix3<f64>,
+    v: Matrix3<f64>,
+    sigma: f64,
+}
+
+impl State {
+    fn from_matrix(f: &Matrix3<f64>, kind: EpipolarKind) -> Option<Self> {
+        let svd = f.svd(true, true);
+        let (mut u, vt) = (svd.u?, svd.v_t?);
+        let mut v = vt.transpose();
+        let mut s = svd.singular_values;
+        // Sort descending (nalgebra's `svd` sorts, but do not rely on it).
+        let mut idx = [0usize, 1, 2];
+        idx.sort_by(|&a, &b| s[b].total_cmp(&s[a]));
+        let (u0, v0, s0) = (u, v, s);
+        for (k, &i) in idx.iter().enumerate() {
+            u.set_column(k, &u0.column(i));
+            v.set_column(k, &v0.column(i));
+            s[k] = s0[i];
+        }
+        if s[0] <= 0.0 {
+            return None;
+        }
+        // The third singular value is dropped, so the sign of the third columns is free.
+        if u.determinant() < 0.0 {
+            let c = -u.column(2);
+            u.set_column(2, &c);
+        }
+        if v.determinant() < 0.0 {
+            let c = -v.column(2);
+            v.set_column(2, &c);
+        }
+        let sigma = match kind {
+            EpipolarKind::Fundamental => s[1] / s[0],
+            EpipolarKind::Essential => 1.0,
+        };
+        Some(Self { u, v, sigma })
+    }
+
+    fn d(&self) -> Matrix3<f64> {
+        Matrix3::from_diagonal(&Vector3::new(1.0, self.sigma, 0.0))
+    }
+
+    fn matrix(&self) -> Matrix3<f64> {
+        self.u * self.d() * self.v.transpose()
+    }
+
+    fn retract(&self, delta: &[f64]) -> Self {
+        let u = self.u * Rotation3::new(Vector3::new(delta[0], delta[1], delta[2])).into_inner();
+        let v = self.v * Rotation3::new(Vector3::new(delta[3], delta[4], delta[5])).into_inner();
+        let sigma = if delta.len() > 6 { self.sigma + delta[6] } else { self.sigma };
+        Self { u, v, sigma }
+    }
+
+    /// `∂vec(F)/∂params` (row-major vec, 9 × 7; the 7th column is unused for `Essential`).
+    fn jacobian(&self) -> SMatrix<f64, 9, 7> {
+        let d = self.d();
+        let vt = self.v.transpose();
+        let mut j = SMatrix::<f64, 9, 7>::zeros();
+        for k in 0..3 {
+            let e = Vector3::ith(k, 1.0);
+            let du = self.u * skew(&e) * d * vt;
+            let dv = -(self.u * d * skew(&e) * vt);
+            for r in 0..3 {
+                for c in 0..3 {
+                    j[(3 * r + c, k)] = du[(r, c)];
+                    j[(3 * r + c, 3 + k)] = dv[(r, c)];
+                }
+            }
+        }
+        let ds = self.u * Matrix3::from_diagonal(&Vector3::new(0.0, 1.0, 0.0)) * vt;
+        for r in 0..3 {
+            for c in 0..3 {
+                j[(3 * r + c, 6)] = ds[(r, c)];
+            }
+        }
+        j
+    }
+}
+
+fn cost(f: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> f64 {
+    x1.iter().zip(x2).map(|(a, b)| super::sampson::squared_sampson_error(f, a, b)).sum()
+}
+
+/// Refines `f` on the correspondences `x1[i] ↔ x2[i]` (pixels for `F`, normalized coordinates for
+/// `E`); returns the refined matrix scaled to unit Frobenius norm, or `None` if `f` is zero or the
+/// data too small (fewer than 8 correspondences). Never returns a matrix with a larger cost.
+pub fn refine_sampson(
+    f: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    kind: EpipolarKind,
+    options: &SampsonRefineOptions,
+) -> Option<Matrix3<f64>> {
+    if x1.len() < 8 || x1.len() != x2.len() {
+        return None;
+    }
+    let scale = f.norm();
+    if !(scale > 0.0 && scale.is_finite()) {
+        return None;
+    }
+    let mut state = State::from_matrix(&(f / scale), kind)?;
+    let np = match kind {
+        EpipolarKind::Fundamental => 7,
+        EpipolarKind::Essential => 6,
+    };
+    let mut current = state.matrix();
+    let mut current_cost = cost(&current, x1, x2);
+    let mut lambda = 1e-4;
+    for _ in 0..options.max_iterations {
+        let dfdp = state.jacobian();
+        let mut jtj = SMatrix::<f64, 7, 7>::zeros();
+        let mut jtr = SVector::<f64, 7>::zeros();
+        for (a, b) in x1.iter().zip(x2) {
+            let (r, g) = sampson_residual_and_gradient(&current, a, b);
+            let jrow = g * dfdp; // 1 × 7
+            jtj += jrow.transpose() * jrow;
+            jtr += jrow.transpose() * r;
+        }
+        let mut improved = false;
+        for _ in 0..10 {
+            let mut a = SMatrix::<f64, 7, 7>::identity();
+            for i in 0..np {
+                for k in 0..np {
+                    a[(i, k)] = jtj[(i, k)];
+                }
+                a[(i, i)] += lambda * (1.0 + jtj[(i, i)]);
+            }
+            let mut rhs = -jtr;
+            for i in np..7 {
+                rhs[i] = 0.0;
+            }
+            let Some(delta) = a.cholesky().map(|c| c.solve(&rhs)) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let cand = state.retract(&delta.as_slice()[..np]);
+            let cand_m = cand.matrix();
+            let cand_cost = cost(&cand_m, x1, x2);
+            if cand_cost < current_cost {
+                let rel = (current_cost - cand_cost) / current_cost.max(f64::MIN_POSITIVE);
+                state = cand;
+                current = cand_m;
+                current_cost = cand_cost;
+                lambda = (lambda * 0.1).max(1e-12);
+                improved = rel > options.function_tolerance;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    let n = current.norm();
+    (n > 0.0 && n.is_finite()).then(|| current / n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::sampson::squared_sampson_error;
+    use super::super::test_util::{random_calibrated_pair, random_pixel_pair};
+    use super::*;
+
+    #[test]
+    fn manifold_jacobian_matches_finite_differences() {
+        let f = Matrix3::new(0.1, -0.3, 0.2, 0.5, 0.05, -0.7, -0.2, 0.6, 0.01);
+        let s = State::from_matrix(&super::super::fundamental::enforce_rank2(&f), EpipolarKind::Fundamental).unwrap();
+        let j = s.jacobian();
+        let h = 1e-7;
+        for k in 0..7 {
+            let mut dp = [0.0; 7];
+            dp[k] = h;
+            let fp = s.retract(&dp).matrix();
+            dp[k] = -h;
+            let fm = s.retract(&dp).matrix();
+            for r in 0..3 {
+                for c in 0..3 {
+                    let fd = (fp[(r, c)] - fm[(r, c)]) / (2.0 * h);
+                    assert!((fd - j[(3 * r + c, k)]).abs() < 1e-6, "param {k} entry ({r},{c})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn refinement_reduces_cost_and_keeps_manifold() {
+        let (_, x1, x2) = random_pixel_pair(3, 100, 1.0);
+        let mut models = Vec::new();
+        super::super::fundamental::FundamentalEightPoint::solve(&x1, &x2, &mut models);
+        let f0 = models[0];
+        let f1 = refine_sampson(&f0, &x1, &x2, EpipolarKind::Fundamental, &SampsonRefineOptions::default()).unwrap();
+        let c0: f64 = x1.iter().zip(&x2).map(|(a, b)| squared_sampson_error(&f0, a, b)).sum();
+        let c1: f64 = x1.iter().zip(&x2).map(|(a, b)| squared_sampson_error(&f1, a, b)).sum();
+        assert!(c1 < c0, "{c1} !< {c0}");
+        assert!(f1.determinant().abs() < 1e-12);
+
+        let (_, y1, y2) = random_calibrated_pair(4, 100, 1e-3);
+        let mut em = Vec::new();
+        super::super::essential::EssentialFivePoint::solve(&y1, &y2, &mut em);
+        let e0 = em.iter().copied().min_by(|a, b| cost(a, &y1, &y2).total_cmp(&cost(b, &y1, &y2))).unwrap();
+        let e1 = refine_sampson(&e0, &y1, &y2, EpipolarKind::Essential, &SampsonRefineOptions::default()).unwrap();
+        assert!(cost(&e1, &y1, &y2) <= cost(&e0, &y1, &y2));
+        let sv = e1.svd(false, false).singular_values;
+        let mut s: Vec<f64> = sv.iter().copied().collect();
+        s.sort_by(|a, b| b.total_cmp(a));
+        assert!((s[0] - s[1]).abs() < 1e-9 && s[2] < 1e-9, "{s:?}");
+    }
+}
