@@ -49,7 +49,7 @@ pub use schema::{PosePriorLayout, Schema, SchemaVersion, Table, COLMAP_USER_VERS
 pub use summary::DatabaseSummary;
 pub use types::{
     CameraRow, DescriptorType, Descriptors, ImageRow, Keypoints, Matches, PosePrior, PosePriorCoordinateSystem, TwoViewGeometry,
-    TwoViewGeometryConfig,
+    TwoViewGeometryConfig, TwoViewGeometryConfigExt,
 };
 
 use schema::map_sqlite_err;

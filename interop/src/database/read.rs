@@ -14,6 +14,7 @@ use super::pair_id::{decode_stored_pair_id, pair_id_from_image_ids, should_swap_
 use super::schema::{PosePriorLayout, Table};
 use super::types::{
     Descriptors, ImageRow, Keypoints, Matches, PosePrior, PosePriorCoordinateSystem, TwoViewGeometry, TwoViewGeometryConfig,
+    TwoViewGeometryConfigExt,
 };
 use super::Database;
 

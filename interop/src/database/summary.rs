@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use super::error::DbError;
 use super::schema::{SchemaVersion, Table};
-use super::types::{DescriptorType, TwoViewGeometryConfig};
+use super::types::{DescriptorType, TwoViewGeometryConfig, TwoViewGeometryConfigExt};
 use super::Database;
 
 /// Two-view geometries of one config: how many pairs, how many of them have inliers, and the

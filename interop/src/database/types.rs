@@ -4,8 +4,6 @@
 //! [`Frame`](gluemap_core::scene::Frame)); the other
 //! tables have their own row types here. Unset values that COLMAP stores as NULL are `None`.
 
-use std::fmt;
-
 use gluemap_core::scene::{Camera, CameraId, DataId, ImageId, Rigid3};
 use nalgebra::{Matrix3, Vector3};
 
@@ -219,62 +217,18 @@ impl Matches {
     }
 }
 
-/// COLMAP's `TwoViewGeometry::ConfigurationType` (the `config` column).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum TwoViewGeometryConfig {
-    Undefined = 0,
-    Degenerate = 1,
-    Calibrated = 2,
-    Uncalibrated = 3,
-    Planar = 4,
-    Panoramic = 5,
-    PlanarOrPanoramic = 6,
-    Watermark = 7,
-    Multiple = 8,
-    CalibratedRig = 9,
+/// COLMAP's `TwoViewGeometry::ConfigurationType` (the `config` column); defined in
+/// [`gluemap_core::geometry`], re-exported here.
+pub use gluemap_core::geometry::TwoViewGeometryConfig;
+
+/// Decoding of the `config` column into [`TwoViewGeometryConfig`].
+pub trait TwoViewGeometryConfigExt: Sized {
+    fn from_i64(v: i64) -> Result<Self, DecodeError>;
 }
 
-impl TwoViewGeometryConfig {
-    pub const ALL: [Self; 10] = [
-        Self::Undefined,
-        Self::Degenerate,
-        Self::Calibrated,
-        Self::Uncalibrated,
-        Self::Planar,
-        Self::Panoramic,
-        Self::PlanarOrPanoramic,
-        Self::Watermark,
-        Self::Multiple,
-        Self::CalibratedRig,
-    ];
-
-    pub fn from_i64(v: i64) -> Result<Self, DecodeError> {
-        Self::ALL.iter().copied().find(|c| c.id() as i64 == v).ok_or(DecodeError::UnknownConfig(v))
-    }
-
-    pub fn id(self) -> i32 {
-        self as i32
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Undefined => "UNDEFINED",
-            Self::Degenerate => "DEGENERATE",
-            Self::Calibrated => "CALIBRATED",
-            Self::Uncalibrated => "UNCALIBRATED",
-            Self::Planar => "PLANAR",
-            Self::Panoramic => "PANORAMIC",
-            Self::PlanarOrPanoramic => "PLANAR_OR_PANORAMIC",
-            Self::Watermark => "WATERMARK",
-            Self::Multiple => "MULTIPLE",
-            Self::CalibratedRig => "CALIBRATED_RIG",
-        }
-    }
-}
-
-impl fmt::Display for TwoViewGeometryConfig {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
+impl TwoViewGeometryConfigExt for TwoViewGeometryConfig {
+    fn from_i64(v: i64) -> Result<Self, DecodeError> {
+        TwoViewGeometryConfig::from_id(v).ok_or(DecodeError::UnknownConfig(v))
     }
 }
 
