@@ -4,11 +4,13 @@
 //! Everything here is written for gluemap (no external geometry crate); see `README.md` in this
 //! folder for the decisions and measured timings.
 
+pub mod absolute_pose;
 pub mod config;
 pub mod essential;
 pub mod fundamental;
 pub mod homography;
 pub mod linear;
+pub mod p3p;
 pub mod poly;
 pub mod ransac;
 pub mod relative_pose;
