@@ -46,74 +46,124 @@ const MONOMIALS: [(u8, u8, u8); 20] = [
     (0, 0, 0),
 ];
 
-/// Index of `xᵃ yᵇ zᶜ` (total degree ≤ 3) in a dense `4 × 4 × 4` exponent cube.
+/// Exponents of the linear monomials `x y z 1`.
+const LIN: [(u8, u8, u8); 4] = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, 0)];
+/// Exponents of the quadratic monomials `x² y² z² xy xz yz x y z 1`.
+const QUAD: [(u8, u8, u8); 10] =
+    [(2, 0, 0), (0, 2, 0), (0, 0, 2), (1, 1, 0), (1, 0, 1), (0, 1, 1), (1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, 0)];
+
+const fn find<const N: usize>(list: &[(u8, u8, u8); N], e: (u8, u8, u8)) -> usize {
+    let mut i = 0;
+    while i < N {
+        if list[i].0 == e.0 && list[i].1 == e.1 && list[i].2 == e.2 {
+            return i;
+        }
+        i += 1;
+    }
+    panic!("monomial not in list")
+}
+
+/// `LIN[i] · LIN[j]` as an index into `QUAD`.
+const LL: [[usize; 4]; 4] = {
+    let mut t = [[0; 4]; 4];
+    let mut i = 0;
+    while i < 4 {
+        let mut j = 0;
+        while j < 4 {
+            t[i][j] = find(&QUAD, (LIN[i].0 + LIN[j].0, LIN[i].1 + LIN[j].1, LIN[i].2 + LIN[j].2));
+            j += 1;
+        }
+        i += 1;
+    }
+    t
+};
+
+/// `LIN[i] · QUAD[j]` as an index into `MONOMIALS`.
+const LQ: [[usize; 10]; 4] = {
+    let mut t = [[0; 10]; 4];
+    let mut i = 0;
+    while i < 4 {
+        let mut j = 0;
+        while j < 10 {
+            t[i][j] = find(&MONOMIALS, (LIN[i].0 + QUAD[j].0, LIN[i].1 + QUAD[j].1, LIN[i].2 + QUAD[j].2));
+            j += 1;
+        }
+        i += 1;
+    }
+    t
+};
+
+type Lin = [f64; 4];
+type Quad = [f64; 10];
+type Cubic = [f64; 20];
+
 #[inline]
-const fn cube(a: usize, b: usize, c: usize) -> usize {
-    a * 16 + b * 4 + c
+fn mul_ll(a: &Lin, b: &Lin, out: &mut Quad, sign: f64) {
+    for i in 0..4 {
+        for j in 0..4 {
+            out[LL[i][j]] += sign * a[i] * b[j];
+        }
+    }
 }
 
-/// A polynomial of degree ≤ 3 in `(x, y, z)` stored densely by exponent (`cube`), with the
-/// list of non-zero slots kept short by construction: linear polys touch 4 slots, quadratic 10.
-#[derive(Clone, Copy)]
-struct P3 {
-    c: [f64; 64],
+#[inline]
+fn mul_lq(a: &Lin, b: &Quad, out: &mut Cubic, sign: f64) {
+    for i in 0..4 {
+        for j in 0..10 {
+            out[LQ[i][j]] += sign * a[i] * b[j];
+        }
+    }
 }
 
-impl P3 {
-    const ZERO: P3 = P3 { c: [0.0; 64] };
-    /// `a x + b y + c z + d`.
-    fn linear(a: f64, b: f64, c: f64, d: f64) -> Self {
-        let mut p = Self::ZERO;
-        p.c[cube(1, 0, 0)] = a;
-        p.c[cube(0, 1, 0)] = b;
-        p.c[cube(0, 0, 1)] = c;
-        p.c[cube(0, 0, 0)] = d;
-        p
+/// The ten cubic constraints (`det E`, then the nine entries of `(E Eᵀ − ½ tr(E Eᵀ) I) E`) in the
+/// monomials of [`MONOMIALS`], for `E = x X + y Y + z Z + W` given entry-wise as linear forms.
+fn constraint_matrix(e: &[[Lin; 3]; 3]) -> SMatrix<f64, 10, 20> {
+    let mut a = SMatrix::<f64, 10, 20>::zeros();
+    let minor = |r1: usize, c1: usize, r2: usize, c2: usize| {
+        let mut q = [0.0; 10];
+        mul_ll(&e[r1][c1], &e[r2][c2], &mut q, 1.0);
+        mul_ll(&e[r1][c2], &e[r2][c1], &mut q, -1.0);
+        q
+    };
+    let mut det = [0.0; 20];
+    mul_lq(&e[0][0], &minor(1, 1, 2, 2), &mut det, 1.0);
+    mul_lq(&e[0][1], &minor(1, 0, 2, 2), &mut det, -1.0);
+    mul_lq(&e[0][2], &minor(1, 0, 2, 1), &mut det, 1.0);
+    for (c, v) in det.iter().enumerate() {
+        a[(0, c)] = *v;
     }
-    fn add(&self, o: &Self) -> Self {
-        let mut p = *self;
-        for i in 0..64 {
-            p.c[i] += o.c[i];
-        }
-        p
-    }
-    fn sub(&self, o: &Self) -> Self {
-        let mut p = *self;
-        for i in 0..64 {
-            p.c[i] -= o.c[i];
-        }
-        p
-    }
-    fn scale(&self, s: f64) -> Self {
-        let mut p = *self;
-        for v in p.c.iter_mut() {
-            *v *= s;
-        }
-        p
-    }
-    /// Product, with terms of total degree > 3 dropped (never produced here: the caller only
-    /// multiplies up to degree 3).
-    fn mul(&self, o: &Self, deg_self: usize, deg_o: usize) -> Self {
-        let mut p = Self::ZERO;
-        for (a1, b1, c1) in exps(deg_self) {
-            let u = self.c[cube(a1, b1, c1)];
-            if u == 0.0 {
-                continue;
+    let mut eet = [[[0.0; 10]; 3]; 3];
+    for i in 0..3 {
+        for j in i..3 {
+            let mut q = [0.0; 10];
+            for k in 0..3 {
+                mul_ll(&e[i][k], &e[j][k], &mut q, 1.0);
             }
-            for (a2, b2, c2) in exps(deg_o) {
-                let v = o.c[cube(a2, b2, c2)];
-                if v != 0.0 {
-                    p.c[cube(a1 + a2, b1 + b2, c1 + c2)] += u * v;
-                }
+            eet[i][j] = q;
+            eet[j][i] = q;
+        }
+    }
+    let mut half_trace = [0.0; 10];
+    for m in 0..10 {
+        half_trace[m] = 0.5 * (eet[0][0][m] + eet[1][1][m] + eet[2][2][m]);
+    }
+    for (i, row) in eet.iter_mut().enumerate() {
+        for m in 0..10 {
+            row[i][m] -= half_trace[m];
+        }
+    }
+    for i in 0..3 {
+        for j in 0..3 {
+            let mut c = [0.0; 20];
+            for k in 0..3 {
+                mul_lq(&e[k][j], &eet[i][k], &mut c, 1.0);
+            }
+            for (col, v) in c.iter().enumerate() {
+                a[(1 + 3 * i + j, col)] = *v;
             }
         }
-        p
     }
-}
-
-/// All exponents of total degree ≤ `d` (d ≤ 3).
-fn exps(d: usize) -> impl Iterator<Item = (usize, usize, usize)> {
-    (0..=d).flat_map(move |a| (0..=d - a).flat_map(move |b| (0..=d - a - b).map(move |c| (a, b, c))))
+    a
 }
 
 /// Squared Sampson error in normalized coordinates; `x` are points of image 1, `y` of image 2.
@@ -130,55 +180,38 @@ impl EssentialFivePoint {
         for (a, b) in x1.iter().zip(x2) {
             design.push(&[b[0] * a[0], b[0] * a[1], b[0], b[1] * a[0], b[1] * a[1], b[1], a[0], a[1], 1.0]);
         }
-        let Some(v) = design.right_singular_vectors_ascending() else { return };
-        // X, Y, Z, W with W the smallest singular vector (COLMAP: the last column of V), so that the
-        // noise-free over-determined case (E = W) is representable with w = 1.
-        let basis = [v[3], v[2], v[1], v[0]];
+        // X, Y, Z, W. Minimal sample: the exact null space by elimination. Otherwise W is the
+        // smallest singular vector (COLMAP: the last column of V), so that the noise-free
+        // over-determined case (E = W) is representable with w = 1.
+        let basis = match design.exact_null_space::<4>() {
+            Some(mut b) => {
+                // Orthonormalize (Gram–Schmidt): the elimination basis is skewed, which hurts the
+                // conditioning of the Gröbner step; W is taken from the last vector.
+                for i in 0..4 {
+                    for j in 0..i {
+                        let d = b[i].dot(&b[j]);
+                        let bj = b[j];
+                        b[i] -= bj * d;
+                    }
+                    let n = b[i].norm();
+                    b[i] /= n;
+                }
+                b
+            }
+            None => {
+                let Some(v) = design.right_singular_vectors_ascending() else { return };
+                [v[3], v[2], v[1], v[0]]
+            }
+        };
         // E entries as linear polynomials x X_k + y Y_k + z Z_k + W_k.
-        let mut e = [[P3::ZERO; 3]; 3];
-        for i in 0..3 {
-            for j in 0..3 {
+        let mut e = [[[0.0; 4]; 3]; 3];
+        for (i, row) in e.iter_mut().enumerate() {
+            for (j, entry) in row.iter_mut().enumerate() {
                 let k = 3 * i + j;
-                e[i][j] = P3::linear(basis[0][k], basis[1][k], basis[2][k], basis[3][k]);
+                *entry = [basis[0][k], basis[1][k], basis[2][k], basis[3][k]];
             }
         }
-        // det(E) (cubic).
-        let minor = |a: &P3, b: &P3, c: &P3, d: &P3| a.mul(b, 1, 1).sub(&c.mul(d, 1, 1));
-        let det = e[0][0]
-            .mul(&minor(&e[1][1], &e[2][2], &e[1][2], &e[2][1]), 1, 2)
-            .sub(&e[0][1].mul(&minor(&e[1][0], &e[2][2], &e[1][2], &e[2][0]), 1, 2))
-            .add(&e[0][2].mul(&minor(&e[1][0], &e[2][1], &e[1][1], &e[2][0]), 1, 2));
-        // E Eᵀ (quadratic) and (E Eᵀ − ½ tr(E Eᵀ) I) E (cubic).
-        let mut eet = [[P3::ZERO; 3]; 3];
-        for i in 0..3 {
-            for j in i..3 {
-                let mut s = P3::ZERO;
-                for k in 0..3 {
-                    s = s.add(&e[i][k].mul(&e[j][k], 1, 1));
-                }
-                eet[i][j] = s;
-                eet[j][i] = s;
-            }
-        }
-        let half_trace = eet[0][0].add(&eet[1][1]).add(&eet[2][2]).scale(0.5);
-        for i in 0..3 {
-            eet[i][i] = eet[i][i].sub(&half_trace);
-        }
-        let mut a = SMatrix::<f64, 10, 20>::zeros();
-        for (col, &(x, y, z)) in MONOMIALS.iter().enumerate() {
-            a[(0, col)] = det.c[cube(x as usize, y as usize, z as usize)];
-        }
-        for i in 0..3 {
-            for j in 0..3 {
-                let mut s = P3::ZERO;
-                for k in 0..3 {
-                    s = s.add(&eet[i][k].mul(&e[k][j], 2, 1));
-                }
-                for (col, &(x, y, z)) in MONOMIALS.iter().enumerate() {
-                    a[(1 + 3 * i + j, col)] = s.c[cube(x as usize, y as usize, z as usize)];
-                }
-            }
-        }
+        let a = constraint_matrix(&e);
         // Gauss–Jordan: [I | AA] with AA = A[:, :10]⁻¹ A[:, 10:].
         let lhs: SMatrix<f64, 10, 10> = a.fixed_view::<10, 10>(0, 0).into_owned();
         let rhs: SMatrix<f64, 10, 10> = a.fixed_view::<10, 10>(0, 10).into_owned();
@@ -313,7 +346,7 @@ mod tests {
     #[test]
     fn five_point_recovers_exact_essential_over_many_seeds() {
         let mut ok = 0;
-        let trials = 50;
+        let trials = 200;
         for seed in 0..trials {
             let (e_true, x1, x2) = random_calibrated_pair(seed, 5, 0.0);
             let mut models = Vec::new();
@@ -324,7 +357,7 @@ mod tests {
             }
         }
         // The polynomial root finding may lose a solution in rare ill-conditioned draws.
-        assert!(ok >= trials - 1, "recovered {ok}/{trials}");
+        assert!(ok >= trials - 2, "recovered {ok}/{trials}");
     }
 
     #[test]

@@ -45,9 +45,13 @@ impl FundamentalSevenPoint {
             return;
         }
         let (d, t1, t2) = normalized_design(x1, x2);
-        let Some(v) = d.right_singular_vectors_ascending() else { return };
-        let f1 = mat3_from_row_major(&v[0]);
-        let f2 = mat3_from_row_major(&v[1]);
+        let (f1, f2) = match d.exact_null_space::<2>() {
+            Some([a, b]) => (mat3_from_row_major(&a), mat3_from_row_major(&b)),
+            None => {
+                let Some(v) = d.right_singular_vectors_ascending() else { return };
+                (mat3_from_row_major(&v[0]), mat3_from_row_major(&v[1]))
+            }
+        };
         // det(α F₁ + F₂) = c₃α³ + c₂α² + c₁α + c₀ from its values at α = 0, 1, −1, 2.
         let p = |a: f64| (f1 * a + f2).determinant();
         let (p0, p1, pm1, p2) = (p(0.0), p(1.0), p(-1.0), p(2.0));
@@ -90,8 +94,14 @@ impl FundamentalEightPoint {
             return;
         }
         let (d, t1, t2) = normalized_design(x1, x2);
-        let Some(v) = d.right_singular_vectors_ascending() else { return };
-        let f_hat = enforce_rank2(&mat3_from_row_major(&v[0]));
+        let null = match d.exact_null_space::<1>() {
+            Some([v]) => v,
+            None => {
+                let Some(v) = d.right_singular_vectors_ascending() else { return };
+                v[0]
+            }
+        };
+        let f_hat = enforce_rank2(&mat3_from_row_major(&null));
         if let Some(f) = finish(&f_hat, &t1, &t2) {
             models.push(f);
         }

@@ -28,8 +28,14 @@ impl HomographyDlt {
             d.push(&[-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u]);
             d.push(&[0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v]);
         }
-        let Some(vs) = d.right_singular_vectors_ascending() else { return };
-        let h_hat = mat3_from_row_major(&vs[0]);
+        let null = match d.exact_null_space::<1>() {
+            Some([v]) => v,
+            None => {
+                let Some(vs) = d.right_singular_vectors_ascending() else { return };
+                vs[0]
+            }
+        };
+        let h_hat = mat3_from_row_major(&null);
         let Some(t2_inv) = t2.try_inverse() else { return };
         let h = t2_inv * h_hat * t1;
         let s = h[(2, 2)];

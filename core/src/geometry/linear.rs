@@ -90,6 +90,78 @@ impl Design9 {
     }
 }
 
+impl Design9 {
+    /// The exact null space of a system with exactly `9 − K` rows (a minimal sample), by
+    /// Gauss–Jordan elimination with partial pivoting: for each free column `f`, `v_f = 1` and
+    /// `v_p = −A'_{p f}` on the pivot columns of the reduced matrix `A'`. The basis is not
+    /// orthonormal, which the minimal solvers do not need. `None` when the rows are (numerically)
+    /// rank-deficient or the row count is not `9 − K`; callers then fall back to the SVD.
+    pub fn exact_null_space<const K: usize>(&self) -> Option<[SVector<f64, 9>; K]> {
+        let r = 9 - K;
+        if self.n != r {
+            return None;
+        }
+        let mut a = self.rows;
+        let scale = a.amax();
+        if !(scale > 0.0 && scale.is_finite()) {
+            return None;
+        }
+        let mut pivot_cols = [0usize; 9];
+        let mut row = 0;
+        let mut free = [0usize; 9];
+        let mut nfree = 0;
+        for col in 0..9 {
+            if row == r {
+                free[nfree] = col;
+                nfree += 1;
+                continue;
+            }
+            let mut best = row;
+            for i in row + 1..r {
+                if a[(i, col)].abs() > a[(best, col)].abs() {
+                    best = i;
+                }
+            }
+            if a[(best, col)].abs() <= 1e-12 * scale {
+                free[nfree] = col;
+                nfree += 1;
+                continue;
+            }
+            a.swap_rows(row, best);
+            let inv = 1.0 / a[(row, col)];
+            for j in col..9 {
+                a[(row, j)] *= inv;
+            }
+            for i in 0..r {
+                if i != row {
+                    let f = a[(i, col)];
+                    if f != 0.0 {
+                        for j in col..9 {
+                            a[(i, j)] -= f * a[(row, j)];
+                        }
+                    }
+                }
+            }
+            pivot_cols[row] = col;
+            row += 1;
+        }
+        if nfree != K || row != r {
+            return None;
+        }
+        let mut out = [SVector::<f64, 9>::zeros(); K];
+        for (k, v) in out.iter_mut().enumerate() {
+            let f = free[k];
+            v[f] = 1.0;
+            for i in 0..r {
+                v[pivot_cols[i]] = -a[(i, f)];
+            }
+            let n = v.norm();
+            *v /= n;
+        }
+        Some(out)
+    }
+}
+
 /// A 3×3 matrix from nine row-major entries.
 #[inline]
 pub fn mat3_from_row_major(v: &SVector<f64, 9>) -> Matrix3<f64> {
