@@ -14,6 +14,9 @@
 //!   `min(max_num_trials, ComputeNumTrials(min_inlier_ratio · N))` and the loop stops as soon as
 //!   `trials ≥ dyn_max_num_trials` and `trials ≥ min_num_trials`.
 //!
+//! One departure that changes no result: a sample model's residuals are computed in blocks and
+//! the model is abandoned once it cannot reach the best inlier count (see `RESIDUAL_BLOCK`).
+//!
 //! The inner loop allocates nothing after the first few trials: sample, residual, inlier and
 //! model buffers live in the [`Ransac`] object and are reused.
 
@@ -173,6 +176,9 @@ pub fn compute_num_trials(
     }
 }
 
+/// Correspondences per residual block of the early-termination test.
+const RESIDUAL_BLOCK: usize = 128;
+
 /// LO-RANSAC with a minimal estimator `E` and a local (non-minimal) estimator `L` on the same data.
 pub struct Ransac<E: Estimator, L: Estimator<X = E::X, Y = E::Y, Model = E::Model>> {
     pub options: RansacOptions,
@@ -255,9 +261,29 @@ impl<E: Estimator, L: Estimator<X = E::X, Y = E::Y, Model = E::Model>> Ransac<E,
             self.estimator.estimate(&self.x_sample, &self.y_sample, &mut self.models);
 
             for mi in 0..self.models.len() {
-                self.estimator.residuals(x, y, &self.models[mi], &mut self.residuals);
-                let support = Support::evaluate(&self.residuals, max_residual);
-                if !support.is_better_than(&best_support) {
+                // Residuals in blocks, abandoning a model as soon as it cannot reach the best
+                // inlier count even if every remaining correspondence were an inlier. This
+                // changes no decision: such a model could never be `is_better_than` the best.
+                let mut support = Support { num_inliers: 0, residual_sum: 0.0 };
+                let mut hopeless = false;
+                let mut start = 0;
+                while start < n {
+                    let end = (start + RESIDUAL_BLOCK).min(n);
+                    let block = &mut self.residuals[start..end];
+                    self.estimator.residuals(&x[start..end], &y[start..end], &self.models[mi], block);
+                    for &r in block.iter() {
+                        if r <= max_residual {
+                            support.num_inliers += 1;
+                            support.residual_sum += r;
+                        }
+                    }
+                    if support.num_inliers + (n - end) < best_support.num_inliers {
+                        hopeless = true;
+                        break;
+                    }
+                    start = end;
+                }
+                if hopeless || !support.is_better_than(&best_support) {
                     continue;
                 }
                 best_support = support;
