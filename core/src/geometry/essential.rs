@@ -20,7 +20,7 @@ use nalgebra::{Matrix3, SMatrix, Vector2};
 use super::linear::{mat3_from_row_major, Design9};
 use super::poly;
 use super::ransac::Estimator;
-use super::sampson::squared_sampson_error;
+use super::sampson::{squared_sampson_error, squared_sampson_errors};
 
 /// Monomial exponents `(a, b, c)` of `xᵃ yᵇ zᶜ` in Nistér's order.
 const MONOMIALS: [(u8, u8, u8); 20] = [
@@ -326,9 +326,7 @@ impl Estimator for EssentialFivePoint {
     }
 
     fn residuals(&self, x: &[Vector2<f64>], y: &[Vector2<f64>], model: &Matrix3<f64>, residuals: &mut [f64]) {
-        for ((r, a), b) in residuals.iter_mut().zip(x).zip(y) {
-            *r = squared_sampson_error(model, a, b);
-        }
+        squared_sampson_errors(model, x, y, residuals);
     }
 }
 

@@ -11,7 +11,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use super::linear::{apply_similarity, mat3_from_row_major, normalization_transform, Design9};
 use super::poly;
 use super::ransac::Estimator;
-use super::sampson::squared_sampson_error;
+use super::sampson::squared_sampson_errors;
 
 #[inline]
 fn epipolar_row(a: &Vector2<f64>, b: &Vector2<f64>) -> [f64; 9] {
@@ -132,9 +132,7 @@ impl Estimator for FundamentalEightPoint {
 }
 
 fn sampson_residuals(x: &[Vector2<f64>], y: &[Vector2<f64>], model: &Matrix3<f64>, residuals: &mut [f64]) {
-    for ((r, a), b) in residuals.iter_mut().zip(x).zip(y) {
-        *r = squared_sampson_error(model, a, b);
-    }
+    squared_sampson_errors(model, x, y, residuals);
 }
 
 #[cfg(test)]

@@ -36,10 +36,20 @@ fn num_den(f: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>) -> (f64, f64)
     (num, den)
 }
 
-/// Squared Sampson errors of all correspondences.
+/// Squared Sampson errors of all correspondences (the hot loop of the E/F RANSAC: the matrix
+/// entries are hoisted into scalars so the loop has no bounds checks).
 pub fn squared_sampson_errors(f: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>], out: &mut [f64]) {
+    let [f00, f10, f20, f01, f11, f21, f02, f12, f22] = *f.as_slice() else { unreachable!() };
     for ((o, a), b) in out.iter_mut().zip(x1).zip(x2) {
-        *o = squared_sampson_error(f, a, b);
+        let (u1, v1, u2, v2) = (a.x, a.y, b.x, b.y);
+        let l0 = f00 * u1 + f01 * v1 + f02;
+        let l1 = f10 * u1 + f11 * v1 + f12;
+        let l2 = f20 * u1 + f21 * v1 + f22;
+        let m0 = f00 * u2 + f10 * v2 + f20;
+        let m1 = f01 * u2 + f11 * v2 + f21;
+        let num = u2 * l0 + v2 * l1 + l2;
+        let den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+        *o = if den > 0.0 { num * num / den } else { f64::MAX };
     }
 }
 
@@ -110,6 +120,18 @@ mod tests {
             let rm = sampson_residual_and_gradient(&fm, &x1, &x2).0;
             let fd = (rp - rm) / (2.0 * h);
             assert!((fd - g[k]).abs() < 1e-6 * (1.0 + fd.abs()), "entry {k}: {fd} vs {}", g[k]);
+        }
+    }
+
+    #[test]
+    fn batch_equals_single() {
+        let f = Matrix3::new(0.1, -0.3, 0.2, 0.5, 0.05, -0.7, -0.2, 0.6, 0.01);
+        let x1 = [Vector2::new(0.3, -0.4), Vector2::new(1.0, 2.0)];
+        let x2 = [Vector2::new(-0.2, 0.25), Vector2::new(0.5, -1.0)];
+        let mut out = [0.0; 2];
+        squared_sampson_errors(&f, &x1, &x2, &mut out);
+        for i in 0..2 {
+            assert_eq!(out[i], squared_sampson_error(&f, &x1[i], &x2[i]));
         }
     }
 
