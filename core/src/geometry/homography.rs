@@ -67,8 +67,18 @@ impl Estimator for HomographyDlt {
         Self::solve(x, y, models);
     }
     fn residuals(&self, x: &[Vector2<f64>], y: &[Vector2<f64>], model: &Matrix3<f64>, residuals: &mut [f64]) {
+        // Entries hoisted into scalars (column-major slice) for a bounds-check-free hot loop.
+        let [h00, h10, h20, h01, h11, h21, h02, h12, h22] = *model.as_slice() else { unreachable!() };
         for ((r, a), b) in residuals.iter_mut().zip(x).zip(y) {
-            *r = squared_transfer_error(model, a, b);
+            let w = h20 * a.x + h21 * a.y + h22;
+            *r = if w == 0.0 {
+                f64::MAX
+            } else {
+                let iw = 1.0 / w;
+                let u = (h00 * a.x + h01 * a.y + h02) * iw - b.x;
+                let v = (h10 * a.x + h11 * a.y + h12) * iw - b.y;
+                u * u + v * v
+            };
         }
     }
 }
@@ -106,8 +116,11 @@ mod tests {
             HomographyDlt::solve(&x1, &x2, &mut models);
             assert_eq!(models.len(), 1);
             assert!(same_up_to_scale(&models[0], &h, 1e-7), "seed {seed}");
-            for (a, b) in x1.iter().zip(&x2) {
+            let mut r = vec![0.0; x1.len()];
+            HomographyDlt.residuals(&x1, &x2, &models[0], &mut r);
+            for ((a, b), ri) in x1.iter().zip(&x2).zip(&r) {
                 assert!(squared_transfer_error(&models[0], a, b) < 1e-12);
+                assert!((ri - squared_transfer_error(&models[0], a, b)).abs() < 1e-12);
             }
         }
     }
