@@ -32,7 +32,8 @@ impl PnpDlt {
         let n = world.len() as f64;
         let c = world.iter().sum::<Vector3<f64>>() / n;
         let s = world.iter().map(|p| (p - c).norm()).sum::<f64>() / n;
-        if !(s > 0.0) {
+        // NaN-safe: also rejects a NaN scale.
+        if s.is_nan() || s <= 0.0 {
             return;
         }
         let mut ata = SMatrix::<f64, 12, 12>::zeros();
@@ -59,7 +60,7 @@ impl PnpDlt {
         let svd = m.svd(true, true);
         let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return };
         let scale = svd.singular_values.sum() / 3.0;
-        if !(scale > 0.0) {
+        if scale.is_nan() || scale <= 0.0 {
             return;
         }
         let r = u * vt;
@@ -101,7 +102,7 @@ fn refine_normalized(pose: &Rigid3, x: &[Vector2<f64>], world: &[Vector3<f64>], 
         };
         let cand = retract(&pose, &delta);
         let c = cost(&cand);
-        if !(c < current) {
+        if c.is_nan() || c >= current {
             break;
         }
         pose = cand;
@@ -338,12 +339,9 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    fn setup(
-        seed: u64,
-        n: usize,
-        outliers: f64,
-        noise: f64,
-    ) -> (Camera, Rigid3, Vec<Vector2<f64>>, Vec<Vector3<f64>>, Vec<bool>) {
+    type Setup = (Camera, Rigid3, Vec<Vector2<f64>>, Vec<Vector3<f64>>, Vec<bool>);
+
+    fn setup(seed: u64, n: usize, outliers: f64, noise: f64) -> Setup {
         let mut cam = Camera::new(1, CameraModelId::SimpleRadial, 700.0, 800, 600);
         cam.params[3] = -0.02;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -20,7 +20,7 @@ use nalgebra::{Matrix3, SMatrix, Vector2};
 use super::linear::{mat3_from_row_major, Design9};
 use super::poly;
 use super::ransac::Estimator;
-use super::sampson::{squared_sampson_error, squared_sampson_errors};
+use super::sampson::squared_sampson_errors;
 
 /// Monomial exponents `(a, b, c)` of `xᵃ yᵇ zᶜ` in Nistér's order.
 const MONOMIALS: [(u8, u8, u8); 20] = [
@@ -136,8 +136,8 @@ fn constraint_matrix(e: &[[Lin; 3]; 3]) -> SMatrix<f64, 10, 20> {
     for i in 0..3 {
         for j in i..3 {
             let mut q = [0.0; 10];
-            for k in 0..3 {
-                mul_ll(&e[i][k], &e[j][k], &mut q, 1.0);
+            for (a, b) in e[i].iter().zip(&e[j]) {
+                mul_ll(a, b, &mut q, 1.0);
             }
             eet[i][j] = q;
             eet[j][i] = q;
@@ -338,6 +338,7 @@ pub fn essential_from_pose(r: &Matrix3<f64>, t: &nalgebra::Vector3<f64>) -> Matr
 
 #[cfg(test)]
 mod tests {
+    use super::super::sampson::squared_sampson_error;
     use super::super::test_util::{random_calibrated_pair, same_up_to_scale};
     use super::*;
 

@@ -43,14 +43,13 @@ impl Design9 {
     #[inline]
     pub fn push(&mut self, row: &[f64; 9]) {
         if self.n < 9 {
-            for j in 0..9 {
-                self.rows[(self.n, j)] = row[j];
+            for (j, v) in row.iter().enumerate() {
+                self.rows[(self.n, j)] = *v;
             }
         }
-        for i in 0..9 {
-            let ri = row[i];
-            for j in i..9 {
-                self.ata[(i, j)] += ri * row[j];
+        for (i, ri) in row.iter().enumerate() {
+            for (j, rj) in row.iter().enumerate().skip(i) {
+                self.ata[(i, j)] += ri * rj;
             }
         }
         self.n += 1;

@@ -79,7 +79,7 @@ impl RansacOptions {
         if !(0.0..=1.0).contains(&self.confidence) {
             return Err(format!("ransac confidence must be in [0, 1], got {}", self.confidence));
         }
-        if !(self.dyn_num_trials_multiplier > 0.0) {
+        if self.dyn_num_trials_multiplier.is_nan() || self.dyn_num_trials_multiplier <= 0.0 {
             return Err(format!(
                 "ransac dyn_num_trials_multiplier must be > 0, got {}",
                 self.dyn_num_trials_multiplier

@@ -68,7 +68,8 @@ fn cheirality_points(
 /// the inliers. `None` if no candidate has a point in front.
 pub fn pose_from_essential(e: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Option<RelativePose> {
     let (r1, r2, t) = decompose_essential(e)?;
-    let mut best: Option<(Matrix3<f64>, Vector3<f64>, Vec<Vector3<f64>>)> = None;
+    type Candidate = (Matrix3<f64>, Vector3<f64>, Vec<Vector3<f64>>);
+    let mut best: Option<Candidate> = None;
     for (r, t) in [(r1, t), (r2, t), (r1, -t), (r2, -t)] {
         let pts = cheirality_points(&r, &t, x1, x2);
         if best.as_ref().is_none_or(|b| pts.len() > b.2.len()) {
