@@ -10,8 +10,8 @@
 //!   minimal, 8-point local) and `H` (4-point DLT) on pixels; otherwise
 //!   `EstimateUncalibratedTwoViewGeometry` (`F` and `H` only).
 //! * `use_sampson_refinement`: the final `E`/`F` is refined on its inliers by Sampson error
-//!   ([`refine_sampson`]) and its inliers recomputed; the refined model is kept if its support
-//!   is better.
+//!   ([`refine_sampson`]) and its inliers recomputed; the refined model replaces the RANSAC one
+//!   (unless it keeps fewer than half of the inliers).
 //! * Decision (calibrated): `E` succeeded, `n_E / n_F > min_E_F_inlier_ratio` and
 //!   `n_E ≥ min_num_inliers` → `CALIBRATED` with the inliers of the larger of `E`/`F`, or
 //!   `PLANAR_OR_PANORAMIC` if `n_H / n_E > max_H_inlier_ratio` (taking `H`'s inliers when more);
@@ -139,7 +139,7 @@ where
 }
 
 /// Refines an epipolar model on its inliers and recomputes the inlier mask; keeps the refined
-/// model only if its support is better.
+/// model unless it keeps fewer than half of the inliers.
 fn sampson_refine_report(
     report: &mut RansacReport<Matrix3<f64>>,
     x1: &[Vector2<f64>],
@@ -154,7 +154,10 @@ fn sampson_refine_report(
     let max_residual = max_error * max_error;
     let residuals: Vec<f64> = x1.iter().zip(x2).map(|(a, b)| squared_sampson_error(&refined, a, b)).collect();
     let support = Support::evaluate(&residuals, max_residual);
-    if support.is_better_than(&report.support) {
+    // The refined model is kept even when it loses a few borderline inliers (pycolmap 4.2.1 does
+    // the same: on real pairs its inlier counts equal our post-refinement counts, and the
+    // refined E gives 5-10x smaller pose errors). Only a collapse of the support is refused.
+    if 2 * support.num_inliers >= report.support.num_inliers {
         report.support = support;
         report.inlier_mask = residuals.iter().map(|&r| r <= max_residual).collect();
         report.model = Some(refined);
