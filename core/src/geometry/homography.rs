@@ -70,15 +70,12 @@ impl Estimator for HomographyDlt {
         // Entries hoisted into scalars (column-major slice) for a bounds-check-free hot loop.
         let [h00, h10, h20, h01, h11, h21, h02, h12, h22] = *model.as_slice() else { unreachable!() };
         for ((r, a), b) in residuals.iter_mut().zip(x).zip(y) {
-            let w = h20 * a.x + h21 * a.y + h22;
-            *r = if w == 0.0 {
-                f64::MAX
-            } else {
-                let iw = 1.0 / w;
-                let u = (h00 * a.x + h01 * a.y + h02) * iw - b.x;
-                let v = (h10 * a.x + h11 * a.y + h12) * iw - b.y;
-                u * u + v * v
-            };
+            // Branch-free so the loop vectorizes: a point mapped to infinity (w = 0) gives an
+            // infinite or NaN residual, which never passes `r ≤ max_residual`.
+            let iw = 1.0 / (h20 * a.x + h21 * a.y + h22);
+            let u = (h00 * a.x + h01 * a.y + h02) * iw - b.x;
+            let v = (h10 * a.x + h11 * a.y + h12) * iw - b.y;
+            *r = u * u + v * v;
         }
     }
 }

@@ -271,12 +271,14 @@ impl<E: Estimator, L: Estimator<X = E::X, Y = E::Y, Model = E::Model>> Ransac<E,
                     let end = (start + RESIDUAL_BLOCK).min(n);
                     let block = &mut self.residuals[start..end];
                     self.estimator.residuals(&x[start..end], &y[start..end], &self.models[mi], block);
+                    let (mut cnt, mut sum) = (0usize, 0.0f64);
                     for &r in block.iter() {
-                        if r <= max_residual {
-                            support.num_inliers += 1;
-                            support.residual_sum += r;
-                        }
+                        let inl = r <= max_residual;
+                        cnt += inl as usize;
+                        sum += if inl { r } else { 0.0 };
                     }
+                    support.num_inliers += cnt;
+                    support.residual_sum += sum;
                     if support.num_inliers + (n - end) < best_support.num_inliers {
                         hopeless = true;
                         break;

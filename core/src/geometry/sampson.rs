@@ -36,7 +36,8 @@ fn num_den(f: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>) -> (f64, f64)
     (num, den)
 }
 
-/// Squared Sampson errors of all correspondences (the hot loop of the E/F RANSAC: the matrix
+/// Squared Sampson errors of all correspondences; a degenerate one (zero denominator) gets a
+/// NaN or infinite value instead of `f64::MAX` (the hot loop of the E/F RANSAC: the matrix
 /// entries are hoisted into scalars so the loop has no bounds checks).
 pub fn squared_sampson_errors(f: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>], out: &mut [f64]) {
     let [f00, f10, f20, f01, f11, f21, f02, f12, f22] = *f.as_slice() else { unreachable!() };
@@ -49,7 +50,8 @@ pub fn squared_sampson_errors(f: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vecto
         let m1 = f01 * u2 + f11 * v2 + f21;
         let num = u2 * l0 + v2 * l1 + l2;
         let den = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
-        *o = if den > 0.0 { num * num / den } else { f64::MAX };
+        // Branch-free (vectorizes): den = 0 gives NaN or ∞, never an inlier.
+        *o = num * num / den;
     }
 }
 
