@@ -187,3 +187,28 @@ fn defaults_match_pycolmap() {
     assert_eq!((o.ransac.min_num_trials, o.ransac.max_num_trials), (100, 10000));
     assert!(o.validate().is_ok());
 }
+
+#[test]
+fn force_h_use_and_compute_relative_pose_options() {
+    let cam = camera(false);
+    let s = scene(31, 200, 0.2, false, &cam);
+    let forced = TwoViewGeometryOptions { force_h_use: true, ..Default::default() };
+    let g = estimate_two_view_geometry(&cam, &s.points1, &cam, &s.points2, &s.matches, &forced);
+    assert!(matches!(g.config, TwoViewGeometryConfig::PlanarOrPanoramic | TwoViewGeometryConfig::Degenerate));
+    assert!(g.f.is_none() && g.e.is_none() && g.h.is_some());
+
+    let with_pose = TwoViewGeometryOptions { compute_relative_pose: true, ..Default::default() };
+    let g = estimate_two_view_geometry(&cam, &s.points1, &cam, &s.points2, &s.matches, &with_pose);
+    assert_eq!(g.config, TwoViewGeometryConfig::Uncalibrated);
+    let pose = g.cam2_from_cam1.expect("compute_relative_pose gives a pose from E = K2ᵀ F K1");
+    let dr = (pose.rotation.inverse() * s.cam2_from_cam1.rotation).angle().to_degrees();
+    assert!(dr < 2.0, "rotation error {dr}°");
+}
+
+#[test]
+fn stationary_matches_are_filtered() {
+    let p1 = vec![Vector2::new(10.0, 10.0), Vector2::new(50.0, 50.0)];
+    let p2 = vec![Vector2::new(11.0, 10.0), Vector2::new(80.0, 50.0)];
+    let kept = filter_stationary_matches(4.0, &p1, &p2, &[[0, 0], [1, 1], [0, 1]]);
+    assert_eq!(kept, vec![[1, 1], [0, 1]]);
+}
