@@ -23,4 +23,9 @@ pub mod two_view;
 #[cfg(test)]
 pub(crate) mod test_util;
 
+pub use absolute_pose::{estimate_absolute_pose, AbsolutePose, AbsolutePoseError, AbsolutePoseOptions};
 pub use config::TwoViewGeometryConfig;
+pub use ransac::{Estimator, Ransac, RansacOptions, RansacReport};
+pub use relative_pose::{relative_pose_from_fundamental, RelativePose};
+pub use triangulation::{TriangulationChecks, TriangulationFailure};
+pub use two_view::{estimate_two_view_geometry, TwoViewGeometry, TwoViewGeometryOptions};
