@@ -209,7 +209,8 @@ pub fn detect_watermark(
     report.support.num_inliers as f64 / num_inliers as f64 >= options.watermark_min_inlier_ratio
 }
 
-/// COLMAP's `FilterStationaryMatches`: drops matches that move by at most `max_error` pixels.
+/// COLMAP's `FilterStationaryMatches`: drops matches that move by at most `max_error` pixels
+/// (and matches whose indices are out of range).
 pub fn filter_stationary_matches(
     max_error: f64,
     points1: &[Vector2<f64>],
@@ -220,13 +221,16 @@ pub fn filter_stationary_matches(
     matches
         .iter()
         .copied()
-        .filter(|&[i, j]| (points1[i as usize] - points2[j as usize]).norm_squared() > max_sq)
+        .filter(|&[i, j]| match (points1.get(i as usize), points2.get(j as usize)) {
+            (Some(a), Some(b)) => (a - b).norm_squared() > max_sq,
+            _ => false,
+        })
         .collect()
 }
 
 /// Estimates the two-view geometry of a pair from `matches` (`[idx into points1, idx into
-/// points2]`, pixel coordinates in COLMAP's convention). Matches whose index is out of range are
-/// ignored. See the module documentation for the procedure.
+/// points2]`, pixel coordinates in COLMAP's convention). Matches whose index is out of range or
+/// whose points are not finite are ignored (never inliers). See the module documentation for the procedure.
 pub fn estimate_two_view_geometry(
     camera1: &Camera,
     points1: &[Vector2<f64>],
@@ -238,7 +242,10 @@ pub fn estimate_two_view_geometry(
     let valid: Vec<[u32; 2]> = matches
         .iter()
         .copied()
-        .filter(|&[i, j]| (i as usize) < points1.len() && (j as usize) < points2.len())
+        .filter(|&[i, j]| {
+            let finite = |p: &Vector2<f64>| p[0].is_finite() && p[1].is_finite();
+            points1.get(i as usize).is_some_and(finite) && points2.get(j as usize).is_some_and(finite)
+        })
         .collect();
     let matches = if options.filter_stationary_matches {
         filter_stationary_matches(options.stationary_matches_max_error, points1, points2, &valid)

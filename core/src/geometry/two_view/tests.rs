@@ -141,13 +141,17 @@ fn too_few_matches_are_degenerate() {
 }
 
 #[test]
-fn out_of_range_match_indices_are_ignored() {
+fn out_of_range_and_non_finite_matches_are_ignored() {
     let cam = camera(true);
     let s = scene(4, 100, 0.0, false, &cam);
     let mut m = s.matches.clone();
     m.push([1000, 0]);
-    let g = estimate_two_view_geometry(&cam, &s.points1, &cam, &s.points2, &m, &Default::default());
-    assert!(g.inlier_matches.iter().all(|x| x[0] < 100));
+    let mut p1 = s.points1.clone();
+    p1[0] = Vector2::new(f64::NAN, 3.0);
+    p1[1] = Vector2::new(f64::INFINITY, 3.0);
+    let g = estimate_two_view_geometry(&cam, &p1, &cam, &s.points2, &m, &Default::default());
+    assert_eq!(g.config, TwoViewGeometryConfig::Calibrated);
+    assert!(g.inlier_matches.iter().all(|x| x[0] < 100 && x[0] > 1));
 }
 
 #[test]
