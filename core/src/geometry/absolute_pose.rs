@@ -49,6 +49,9 @@ impl PnpDlt {
                 }
             }
         }
+        if !ata.iter().all(|v| v.is_finite()) {
+            return;
+        }
         let eig = ata.symmetric_eigen();
         let v = eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned();
         let mut m = Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]);
@@ -56,6 +59,9 @@ impl PnpDlt {
         if m.determinant() < 0.0 {
             m = -m;
             p4 = -p4;
+        }
+        if !m.iter().all(|v| v.is_finite()) {
+            return;
         }
         let svd = m.svd(true, true);
         let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return };

@@ -110,6 +110,9 @@ impl FundamentalEightPoint {
 
 /// The closest rank-2 matrix in Frobenius norm (smallest singular value set to zero).
 pub fn enforce_rank2(f: &Matrix3<f64>) -> Matrix3<f64> {
+    if !f.iter().all(|v| v.is_finite()) {
+        return *f;
+    }
     let svd = f.svd(true, true);
     let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return *f };
     let mut s = svd.singular_values;

@@ -58,6 +58,10 @@ impl Design9 {
     /// The right singular vectors of `A`, ordered by **increasing** singular value (so the
     /// null-space basis comes first). `None` if the decomposition failed.
     pub fn right_singular_vectors_ascending(&self) -> Option<[SVector<f64, 9>; 9]> {
+        // nalgebra's SVD/eigen iterations are uncapped: never feed them non-finite entries.
+        if !(self.rows.iter().all(|v| v.is_finite()) && self.ata.iter().all(|v| v.is_finite())) {
+            return None;
+        }
         let mut out = [SVector::<f64, 9>::zeros(); 9];
         if self.n <= 9 {
             let svd = self.rows.svd(false, true);

@@ -36,6 +36,9 @@ pub fn rigid_alignment(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Rigid3>
     for (p, q) in a.iter().zip(b) {
         h += (q - cb) * (p - ca).transpose();
     }
+    if !h.iter().all(|v| v.is_finite()) {
+        return None;
+    }
     let svd = h.svd(true, true);
     let (u, vt) = (svd.u?, svd.v_t?);
     let mut d = Matrix3::identity();

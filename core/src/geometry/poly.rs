@@ -74,6 +74,11 @@ pub fn real_roots(c: &[f64], out: &mut [f64; 10]) -> usize {
     for i in 0..deg {
         tail[i] = c[i + 1] / c[0];
     }
+    // The Schur iteration behind `complex_eigenvalues` has no iteration cap: never feed it
+    // non-finite entries.
+    if !tail[..deg].iter().all(|v| v.is_finite()) {
+        return 0;
+    }
     let count = match deg {
         1 => {
             out[0] = -tail[0];
@@ -121,6 +126,13 @@ mod tests {
         for (a, b) in r.iter().zip([-2.0, 1.0, 3.0]) {
             assert!((a - b).abs() < 1e-10, "{a} vs {b}");
         }
+    }
+
+    #[test]
+    fn non_finite_coefficients_give_no_roots() {
+        let mut out = [0.0; 10];
+        assert_eq!(real_roots(&[1.0, f64::NAN, 2.0], &mut out), 0);
+        assert_eq!(real_roots(&[1.0, f64::INFINITY, 2.0], &mut out), 0);
     }
 
     #[test]

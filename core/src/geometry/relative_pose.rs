@@ -10,6 +10,9 @@ use crate::scene::{Camera, Rigid3};
 
 /// The two rotations and the unit translation (up to sign) of an essential matrix.
 pub fn decompose_essential(e: &Matrix3<f64>) -> Option<(Matrix3<f64>, Matrix3<f64>, Vector3<f64>)> {
+    if !e.iter().all(|v| v.is_finite()) {
+        return None;
+    }
     let svd = e.svd(true, true);
     let (mut u, mut vt) = (svd.u?, svd.v_t?);
     // Order by singular value so the third column of U is the null direction.

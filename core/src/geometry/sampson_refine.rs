@@ -48,6 +48,9 @@ struct State {
 
 impl State {
     fn from_matrix(f: &Matrix3<f64>, kind: EpipolarKind) -> Option<Self> {
+        if !f.iter().all(|v| v.is_finite()) {
+            return None;
+        }
         let svd = f.svd(true, true);
         let (mut u, vt) = (svd.u?, svd.v_t?);
         let mut v = vt.transpose();

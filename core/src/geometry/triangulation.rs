@@ -68,6 +68,10 @@ pub fn triangulate_multi_view(cams_from_world: &[Matrix3x4<f64>], points: &[Vect
 }
 
 fn smallest_null_vector_to_point(ata: &Matrix4<f64>) -> Option<Vector3<f64>> {
+    // The eigen iteration is uncapped: reject non-finite input (e.g. a NaN observation).
+    if !ata.iter().all(|v| v.is_finite()) {
+        return None;
+    }
     let eig = ata.symmetric_eigen();
     let i = eig.eigenvalues.imin();
     let v: Vector4<f64> = eig.eigenvectors.column(i).into_owned();
@@ -219,6 +223,15 @@ mod tests {
             triangulate_and_check(&views, &TriangulationChecks::default()).map(|p| (p - x).norm() < 1e-9),
             Ok(true)
         );
+    }
+
+    #[test]
+    fn non_finite_observations_do_not_triangulate() {
+        let (_, poses, _) = setup();
+        let mats: Vec<_> = poses.iter().map(|p| p.matrix3x4()).collect();
+        let pts = vec![Vector2::new(f64::NAN, 0.0), Vector2::new(0.1, 0.0), Vector2::new(0.2, 0.0)];
+        assert_eq!(triangulate_multi_view(&mats, &pts), None);
+        assert_eq!(triangulate_two_view(&mats[0], &mats[1], &pts[0], &pts[1]), None);
     }
 
     #[test]
