@@ -1,0 +1,50 @@
+//! The fused dot-product + best-two kernels and the packed layouts they read.
+//!
+//! Every kernel computes, for query rows `row_begin .. row_begin + out.len()` of `a` against all
+//! (padded) rows of `b`, the [`Top2`] of each query row (written to `out`) and folds the same dot
+//! products into the per-column [`ColumnTop2`] (rows must arrive in increasing order per
+//! accumulator, which the caller guarantees).
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+mod scalar;
+#[cfg(target_arch = "x86_64")]
+mod vnni;
+
+use super::top2::Top2;
+use super::{ColumnTop2, Kernel, PreparedDescriptors};
+
+/// Builds the database-side layout of `p.kernel` from `p.raw`.
+pub(crate) fn pack(p: &mut PreparedDescriptors) {
+    match p.kernel {
+        Kernel::Scalar => {}
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx512Vnni => vnni::pack(p),
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx2 => avx2::pack(p),
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => unreachable!("non-x86 kernels are never available"),
+    }
+}
+
+pub(crate) fn sweep(
+    kernel: Kernel,
+    a: &PreparedDescriptors,
+    b: &PreparedDescriptors,
+    row_begin: usize,
+    out: &mut [Top2],
+    cols: &mut ColumnTop2,
+) {
+    debug_assert!(a.dim_padded == b.dim_padded && row_begin + out.len() <= a.rows_padded);
+    match kernel {
+        Kernel::Scalar => scalar::sweep(a, b, row_begin, out, cols),
+        // SAFETY: a PreparedDescriptors of this kernel exists only if the CPU supports it
+        // (checked in `with_kernel`), and both sides were packed for it.
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx512Vnni => unsafe { vnni::sweep(a, b, row_begin, out, cols) },
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx2 => unsafe { avx2::sweep(a, b, row_begin, out, cols) },
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => unreachable!("non-x86 kernels are never available"),
+    }
+}
