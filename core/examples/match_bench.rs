@@ -6,16 +6,24 @@
 //! ```text
 //! cargo run --release -p gluemap-core --example match_bench -- DIR [KERNEL ...] [--check]
 //! ```
-//! KERNEL: `vnni`, `avx2`, `scalar` (default: the detected one). `--check` compares every pair
+//! KERNEL: `amx`, `vnni`, `avx2`, `scalar` (default: the detected one). `--check` compares every pair
 //! with the first kernel given (slow for scalar).
 
 use std::time::Instant;
 
 use gluemap_core::matching::{match_descriptors, Kernel, PreparedDescriptors, SiftMatchingOptions};
 
+/// User + system CPU seconds of this process (all threads), from /proc/self/stat (Linux).
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let dir = args.first().ok_or("usage: match_bench DIR [vnni|avx2|scalar ...] [--check] [--pairs N]")?;
+    let dir = args.first().ok_or("usage: match_bench DIR [amx|vnni|avx2|scalar ...] [--check] [--pairs N]")?;
     let check = args.iter().any(|a| a == "--check");
     let max_pairs: usize = match args.iter().position(|a| a == "--pairs") {
         Some(p) => args.get(p + 1).ok_or("--pairs needs a number")?.parse()?,
@@ -26,6 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .skip(1)
         .filter_map(|a| match a.as_str() {
             "vnni" => Some(Kernel::Avx512Vnni),
+            "amx" => Some(Kernel::Amx),
             "avx2" => Some(Kernel::Avx2),
             "scalar" => Some(Kernel::Scalar),
             _ => None,
@@ -51,6 +60,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             descriptors.iter().map(|d| PreparedDescriptors::with_kernel(d, 128, kernel)).collect::<Result<_, _>>()?;
         let prep = t.elapsed().as_secs_f64();
         let t = Instant::now();
+        let cpu0 = cpu_seconds();
         let mut results = Vec::with_capacity(pairs.len());
         let mut madds = 0f64;
         for &(i, j) in &pairs {
@@ -58,13 +68,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             madds += (prepared[i].len() * prepared[j].len() * 128) as f64;
         }
         let total = t.elapsed().as_secs_f64();
+        let cpu = cpu_seconds().zip(cpu0).map(|(b, a)| b - a).unwrap_or(f64::NAN);
         let n_matches: usize = results.iter().map(Vec::len).sum();
         println!(
-            "{kernel:?}: prepare {:.1} ms total; match {:.3} s total, {:.1} ms/pair, {:.1} G multiply-adds/s; {n_matches} matches",
+            "{kernel:?}: prepare {:.1} ms total; match {:.3} s total, {:.1} ms/pair, {:.1} G multiply-adds/s; CPU {:.1} ms/pair; {n_matches} matches",
             prep * 1e3,
             total,
             total * 1e3 / pairs.len() as f64,
-            madds / total / 1e9
+            madds / total / 1e9,
+            cpu * 1e3 / pairs.len() as f64
         );
         match &first {
             None => first = Some(results),

@@ -16,7 +16,7 @@
 //!
 //! Speed: the dot products are an `n1 × n2 × 128` integer GEMM, fused with the best/second-best
 //! reduction per row and per column so that nothing of size `n1 × n2` is materialised and the
-//! cross check costs no second pass. Kernels ([`Kernel`]): AVX-512 VNNI (`vpdpbusd`, u8 × i8 with
+//! cross check costs no second pass. Kernels ([`Kernel`]): AMX-INT8 tiles (`tdpbuud`), AVX-512 VNNI (`vpdpbusd`, u8 × i8 with
 //! the exact identity `a·b = a·(b − 128) + 128·Σa`), AVX2 (`vpmaddwd` on i16) and scalar, chosen
 //! at run time; all produce identical results (tested against [`reference`]).
 
@@ -65,6 +65,9 @@ pub enum MatchingError {
 /// The inner loop used for the dot products; [`Kernel::detect`] picks the fastest available.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Kernel {
+    /// Intel AMX-INT8 tiles (`tdpbuud`, 16384 multiply-adds per instruction) with AVX-512
+    /// reductions; needs Linux to grant the tile state to the process.
+    Amx,
     /// AVX-512 F/BW + VNNI: `vpdpbusd`, 64 multiply-adds per instruction.
     Avx512Vnni,
     /// AVX2: `vpmaddwd` on descriptors widened to i16, 16 multiply-adds per instruction.
@@ -76,7 +79,7 @@ pub enum Kernel {
 impl Kernel {
     /// The fastest kernel this CPU runs.
     pub fn detect() -> Kernel {
-        [Kernel::Avx512Vnni, Kernel::Avx2].into_iter().find(|k| k.is_available()).unwrap_or(Kernel::Scalar)
+        [Kernel::Amx, Kernel::Avx512Vnni, Kernel::Avx2].into_iter().find(|k| k.is_available()).unwrap_or(Kernel::Scalar)
     }
 
     pub fn is_available(self) -> bool {
@@ -90,6 +93,8 @@ impl Kernel {
             }
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Amx => kernels::amx_available(),
             #[cfg(not(target_arch = "x86_64"))]
             _ => false,
         }
@@ -98,8 +103,13 @@ impl Kernel {
 
 /// Rows are padded to a multiple of this (zero descriptors: dot product 0, never a match).
 pub(crate) const ROW_PAD: usize = 64;
-/// Descriptor length is padded to a multiple of this with zeros.
-pub(crate) const DIM_PAD: usize = 4;
+/// Descriptor length is padded to a multiple of this with zeros (AMX: a whole tile row).
+fn dim_pad(kernel: Kernel) -> usize {
+    match kernel {
+        Kernel::Amx => 64,
+        _ => 4,
+    }
+}
 
 #[repr(C, align(64))]
 #[derive(Clone, Copy)]
@@ -152,7 +162,7 @@ impl PreparedDescriptors {
         }
         let num = descriptors.len() / dim;
         let rows_padded = num.div_ceil(ROW_PAD) * ROW_PAD;
-        let dim_padded = dim.div_ceil(DIM_PAD) * DIM_PAD;
+        let dim_padded = dim.div_ceil(dim_pad(kernel)) * dim_pad(kernel);
         let mut raw = vec![0u8; rows_padded * dim_padded];
         for (dst, src) in raw.chunks_exact_mut(dim_padded).zip(descriptors.chunks_exact(dim)) {
             dst[..dim].copy_from_slice(src);
@@ -228,7 +238,7 @@ impl ColumnTop2 {
 }
 
 /// Query rows handled by one rayon task (a multiple of every kernel's row block).
-const ROWS_PER_TASK: usize = 64;
+const ROWS_PER_TASK: usize = 256;
 
 /// Matches the descriptors of `a` (queries) against `b`; returns `(index in a, index in b)` in
 /// increasing `index in a`. See the module documentation for the exact semantics.

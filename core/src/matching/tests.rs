@@ -3,7 +3,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::*;
 
-const KERNELS: [Kernel; 3] = [Kernel::Scalar, Kernel::Avx2, Kernel::Avx512Vnni];
+const KERNELS: [Kernel; 4] = [Kernel::Scalar, Kernel::Avx2, Kernel::Avx512Vnni, Kernel::Amx];
 
 /// Unit-norm-ish descriptors scaled to 512 and clamped, like COLMAP's uint8 SIFT.
 fn sift_like(rng: &mut ChaCha8Rng, n: usize, dim: usize) -> Vec<u8> {
@@ -45,12 +45,13 @@ fn check_all_kernels(a: &[u8], b: &[u8], dim: usize, options: &SiftMatchingOptio
 fn kernels_equal_reference_on_sift_like_descriptors() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let dim = 128;
-    let a = sift_like(&mut rng, 150, dim);
-    let b = perturbed(&mut rng, &a, dim, 137, 6);
+    // More rows than one rayon task and several column tiles, with true matches among distractors.
+    let a = sift_like(&mut rng, 300, dim);
+    let b = perturbed(&mut rng, &a, dim, 270, 6);
     for cross_check in [true, false] {
         let options = SiftMatchingOptions { cross_check, ..Default::default() };
         let n = check_all_kernels(&a, &b, dim, &options);
-        assert!(n > 30, "too few matches ({n}) to exercise the test");
+        assert!(n > 60, "too few matches ({n}) to exercise the test");
     }
 }
 

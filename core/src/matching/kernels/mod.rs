@@ -6,13 +6,22 @@
 //! accumulator, which the caller guarantees).
 
 #[cfg(target_arch = "x86_64")]
+mod amx;
+#[cfg(target_arch = "x86_64")]
 mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod filter512;
 mod scalar;
 #[cfg(target_arch = "x86_64")]
 mod vnni;
 
 use super::top2::Top2;
 use super::{ColumnTop2, Kernel, PreparedDescriptors};
+
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn amx_available() -> bool {
+    amx::available()
+}
 
 /// Builds the database-side layout of `p.kernel` from `p.raw`.
 pub(crate) fn pack(p: &mut PreparedDescriptors) {
@@ -22,6 +31,8 @@ pub(crate) fn pack(p: &mut PreparedDescriptors) {
         Kernel::Avx512Vnni => vnni::pack(p),
         #[cfg(target_arch = "x86_64")]
         Kernel::Avx2 => avx2::pack(p),
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Amx => amx::pack(p),
         #[cfg(not(target_arch = "x86_64"))]
         _ => unreachable!("non-x86 kernels are never available"),
     }
@@ -44,6 +55,8 @@ pub(crate) fn sweep(
         Kernel::Avx512Vnni => unsafe { vnni::sweep(a, b, row_begin, out, cols) },
         #[cfg(target_arch = "x86_64")]
         Kernel::Avx2 => unsafe { avx2::sweep(a, b, row_begin, out, cols) },
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Amx => unsafe { amx::sweep(a, b, row_begin, out, cols) },
         #[cfg(not(target_arch = "x86_64"))]
         _ => unreachable!("non-x86 kernels are never available"),
     }
