@@ -6,6 +6,8 @@
 //! ```text
 //! cargo run --release -p gluemap-core --example match_bench -- DIR [KERNEL ...] [--check]
 //! ```
+//! `--dump I J FILE` also writes the matches of files I and J (0-based, sorted order) as
+//! little-endian u32 pairs, to compare with COLMAP's own `matches` blob.
 //! KERNEL: `amx`, `vnni`, `avx2`, `scalar` (default: the detected one). `--check` compares every pair
 //! with the first kernel given (slow for scalar).
 
@@ -32,6 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut kernels: Vec<Kernel> = args
         .iter()
         .skip(1)
+        .take_while(|a| *a != "--dump")
         .filter_map(|a| match a.as_str() {
             "vnni" => Some(Kernel::Avx512Vnni),
             "amx" => Some(Kernel::Amx),
@@ -52,6 +55,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let pairs: Vec<(usize, usize)> =
         (0..files.len()).flat_map(|i| (i + 1..files.len()).map(move |j| (i, j))).take(max_pairs).collect();
     let options = SiftMatchingOptions::default();
+    if let Some(p) = args.iter().position(|a| a == "--dump") {
+        let (i, j): (usize, usize) = (args[p + 1].parse()?, args[p + 2].parse()?);
+        let a = PreparedDescriptors::new(&descriptors[i], 128)?;
+        let b = PreparedDescriptors::new(&descriptors[j], 128)?;
+        let bytes: Vec<u8> =
+            match_descriptors(&a, &b, &options).iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(&args[p + 3], bytes)?;
+    }
     println!("{} images, {} pairs, {} threads", files.len(), pairs.len(), rayon::current_num_threads());
     let mut first: Option<Vec<Vec<[u32; 2]>>> = None;
     for kernel in kernels {

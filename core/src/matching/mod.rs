@@ -154,7 +154,7 @@ impl PreparedDescriptors {
         if dim == 0 {
             return Err(MatchingError::ZeroDimension);
         }
-        if descriptors.len() % dim != 0 {
+        if !descriptors.len().is_multiple_of(dim) {
             return Err(MatchingError::RaggedDescriptors { len: descriptors.len(), dim });
         }
         if !kernel.is_available() {

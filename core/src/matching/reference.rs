@@ -9,7 +9,10 @@ use super::SiftMatchingOptions;
 /// Matches `a` (rows of `dim` bytes) against `b` exactly as COLMAP's `SiftCPUFeatureMatcher`
 /// with `cpu_brute_force_matcher = true`, then keeps the first `max_num_matches`.
 pub fn match_descriptors_reference(a: &[u8], b: &[u8], dim: usize, options: &SiftMatchingOptions) -> Vec<[u32; 2]> {
-    assert!(dim > 0 && a.len() % dim == 0 && b.len() % dim == 0, "descriptor arrays must hold whole rows");
+    assert!(
+        dim > 0 && a.len().is_multiple_of(dim) && b.len().is_multiple_of(dim),
+        "descriptor arrays must hold whole rows"
+    );
     let n1 = a.len() / dim;
     let n2 = b.len() / dim;
     let mut dots = vec![0i32; n1 * n2];

@@ -56,15 +56,9 @@ pub enum ScorerOptionsError {
 }
 
 /// The default pair scorer: a geometric score from the verified two-view relation.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct GeometricPairScorer {
     options: GeometricPairScorerOptions,
-}
-
-impl Default for GeometricPairScorer {
-    fn default() -> Self {
-        Self { options: GeometricPairScorerOptions::default() }
-    }
 }
 
 impl GeometricPairScorer {

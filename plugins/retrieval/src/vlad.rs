@@ -122,7 +122,7 @@ fn common_dim(images: &[&Features]) -> Result<usize, StageError> {
         if f.descriptors.is_empty() {
             continue;
         }
-        if f.descriptor_dim == 0 || f.descriptors.len() % f.descriptor_dim != 0 {
+        if f.descriptor_dim == 0 || !f.descriptors.len().is_multiple_of(f.descriptor_dim) {
             return Err(crate::failed(format!(
                 "VLAD: image #{i}: {} descriptor bytes are not rows of dimension {}",
                 f.descriptors.len(),

@@ -115,7 +115,9 @@ pub(super) unsafe fn sweep(
     out: &mut [Top2],
     cols: &mut ColumnTop2,
 ) {
-    debug_assert!(out.len() % R == 0 && b.rows_padded % (LANES * C) == 0 && a.dim_padded % K_TILE == 0);
+    debug_assert!(
+        out.len().is_multiple_of(R) && b.rows_padded.is_multiple_of(LANES * C) && a.dim_padded.is_multiple_of(K_TILE)
+    );
     let k4 = b.dim_padded / 4;
     let chunks = a.dim_padded / K_TILE;
     let tiles = b.rows_padded / LANES;

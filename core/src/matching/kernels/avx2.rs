@@ -53,7 +53,7 @@ pub(super) unsafe fn sweep(
     out: &mut [Top2],
     cols: &mut ColumnTop2,
 ) {
-    debug_assert!(out.len() % R == 0 && b.rows_padded % (LANES * C) == 0);
+    debug_assert!(out.len().is_multiple_of(R) && b.rows_padded.is_multiple_of(LANES * C));
     let k2 = a.dim_padded / 2;
     let tiles = b.rows_padded / LANES;
     let bp = b.packed.as_ptr() as *const __m256i;

@@ -5,6 +5,9 @@
 //! products into the per-column [`ColumnTop2`] (rows must arrive in increasing order per
 //! accumulator, which the caller guarantees).
 
+// Register blocks are indexed by row and tile on purpose: the loops are fully unrolled.
+#![allow(clippy::needless_range_loop)]
+
 #[cfg(target_arch = "x86_64")]
 mod amx;
 #[cfg(target_arch = "x86_64")]
