@@ -82,7 +82,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let cpu = cpu_seconds().zip(cpu0).map(|(b, a)| b - a).unwrap_or(f64::NAN);
         let n_matches: usize = results.iter().map(Vec::len).sum();
         println!(
-            "{kernel:?}: prepare {:.1} ms total; match {:.3} s total, {:.1} ms/pair, {:.1} G multiply-adds/s; CPU {:.1} ms/pair; {n_matches} matches",
+            "{kernel:?}: prepare {:.1} ms total; match {:.3} s total, {:.1} ms/pair, \
+             {:.1} G multiply-adds/s; CPU {:.1} ms/pair; {n_matches} matches",
             prep * 1e3,
             total,
             total * 1e3 / pairs.len() as f64,

@@ -7,7 +7,7 @@
 //!
 //! * `d(i, j) = a_i · b_j`, the integer dot product of the uint8 descriptors (values ≤ 255);
 //! * per query `i`: the best (largest) and second-best `d`, the best's index being the first
-//!   column reaching the maximum (see [`top2`]);
+//!   column reaching the maximum (see `top2.rs`);
 //! * `dist = acos(min(d / 512², 1))` (SIFT descriptors have norm 512), in `f32`;
 //! * reject if `best_dist > max_distance`; reject if `best_dist >= max_ratio · second_dist`
 //!   (the `>=` rejects a tie between best and second);
@@ -16,9 +16,10 @@
 //!
 //! Speed: the dot products are an `n1 × n2 × 128` integer GEMM, fused with the best/second-best
 //! reduction per row and per column so that nothing of size `n1 × n2` is materialised and the
-//! cross check costs no second pass. Kernels ([`Kernel`]): AMX-INT8 tiles (`tdpbuud`), AVX-512 VNNI (`vpdpbusd`, u8 × i8 with
-//! the exact identity `a·b = a·(b − 128) + 128·Σa`), AVX2 (`vpmaddwd` on i16) and scalar, chosen
-//! at run time; all produce identical results (tested against [`reference`]).
+//! cross check costs no second pass. Kernels ([`Kernel`]): AMX-INT8 tiles (`tdpbuud`), AVX-512
+//! VNNI (`vpdpbusd`, u8 × i8 with the exact identity `a·b = a·(b − 128) + 128·Σa`), AVX2
+//! (`vpmaddwd` on i16) and scalar, chosen at run time; all produce identical results (tested
+//! against [`mod@reference`], itself checked against pycolmap's brute-force matcher, see README.md).
 
 mod kernels;
 pub mod reference;
