@@ -2,5 +2,6 @@
 //! the COLMAP database, and PLY export. Depends on `gluemap-core`'s scene types only.
 
 pub mod database;
+pub mod images;
 pub mod model;
 pub mod ply;

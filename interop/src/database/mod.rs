@@ -48,8 +48,8 @@ pub use pair_id::{image_ids_from_pair_id, pair_id_from_image_ids, should_swap_im
 pub use schema::{PosePriorLayout, Schema, SchemaVersion, Table, COLMAP_USER_VERSION};
 pub use summary::DatabaseSummary;
 pub use types::{
-    CameraRow, DescriptorType, Descriptors, ImageRow, Keypoints, Matches, PosePrior, PosePriorCoordinateSystem, TwoViewGeometry,
-    TwoViewGeometryConfig,
+    CameraRow, DescriptorType, Descriptors, ImageRow, Keypoints, Matches, PosePrior, PosePriorCoordinateSystem,
+    TwoViewGeometry, TwoViewGeometryConfig,
 };
 
 use schema::map_sqlite_err;
@@ -132,8 +132,8 @@ impl Database {
             return Err(DbError::AlreadyExists { path: p });
         }
         let flags = OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_CREATE | OpenFlags::SQLITE_OPEN_NO_MUTEX;
-        let conn =
-            Connection::open_with_flags(path, flags).map_err(|e| DbError::Open { path: p.clone(), reason: e.to_string() })?;
+        let conn = Connection::open_with_flags(path, flags)
+            .map_err(|e| DbError::Open { path: p.clone(), reason: e.to_string() })?;
         let mut ddl = String::from("BEGIN;\n");
         for stmt in schema::CREATE_STATEMENTS {
             ddl.push_str(stmt);
@@ -149,10 +149,14 @@ impl Database {
 
     fn configure(&self) -> Result<(), DbError> {
         self.conn.set_prepared_statement_cache_capacity(64);
-        self.conn.busy_timeout(std::time::Duration::from_secs(5)).map_err(|e| self.sql_err("setting the busy timeout", e))?;
+        self.conn
+            .busy_timeout(std::time::Duration::from_secs(5))
+            .map_err(|e| self.sql_err("setting the busy timeout", e))?;
         if !self.read_only {
             // COLMAP enables foreign keys on every connection.
-            self.conn.execute_batch("PRAGMA foreign_keys = ON;").map_err(|e| self.sql_err("enabling foreign keys", e))?;
+            self.conn
+                .execute_batch("PRAGMA foreign_keys = ON;")
+                .map_err(|e| self.sql_err("enabling foreign keys", e))?;
         }
         Ok(())
     }
@@ -205,10 +209,14 @@ impl Database {
                 }
             }
         }
-        self.conn.execute_batch(&format!("SAVEPOINT {name};")).map_err(|e| self.sql_err("starting a transaction", e))?;
+        self.conn
+            .execute_batch(&format!("SAVEPOINT {name};"))
+            .map_err(|e| self.sql_err("starting a transaction", e))?;
         let mut guard = Guard { conn: &self.conn, name, done: false };
         let value = f(self)?;
-        self.conn.execute_batch(&format!("RELEASE {name};")).map_err(|e| self.sql_err("committing a transaction", e))?;
+        self.conn
+            .execute_batch(&format!("RELEASE {name};"))
+            .map_err(|e| self.sql_err("committing a transaction", e))?;
         guard.done = true;
         Ok(value)
     }
@@ -241,7 +249,9 @@ impl Database {
     pub fn count_rows(&self, table: Table) -> Result<u64, DbError> {
         match self.table_name(table) {
             None => Ok(0),
-            Some(name) => self.scalar(&format!("SELECT COUNT(*) FROM {name}"), &format!("counting the rows of '{name}'")),
+            Some(name) => {
+                self.scalar(&format!("SELECT COUNT(*) FROM {name}"), &format!("counting the rows of '{name}'"))
+            }
         }
     }
 
@@ -249,7 +259,9 @@ impl Database {
     fn sum_rows(&self, table: Table) -> Result<u64, DbError> {
         match self.table_name(table) {
             None => Ok(0),
-            Some(name) => self.scalar(&format!("SELECT COALESCE(SUM(rows), 0) FROM {name}"), &format!("summing '{name}.rows'")),
+            Some(name) => {
+                self.scalar(&format!("SELECT COALESCE(SUM(rows), 0) FROM {name}"), &format!("summing '{name}.rows'"))
+            }
         }
     }
 

@@ -13,7 +13,8 @@ use super::error::{DbError, DecodeError};
 use super::pair_id::{decode_stored_pair_id, pair_id_from_image_ids, should_swap_image_pair, PairId, MAX_NUM_IMAGES};
 use super::schema::{PosePriorLayout, Table};
 use super::types::{
-    Descriptors, ImageRow, Keypoints, Matches, PosePrior, PosePriorCoordinateSystem, TwoViewGeometry, TwoViewGeometryConfig,
+    Descriptors, ImageRow, Keypoints, Matches, PosePrior, PosePriorCoordinateSystem, TwoViewGeometry,
+    TwoViewGeometryConfig,
 };
 use super::Database;
 
@@ -44,7 +45,11 @@ pub(crate) fn get_int(row: &Row<'_>, idx: usize, column: &'static str) -> Result
 }
 
 /// A blob column; NULL (and a zero-length blob) read as None.
-pub(crate) fn get_blob<'a>(row: &'a Row<'_>, idx: usize, column: &'static str) -> Result<Option<&'a [u8]>, DecodeError> {
+pub(crate) fn get_blob<'a>(
+    row: &'a Row<'_>,
+    idx: usize,
+    column: &'static str,
+) -> Result<Option<&'a [u8]>, DecodeError> {
     match value(row, idx)? {
         ValueRef::Null => Ok(None),
         ValueRef::Blob([]) => Ok(None),
@@ -305,7 +310,12 @@ impl Database {
     const CAMERA_SQL: &'static str = "SELECT camera_id, model, width, height, params, prior_focal_length FROM cameras";
 
     pub fn read_camera(&self, camera_id: u32) -> Result<Option<Camera>, DbError> {
-        self.first_row("cameras", &format!("{} WHERE camera_id = ?1", Self::CAMERA_SQL), [camera_id as i64], decode_camera)
+        self.first_row(
+            "cameras",
+            &format!("{} WHERE camera_id = ?1", Self::CAMERA_SQL),
+            [camera_id as i64],
+            decode_camera,
+        )
     }
 
     pub fn read_all_cameras(&self) -> Result<Vec<Camera>, DbError> {
@@ -361,7 +371,8 @@ impl Database {
                                 sensor_type: sensor_type(get_int(row, 4, "rig_sensors.sensor_type")?)?,
                                 id: get_u32(row, 3, "rig_sensors.sensor_id")?,
                             };
-                            let pose = get_blob(row, 5, "sensor_from_rig")?.map(blob::decode_rigid3_blob).transpose()?;
+                            let pose =
+                                get_blob(row, 5, "sensor_from_rig")?.map(blob::decode_rigid3_blob).transpose()?;
                             Some((s, pose))
                         }
                     };
@@ -418,7 +429,8 @@ impl Database {
                                 sensor_type: sensor_type(get_int(row, 4, "frame_data.sensor_type")?)?,
                                 id: get_u32(row, 3, "frame_data.sensor_id")?,
                             },
-                            id: in_range(get_int(row, 2, "frame_data.data_id")?, "frame_data.data_id", 0, i64::MAX)? as u64,
+                            id: in_range(get_int(row, 2, "frame_data.data_id")?, "frame_data.data_id", 0, i64::MAX)?
+                                as u64,
                         }),
                     };
                     Ok((frame_id, rig_id, data))
@@ -514,7 +526,10 @@ impl Database {
     }
 
     /// Streams every keypoints row in image-id order.
-    pub fn for_each_keypoints(&self, f: impl FnMut((ImageId, Keypoints)) -> Result<(), DbError>) -> Result<(), DbError> {
+    pub fn for_each_keypoints(
+        &self,
+        f: impl FnMut((ImageId, Keypoints)) -> Result<(), DbError>,
+    ) -> Result<(), DbError> {
         self.for_each_row("keypoints", &format!("{} ORDER BY image_id", Self::KEYPOINTS_SQL), [], decode_keypoints, f)
     }
 
@@ -524,10 +539,15 @@ impl Database {
 
     /// The `rows` of an image's keypoints (without reading the blob), None if it has none.
     pub fn num_keypoints_for_image(&self, image_id: ImageId) -> Result<Option<u64>, DbError> {
-        self.first_row("keypoints", "SELECT image_id, rows FROM keypoints WHERE image_id = ?1", [image_id as i64], |row| {
-            let n = get_int(row, 1, "rows").and_then(|r| in_range(r, "rows", 0, i64::MAX));
-            n.map(|n| n as u64).map_err(|e| (format!("image_id={image_id}"), e))
-        })
+        self.first_row(
+            "keypoints",
+            "SELECT image_id, rows FROM keypoints WHERE image_id = ?1",
+            [image_id as i64],
+            |row| {
+                let n = get_int(row, 1, "rows").and_then(|r| in_range(r, "rows", 0, i64::MAX));
+                n.map(|n| n as u64).map_err(|e| (format!("image_id={image_id}"), e))
+            },
+        )
     }
 
     // ---------------------------------------------------------------------------- descriptors
@@ -543,12 +563,26 @@ impl Database {
     }
 
     /// Streams every descriptors row in image-id order.
-    pub fn for_each_descriptors(&self, f: impl FnMut((ImageId, Descriptors)) -> Result<(), DbError>) -> Result<(), DbError> {
-        self.for_each_row("descriptors", &format!("{} ORDER BY image_id", self.descriptors_sql()), [], decode_descriptors, f)
+    pub fn for_each_descriptors(
+        &self,
+        f: impl FnMut((ImageId, Descriptors)) -> Result<(), DbError>,
+    ) -> Result<(), DbError> {
+        self.for_each_row(
+            "descriptors",
+            &format!("{} ORDER BY image_id", self.descriptors_sql()),
+            [],
+            decode_descriptors,
+            f,
+        )
     }
 
     pub fn read_all_descriptors(&self) -> Result<Vec<(ImageId, Descriptors)>, DbError> {
-        self.collect_rows("descriptors", &format!("{} ORDER BY image_id", self.descriptors_sql()), [], decode_descriptors)
+        self.collect_rows(
+            "descriptors",
+            &format!("{} ORDER BY image_id", self.descriptors_sql()),
+            [],
+            decode_descriptors,
+        )
     }
 
     // ---------------------------------------------------------------------------- matches
@@ -603,10 +637,15 @@ impl Database {
 
     /// The geometry of `(image_id1, image_id2)` in that orientation (inverted when
     /// `image_id1 > image_id2`, as COLMAP's `ReadTwoViewGeometry`).
-    pub fn read_two_view_geometry(&self, image_id1: ImageId, image_id2: ImageId) -> Result<Option<TwoViewGeometry>, DbError> {
+    pub fn read_two_view_geometry(
+        &self,
+        image_id1: ImageId,
+        image_id2: ImageId,
+    ) -> Result<Option<TwoViewGeometry>, DbError> {
         let pair_id = pair_id_from_image_ids(image_id1, image_id2);
         let sql = format!("{} WHERE pair_id = ?1", self.two_view_sql());
-        let g = self.first_row("two_view_geometries", &sql, [pair_id as i64], Self::decode_two_view_row)?.map(|(_, g)| g);
+        let g =
+            self.first_row("two_view_geometries", &sql, [pair_id as i64], Self::decode_two_view_row)?.map(|(_, g)| g);
         Ok(if should_swap_image_pair(image_id1, image_id2) { g.map(|g| g.inverted()) } else { g })
     }
 
