@@ -49,6 +49,10 @@ enum Command {
     Db(commands::db::DbCommand),
     /// Bundle-adjust a COLMAP model (defaults = pycolmap 4.2.1's BundleAdjustmentOptions, Huber loss).
     BundleAdjust(commands::bundle_adjust::BundleAdjustArgs),
+    /// Extract SIFT features of a folder of images into a COLMAP database.
+    Features(commands::features::FeaturesArgs),
+    /// Match image pairs and verify them geometrically (COLMAP `matches` / `two_view_geometries`).
+    Match(commands::matching::MatchArgs),
     /// Score a model against ground truth (relative-pose AUC, ATE).
     Eval(commands::eval::EvalArgs),
     /// Print or check pipeline configuration files.
@@ -89,6 +93,8 @@ fn main() -> ExitCode {
         Some(Command::Model(c)) => commands::model::run(c),
         Some(Command::Db(c)) => commands::db::run(c),
         Some(Command::Eval(a)) => commands::eval::run(a),
+        Some(Command::Features(a)) => commands::features::run(a),
+        Some(Command::Match(a)) => commands::matching::run(a),
         Some(Command::BundleAdjust(a)) => commands::bundle_adjust::run(a),
         Some(Command::Config(a)) => commands::config::run(a),
         Some(Command::Plugins(c)) => commands::plugins::run(c),

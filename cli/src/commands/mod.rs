@@ -2,6 +2,8 @@ pub mod bundle_adjust;
 pub mod config;
 pub mod db;
 pub mod eval;
+pub mod features;
+pub mod matching;
 pub mod merge_stars;
 pub mod model;
 pub mod plugins;
