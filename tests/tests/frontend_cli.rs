@@ -1,0 +1,177 @@
+//! The front end end-to-end: `gluemap features` and `gluemap match` on real and on broken images.
+//!
+//! * Bad files (0 bytes, a truncated JPEG, a text file named `.jpg`, a 1x1 PNG, a 20000x8 PNG) are
+//!   skipped with one warning that lists them all (exit 0), and the database stays consistent
+//!   (one camera, rig and frame per good image, keypoints and descriptors for each); with
+//!   `--on-bad-image stop` the run exits 2 naming the file and writes nothing for it. A rerun is
+//!   a no-op (resumable).
+//! * Four fountain-P11 images (extracted at half size to keep the dev profile fast): features +
+//!   exhaustive matching, then pycolmap 4.2.1 reads our database and its incremental mapper
+//!   registers all four images.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use gluemap_interop::database::{pair_id_from_image_ids, Database};
+use gluemap_tests::{python_script, repo_root, require_pycolmap, run_python, shared_data_dir};
+use image::{DynamicImage, ImageBuffer, ImageFormat, Luma};
+
+/// The `gluemap` binary of this profile (built on demand when `cargo test -p gluemap-tests` did
+/// not build it).
+fn gluemap() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/frontend_cli-… → target/<profile>/gluemap
+    let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf();
+    let bin = profile_dir.join(format!("gluemap{}", std::env::consts::EXE_SUFFIX));
+    static BUILD: std::sync::Once = std::sync::Once::new();
+    BUILD.call_once(|| {
+        let profile = profile_dir.file_name().and_then(|s| s.to_str()).unwrap_or("debug").to_string();
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.current_dir(repo_root()).args(["build", "-q", "-p", "gluemap-cli", "--bin", "gluemap"]);
+        if profile != "debug" {
+            cmd.args(["--profile", if profile == "release" { "release" } else { &profile }]);
+        }
+        let status = cmd.status().expect("cargo build gluemap-cli");
+        assert!(status.success(), "building the gluemap binary failed");
+    });
+    assert!(bin.exists(), "{} missing", bin.display());
+    bin
+}
+
+fn run(args: &[&str]) -> Output {
+    let out = Command::new(gluemap()).args(args).output().expect("run gluemap");
+    eprintln!("gluemap {args:?} → {:?}\n{}", out.status.code(), String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+fn fountain(name: &str) -> PathBuf {
+    shared_data_dir().join("fountain-P11").join("images").join(name)
+}
+
+fn write_png(path: &Path, w: u32, h: u32) {
+    let img = ImageBuffer::from_fn(w, h, |x, y| Luma([((x * 37 + y * 91) % 251) as u8]));
+    DynamicImage::ImageLuma8(img).save_with_format(path, ImageFormat::Png).unwrap();
+}
+
+/// Every image has keypoints and descriptors of the same length, one camera, rig and frame each.
+fn assert_consistent(db: &Path, expect_images: &[&str]) {
+    let db = Database::open_read_only(db).unwrap();
+    let mut names: Vec<String> = db.read_all_images().unwrap().into_iter().map(|r| r.name).collect();
+    names.sort();
+    assert_eq!(names, expect_images);
+    for row in db.read_all_images().unwrap() {
+        let k = db.read_keypoints(row.image_id).unwrap().expect("keypoints");
+        let d = db.read_descriptors(row.image_id).unwrap().expect("descriptors");
+        assert_eq!((k.cols, d.cols), (6, 128));
+        assert_eq!(k.rows, d.rows);
+        assert!(k.rows > 0, "{}: no keypoints", row.name);
+    }
+    let n = expect_images.len() as u64;
+    assert_eq!((db.num_cameras().unwrap(), db.num_rigs().unwrap(), db.num_frames().unwrap()), (n, n, n));
+}
+
+#[test]
+fn bad_images_are_skipped_or_stop_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    std::fs::create_dir_all(images.join("sub")).unwrap();
+    // One good image (a real photo) and five bad files.
+    let jpeg = std::fs::read(fountain("0000.jpg")).unwrap();
+    std::fs::write(images.join("good.jpg"), &jpeg).unwrap();
+    std::fs::write(images.join("empty.jpg"), b"").unwrap();
+    std::fs::write(images.join("sub/truncated.jpg"), &jpeg[..jpeg.len() / 3]).unwrap();
+    std::fs::write(images.join("text.jpg"), b"this is not an image\n").unwrap();
+    write_png(&images.join("tiny.png"), 1, 1);
+    write_png(&images.join("wide.png"), 20000, 8);
+    std::fs::write(images.join("notes.txt"), b"ignored: not an image extension").unwrap();
+    let bad = ["empty.jpg", "sub/truncated.jpg", "text.jpg", "tiny.png", "wide.png"];
+
+    let db = dir.path().join("skip.db");
+    let db_s = db.to_str().unwrap();
+    let img_s = images.to_str().unwrap();
+    let common = ["--max-image-size", "512", "--threads", "2"];
+    let mut args = vec!["features", "--images", img_s, "--database", db_s];
+    args.extend(common);
+    let out = run(&args);
+    assert_eq!(out.status.code(), Some(0));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.matches("skipped 5 bad image(s)").count(), 1, "one summary warning");
+    for name in bad {
+        assert!(stderr.contains(&format!("  {name}: ")), "warning lists {name}");
+    }
+    assert!(stderr.contains("truncated") && stderr.contains("20000x8") && stderr.contains("empty"), "{stderr}");
+    assert_consistent(&db, &["good.jpg"]);
+
+    // Rerun: nothing new is written (the good image already has keypoints).
+    let before = Database::open_read_only(&db).unwrap().num_keypoints().unwrap();
+    assert_eq!(run(&args).status.code(), Some(0));
+    assert_consistent(&db, &["good.jpg"]);
+    assert_eq!(Database::open_read_only(&db).unwrap().num_keypoints().unwrap(), before);
+
+    // --on-bad-image stop: exit 2 at the first bad image in name order ("empty.jpg"), nothing of
+    // it written; images before it are complete.
+    let db2 = dir.path().join("stop.db");
+    let db2_s = db2.to_str().unwrap();
+    let mut args = vec!["features", "--images", img_s, "--database", db2_s, "--on-bad-image", "stop"];
+    args.extend(common);
+    let out = run(&args);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("empty.jpg"), "{stderr}");
+    assert_consistent(&db2, &[]);
+
+    // Input errors: a missing image folder, a database that is not a database.
+    let out = run(&["features", "--images", "/nonexistent/images", "--database", db_s]);
+    assert_eq!(out.status.code(), Some(2));
+    let not_db = dir.path().join("not.db");
+    std::fs::write(&not_db, b"not sqlite").unwrap();
+    let out = run(&["features", "--images", img_s, "--database", not_db.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = run(&["match", "--database", dir.path().join("missing.db").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn features_and_match_feed_pycolmaps_mapper() {
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    let names = ["0003.jpg", "0004.jpg", "0005.jpg", "0006.jpg"];
+    for n in names {
+        std::fs::copy(fountain(n), images.join(n)).unwrap();
+    }
+    let db = dir.path().join("db.db");
+    let (db_s, img_s) = (db.to_str().unwrap(), images.to_str().unwrap());
+    let out = run(&["features", "--images", img_s, "--database", db_s, "--max-image-size", "768", "--max-num-features", "4096"]);
+    assert_eq!(out.status.code(), Some(0));
+    assert_consistent(&db, &names);
+    let out = run(&["match", "--database", db_s, "--pairs", "exhaustive", "--seed", "1"]);
+    assert_eq!(out.status.code(), Some(0));
+    {
+        let d = Database::open_read_only(&db).unwrap();
+        assert_eq!(d.num_matched_image_pairs().unwrap(), 6);
+        assert_eq!(d.num_verified_image_pairs().unwrap(), 6);
+        // Neighbouring fountain views share hundreds of verified matches.
+        let ids: Vec<u32> = {
+            let mut r = d.read_all_images().unwrap();
+            r.sort_by_key(|r| r.name.clone());
+            r.into_iter().map(|r| r.image_id).collect()
+        };
+        let stats = d.read_two_view_geometry_stats().unwrap();
+        let (n, _) = stats[&pair_id_from_image_ids(ids[0], ids[1])];
+        assert!(n >= 100, "0003-0004: {n} inliers");
+    }
+    // A rerun skips every pair.
+    let before = Database::open_read_only(&db).unwrap().num_inlier_matches().unwrap();
+    assert_eq!(run(&["match", "--database", db_s]).status.code(), Some(0));
+    assert_eq!(Database::open_read_only(&db).unwrap().num_inlier_matches().unwrap(), before);
+
+    let Some(python) = require_pycolmap("features_and_match_feed_pycolmaps_mapper") else { return };
+    let out_dir = dir.path().join("sparse");
+    std::fs::create_dir_all(&out_dir).unwrap();
+    let stdout = run_python(&python, &python_script("db_map.py"), &[db_s, img_s, out_dir.to_str().unwrap()]);
+    let v: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap_or("{}")).unwrap();
+    let best = v["models"].as_object().map(|m| m.values().filter_map(|x| x.as_u64()).max().unwrap_or(0)).unwrap_or(0);
+    assert_eq!(best, 4, "pycolmap's incremental mapper on our database: {stdout}");
+}
