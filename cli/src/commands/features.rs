@@ -87,7 +87,8 @@ pub fn list_images(dir: &Path) -> Result<Vec<String>, CliError> {
     let mut out = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
-        let rd = std::fs::read_dir(&d).map_err(|e| CliError::input(anyhow::anyhow!("cannot list {}: {e}", d.display())))?;
+        let rd =
+            std::fs::read_dir(&d).map_err(|e| CliError::input(anyhow::anyhow!("cannot list {}: {e}", d.display())))?;
         for entry in rd {
             let entry = entry.map_err(|e| CliError::input(anyhow::anyhow!("cannot list {}: {e}", d.display())))?;
             let path = entry.path();
@@ -104,7 +105,9 @@ pub fn list_images(dir: &Path) -> Result<Vec<String>, CliError> {
 }
 
 fn relative_name(root: &Path, path: &Path) -> Result<String, CliError> {
-    let rel = path.strip_prefix(root).map_err(|_| CliError::input(anyhow::anyhow!("{} is outside {}", path.display(), root.display())))?;
+    let rel = path
+        .strip_prefix(root)
+        .map_err(|_| CliError::input(anyhow::anyhow!("{} is outside {}", path.display(), root.display())))?;
     let parts: Option<Vec<&str>> = rel.components().map(|c| c.as_os_str().to_str()).collect();
     match parts {
         Some(p) => Ok(p.join("/")),
@@ -114,9 +117,14 @@ fn relative_name(root: &Path, path: &Path) -> Result<String, CliError> {
 
 /// Names from an `--image-list` file: one per line, blank lines and `#` comments ignored.
 fn read_image_list(file: &Path) -> Result<Vec<String>, CliError> {
-    let text = std::fs::read_to_string(file).map_err(|e| CliError::input(anyhow::anyhow!("--image-list {}: {e}", file.display())))?;
-    let mut names: Vec<String> =
-        text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).map(|l| l.replace('\\', "/")).collect();
+    let text = std::fs::read_to_string(file)
+        .map_err(|e| CliError::input(anyhow::anyhow!("--image-list {}: {e}", file.display())))?;
+    let mut names: Vec<String> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(|l| l.replace('\\', "/"))
+        .collect();
     names.sort();
     names.dedup();
     Ok(names)
@@ -150,10 +158,16 @@ struct BadImage {
     reason: String,
 }
 
-fn extract_one(root: &Path, name: &str, extractor: &dyn FeatureExtractor, limits: &DecodeLimits) -> Result<Extracted, String> {
+fn extract_one(
+    root: &Path,
+    name: &str,
+    extractor: &dyn FeatureExtractor,
+    limits: &DecodeLimits,
+) -> Result<Extracted, String> {
     let path = root.join(name);
     let img = read_image(&path, limits).map_err(|e| e.to_string())?;
-    let features = extractor.extract(&img.gray).map_err(|e| format!("{}: feature extraction failed: {e}", path.display()))?;
+    let features =
+        extractor.extract(&img.gray).map_err(|e| format!("{}: feature extraction failed: {e}", path.display()))?;
     let n = features.keypoints.len();
     if features.descriptor_dim == 0 || features.descriptors.len() != n * features.descriptor_dim {
         return Err(format!(
@@ -215,13 +229,14 @@ fn write_image(
         }
     }
     let keypoints = keypoints_of(&ex.features);
-    let descriptors = Descriptors::sift(ex.features.keypoints.len(), ex.features.descriptor_dim, ex.features.descriptors.clone())
-        .map_err(|e| DbError::InvalidInput {
-            path: db.path().to_path_buf(),
-            table: "descriptors",
-            key: name.to_string(),
-            source: Box::new(e),
-        })?;
+    let descriptors =
+        Descriptors::sift(ex.features.keypoints.len(), ex.features.descriptor_dim, ex.features.descriptors.clone())
+            .map_err(|e| DbError::InvalidInput {
+                path: db.path().to_path_buf(),
+                table: "descriptors",
+                key: name.to_string(),
+                source: Box::new(e),
+            })?;
     let mut new_shared: Option<(String, (Camera, RigId))> = None;
     let image_id = db.transaction(|db| {
         let image_id = match existing {
@@ -270,7 +285,11 @@ fn open_or_create(path: &Path) -> Result<Database, CliError> {
     } else {
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
             if !parent.is_dir() {
-                return Err(CliError::input(anyhow::anyhow!("--database {}: the folder {} does not exist", path.display(), parent.display())));
+                return Err(CliError::input(anyhow::anyhow!(
+                    "--database {}: the folder {} does not exist",
+                    path.display(),
+                    parent.display()
+                )));
             }
         }
         Database::create(path).bad_input()
@@ -291,16 +310,21 @@ pub fn run(args: FeaturesArgs) -> Result<(), CliError> {
         None => list_images(&args.images)?,
     };
     if names.is_empty() {
-        return Err(CliError::input(anyhow::anyhow!("--images {}: no JPEG/PNG/TIFF images found", args.images.display())));
+        return Err(CliError::input(anyhow::anyhow!(
+            "--images {}: no JPEG/PNG/TIFF images found",
+            args.images.display()
+        )));
     }
     let db = open_or_create(&args.database)?;
 
     // Resume: skip images that already have keypoints; reuse rows without them.
-    let existing: BTreeMap<String, ImageRow> = db.read_all_images().failed()?.into_iter().map(|r| (r.name.clone(), r)).collect();
+    let existing: BTreeMap<String, ImageRow> =
+        db.read_all_images().failed()?.into_iter().map(|r| (r.name.clone(), r)).collect();
     let mut policy = CameraPolicy { mode: args.camera_mode, model, shared: HashMap::new() };
     if args.camera_mode != CameraMode::PerImage && !existing.is_empty() {
         // Resuming: shared cameras (and their rigs) come from the images already written.
-        let cams: HashMap<CameraId, Camera> = db.read_all_cameras().failed()?.into_iter().map(|c| (c.camera_id, c)).collect();
+        let cams: HashMap<CameraId, Camera> =
+            db.read_all_cameras().failed()?.into_iter().map(|c| (c.camera_id, c)).collect();
         let rigs = db.read_all_rigs().failed()?;
         for row in existing.values() {
             let rig = rigs.iter().find(|r| r.ref_sensor_id == SensorId::camera(row.camera_id));
@@ -318,10 +342,16 @@ pub fn run(args: FeaturesArgs) -> Result<(), CliError> {
         }
     }
 
-    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
+    let threads =
+        args.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().failed()?;
     // SIFT runs on the caller's (this) pool: image-level and in-image parallelism share it.
-    let sift_options = SiftOptions { max_num_features: args.max_num_features, max_image_size: args.max_image_size, num_threads: 0, ..SiftOptions::default() };
+    let sift_options = SiftOptions {
+        max_num_features: args.max_num_features,
+        max_image_size: args.max_image_size,
+        num_threads: 0,
+        ..SiftOptions::default()
+    };
     let extractor = Sift::try_new(sift_options).bad_input()?;
     let limits = DecodeLimits::default();
 
@@ -346,7 +376,10 @@ pub fn run(args: FeaturesArgs) -> Result<(), CliError> {
         scope.spawn(move || {
             for part in todo_ref.chunks(chunk) {
                 let results: Vec<Result<Extracted, String>> = pool_ref.install(|| {
-                    part.par_iter().with_max_len(1).map(|(name, _)| extract_one(root, name, extractor_ref, limits_ref)).collect()
+                    part.par_iter()
+                        .with_max_len(1)
+                        .map(|(name, _)| extract_one(root, name, extractor_ref, limits_ref))
+                        .collect()
                 });
                 if tx.send(results).is_err() {
                     return; // the writer stopped
@@ -372,7 +405,8 @@ pub fn run(args: FeaturesArgs) -> Result<(), CliError> {
                 progress.inc(1);
                 if let Err(reason) = outcome {
                     if args.on_bad_image == OnBadImage::Stop {
-                        stop_error = Some(CliError::input(anyhow::anyhow!("bad image {name}: {reason} (--on-bad-image stop)")));
+                        stop_error =
+                            Some(CliError::input(anyhow::anyhow!("bad image {name}: {reason} (--on-bad-image stop)")));
                         return Ok(()); // dropping rx stops the producer
                     }
                     progress.set_message(format!("{} bad", bad.len() + 1));
@@ -426,7 +460,8 @@ mod tests {
 
     #[test]
     fn camera_defaults_follow_colmaps_image_reader() {
-        let p = CameraPolicy { mode: CameraMode::PerFolder, model: CameraModelId::SimpleRadial, shared: HashMap::new() };
+        let p =
+            CameraPolicy { mode: CameraMode::PerFolder, model: CameraModelId::SimpleRadial, shared: HashMap::new() };
         let c = p.new_camera(1536, 1024, &ExifInfo::default());
         assert_eq!(c.params, vec![1.2 * 1536.0, 768.0, 512.0, 0.0]);
         assert!(!c.has_prior_focal_length);

@@ -23,7 +23,9 @@ use gluemap_core::geometry::two_view::{estimate_two_view_geometry, TwoViewGeomet
 use gluemap_core::matching::{match_descriptors, PreparedDescriptors, SiftMatchingOptions};
 use gluemap_core::pipeline::stages::{Features, ImagePair, Keypoint, RetrievalInput, Retriever};
 use gluemap_core::scene::{Camera, CameraId, ImageId};
-use gluemap_interop::database::{pair_id_from_image_ids, Database, ImageRow, Keypoints, Matches, TwoViewGeometry, TwoViewGeometryConfig};
+use gluemap_interop::database::{
+    pair_id_from_image_ids, Database, ImageRow, Keypoints, Matches, TwoViewGeometry, TwoViewGeometryConfig,
+};
 use nalgebra::Vector2;
 use rayon::prelude::*;
 
@@ -94,18 +96,18 @@ fn features_of(keypoints: &Keypoints, descriptors: Vec<u8>, dim: usize) -> Featu
 
 fn make_retriever(args: &MatchArgs) -> Result<Box<dyn Retriever>, CliError> {
     Ok(match args.pairs {
-        PairMode::Exhaustive => Box::new(gluemap_retrieval::Exhaustive::default()),
+        PairMode::Exhaustive => Box::new(gluemap_retrieval::Exhaustive),
         PairMode::Sequential => {
             if args.overlap == 0 {
                 return Err(CliError::usage("--overlap must be at least 1"));
             }
-            Box::new(gluemap_retrieval::Sequential { overlap: args.overlap })
+            Box::new(gluemap_retrieval::Sequential { overlap: args.overlap, ..Default::default() })
         }
         PairMode::Retrieval => {
             if args.num_neighbors == 0 {
                 return Err(CliError::usage("--num-neighbors must be at least 1"));
             }
-            Box::new(gluemap_retrieval::Auto::new(args.num_neighbors, args.seed))
+            return Err(CliError::failure(anyhow::anyhow!("--pairs retrieval: the VLAD retriever (gluemap_retrieval::Auto) is not in this build yet; use exhaustive or sequential")));
         }
     })
 }
@@ -135,16 +137,20 @@ pub fn run(args: MatchArgs) -> Result<(), CliError> {
         )));
     }
     let retriever = make_retriever(&args)?;
-    let threads = args.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
+    let threads =
+        args.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().failed()?;
 
     // Images with keypoints and descriptors, in id order.
-    let cameras: HashMap<CameraId, Camera> = db.read_all_cameras().bad_input()?.into_iter().map(|c| (c.camera_id, c)).collect();
+    let cameras: HashMap<CameraId, Camera> =
+        db.read_all_cameras().bad_input()?.into_iter().map(|c| (c.camera_id, c)).collect();
     let mut rows = db.read_all_images().bad_input()?;
     rows.sort_by_key(|r| r.image_id);
     let mut features: Vec<(ImageRow, Features)> = Vec::new();
     for row in rows {
-        let (Some(kp), Some(desc)) = (db.read_keypoints(row.image_id).bad_input()?, db.read_descriptors(row.image_id).bad_input()?) else {
+        let (Some(kp), Some(desc)) =
+            (db.read_keypoints(row.image_id).bad_input()?, db.read_descriptors(row.image_id).bad_input()?)
+        else {
             tracing::warn!("image {} ({}) has no keypoints or descriptors; not matched", row.image_id, row.name);
             continue;
         };
@@ -158,7 +164,12 @@ pub fn run(args: MatchArgs) -> Result<(), CliError> {
             )));
         }
         if !cameras.contains_key(&row.camera_id) {
-            return Err(CliError::input(anyhow::anyhow!("{}: image {} has no camera {}", args.database.display(), row.name, row.camera_id)));
+            return Err(CliError::input(anyhow::anyhow!(
+                "{}: image {} has no camera {}",
+                args.database.display(),
+                row.name,
+                row.camera_id
+            )));
         }
         let dim = desc.cols;
         features.push((row, features_of(&kp, desc.data, dim)));
@@ -170,10 +181,16 @@ pub fn run(args: MatchArgs) -> Result<(), CliError> {
             features.len()
         )));
     }
-    let inputs: Vec<RetrievalInput<'_>> =
-        features.iter().map(|(row, f)| RetrievalInput { image_id: row.image_id, name: &row.name, features: f }).collect();
-    let candidates: BTreeSet<ImagePair> =
-        pool.install(|| retriever.candidate_pairs(&inputs)).failed()?.into_iter().filter(|p| p.first != p.second).collect();
+    let inputs: Vec<RetrievalInput<'_>> = features
+        .iter()
+        .map(|(row, f)| RetrievalInput { image_id: row.image_id, name: &row.name, features: f })
+        .collect();
+    let candidates: BTreeSet<ImagePair> = pool
+        .install(|| retriever.candidate_pairs(&inputs))
+        .failed()?
+        .into_iter()
+        .filter(|p| p.first != p.second)
+        .collect();
 
     // Resume: skip pairs with both rows; reuse stored matches of pairs without a geometry.
     let have_geometry: BTreeSet<u64> = db.read_two_view_geometry_stats().failed()?.keys().copied().collect();
@@ -190,23 +207,25 @@ pub fn run(args: MatchArgs) -> Result<(), CliError> {
 
     // Prepare descriptors once per image that takes part in a pair.
     let needed: BTreeSet<ImageId> = todo.iter().flat_map(|(p, _)| [p.first, p.second]).collect();
-    let images: HashMap<ImageId, ImageData> = pool.install(|| {
-        features
-            .par_iter()
-            .filter(|(row, _)| needed.contains(&row.image_id))
-            .map(|(row, f)| {
-                let points = f.keypoints.iter().map(|k| Vector2::new(k.xy.x as f64, k.xy.y as f64)).collect();
-                let prepared = PreparedDescriptors::new(&f.descriptors, f.descriptor_dim).map_err(|e| (row.name.clone(), e.to_string()));
-                (row.clone(), points, prepared)
-            })
-            .collect::<Vec<_>>()
-    })
-    .into_iter()
-    .map(|(row, points, prepared)| match prepared {
-        Ok(p) => Ok((row.image_id, ImageData { row, points, prepared: Some(p) })),
-        Err((name, e)) => Err(CliError::input(anyhow::anyhow!("{}: image {name}: {e}", args.database.display()))),
-    })
-    .collect::<Result<_, _>>()?;
+    let images: HashMap<ImageId, ImageData> = pool
+        .install(|| {
+            features
+                .par_iter()
+                .filter(|(row, _)| needed.contains(&row.image_id))
+                .map(|(row, f)| {
+                    let points = f.keypoints.iter().map(|k| Vector2::new(k.xy.x as f64, k.xy.y as f64)).collect();
+                    let prepared = PreparedDescriptors::new(&f.descriptors, f.descriptor_dim)
+                        .map_err(|e| (row.name.clone(), e.to_string()));
+                    (row.clone(), points, prepared)
+                })
+                .collect::<Vec<_>>()
+        })
+        .into_iter()
+        .map(|(row, points, prepared)| match prepared {
+            Ok(p) => Ok((row.image_id, ImageData { row, points, prepared: Some(p) })),
+            Err((name, e)) => Err(CliError::input(anyhow::anyhow!("{}: image {name}: {e}", args.database.display()))),
+        })
+        .collect::<Result<_, _>>()?;
     drop(inputs);
     drop(features);
 
@@ -236,7 +255,11 @@ pub fn run(args: MatchArgs) -> Result<(), CliError> {
             &matches,
             &options,
         );
-        PairResult { pair: *pair, matches: if stored.is_some() { None } else { Some(Matches(matches)) }, geometry: geometry_row(g) }
+        PairResult {
+            pair: *pair,
+            matches: if stored.is_some() { None } else { Some(Matches(matches)) },
+            geometry: geometry_row(g),
+        }
     };
 
     let batch = (16 * threads).max(16);
