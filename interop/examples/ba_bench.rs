@@ -22,6 +22,7 @@ use gluemap_core::optim::bundle_adjustment::{bundle_adjust, BundleAdjustmentOpti
 use gluemap_core::optim::{BuiltinLoss, LossKind};
 use gluemap_core::scene::Reconstruction;
 
+
 /// RMS reprojection error over all observations (failed projection = 0).
 fn rms(rec: &Reconstruction) -> f64 {
     let mut sum = 0.0;

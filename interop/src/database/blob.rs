@@ -27,12 +27,7 @@ use super::error::DecodeError;
 use super::types::{Descriptors, Keypoints, Matches, KEYPOINT_COLS};
 
 /// Checked `rows * cols * elem_size` for stored (signed) dimensions.
-fn expected_bytes(
-    what: &'static str,
-    rows: i64,
-    cols: i64,
-    elem_size: usize,
-) -> Result<(usize, usize, usize), DecodeError> {
+fn expected_bytes(what: &'static str, rows: i64, cols: i64, elem_size: usize) -> Result<(usize, usize, usize), DecodeError> {
     if rows < 0 || cols < 0 {
         return Err(DecodeError::NegativeDimensions { what, rows, cols });
     }
@@ -43,13 +38,7 @@ fn expected_bytes(
     Ok((r, c, n))
 }
 
-fn check_size(
-    what: &'static str,
-    rows: i64,
-    cols: i64,
-    elem_size: usize,
-    bytes: &[u8],
-) -> Result<(usize, usize), DecodeError> {
+fn check_size(what: &'static str, rows: i64, cols: i64, elem_size: usize, bytes: &[u8]) -> Result<(usize, usize), DecodeError> {
     let (r, c, n) = expected_bytes(what, rows, cols, elem_size)?;
     if bytes.len() != n {
         return Err(DecodeError::BlobSize { what, rows, cols, elem_size, expected: n, actual: bytes.len() });
@@ -103,10 +92,7 @@ pub fn decode_f64_array<const N: usize>(bytes: &[u8], what: &'static str) -> Res
 /// A blob of f64 values of any count (multiple of 8 bytes).
 pub fn decode_f64_vec(bytes: &[u8], what: &'static str) -> Result<Vec<f64>, DecodeError> {
     if !bytes.len().is_multiple_of(8) {
-        return Err(DecodeError::Invalid(format!(
-            "{what}: blob has {} bytes, not a whole number of f64 values",
-            bytes.len()
-        )));
+        return Err(DecodeError::Invalid(format!("{what}: blob has {} bytes, not a whole number of f64 values", bytes.len())));
     }
     Ok(bytes.chunks_exact(8).map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])).collect())
 }
@@ -164,9 +150,7 @@ impl<'a> Reader<'a> {
                 self.offset += N;
                 Ok(out)
             }
-            None => {
-                Err(DecodeError::Truncated { what: self.what, offset: self.offset, needed: N, len: self.bytes.len() })
-            }
+            None => Err(DecodeError::Truncated { what: self.what, offset: self.offset, needed: N, len: self.bytes.len() }),
         }
     }
 }
@@ -190,23 +174,14 @@ pub fn decode_camera_blob(bytes: &[u8]) -> Result<Camera, DecodeError> {
         Some(n) if n > rest.len() => {
             return Err(DecodeError::Truncated { what: "camera blob", offset: r.offset, needed: n, len: bytes.len() })
         }
-        Some(n) => {
-            return Err(DecodeError::TrailingBytes { what: "camera blob", offset: r.offset + n, extra: rest.len() - n })
-        }
+        Some(n) => return Err(DecodeError::TrailingBytes { what: "camera blob", offset: r.offset + n, extra: rest.len() - n }),
         None => {
-            return Err(DecodeError::Truncated {
-                what: "camera blob",
-                offset: r.offset,
-                needed: usize::MAX,
-                len: bytes.len(),
-            })
+            return Err(DecodeError::Truncated { what: "camera blob", offset: r.offset, needed: usize::MAX, len: bytes.len() })
         }
     }
     let params = decode_camera_params_blob(rest, model)?;
     if prior > 1 {
-        return Err(DecodeError::Invalid(format!(
-            "camera blob: has_prior_focal_length byte is {prior}, expected 0 or 1"
-        )));
+        return Err(DecodeError::Invalid(format!("camera blob: has_prior_focal_length byte is {prior}, expected 0 or 1")));
     }
     Ok(Camera { camera_id, model, width, height, params, has_prior_focal_length: prior == 1 })
 }
@@ -296,10 +271,7 @@ mod tests {
     #[test]
     fn keypoints_corrupt_inputs() {
         let blob = encode_f32s(&[0.0; 6]);
-        assert!(matches!(
-            decode_keypoints_blob(&blob[..23], 1, 6),
-            Err(DecodeError::BlobSize { expected: 24, actual: 23, .. })
-        ));
+        assert!(matches!(decode_keypoints_blob(&blob[..23], 1, 6), Err(DecodeError::BlobSize { expected: 24, actual: 23, .. })));
         assert!(matches!(decode_keypoints_blob(&blob, 2, 6), Err(DecodeError::BlobSize { expected: 48, .. })));
         assert!(matches!(decode_keypoints_blob(&blob, 2, 3), Err(DecodeError::UnsupportedCols { cols: 3, .. })));
         assert!(matches!(decode_keypoints_blob(&blob, -1, 6), Err(DecodeError::NegativeDimensions { .. })));
@@ -361,8 +333,7 @@ mod tests {
         // params 1, 2, 3) as pycolmap 4.2.1 writes them into two_view_geometries.camera1.
         let hex = "ffffffff0000000064000000000000005000000000000000010300000000000000\
                    000000000000f03f00000000000000400000000000000840";
-        let bytes: Vec<u8> =
-            (0..hex.len() / 2).map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap()).collect();
+        let bytes: Vec<u8> = (0..hex.len() / 2).map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap()).collect();
         let c = decode_camera_blob(&bytes).unwrap();
         assert_eq!(c.camera_id, u32::MAX);
         assert_eq!(c.model, CameraModelId::SimplePinhole);
@@ -397,10 +368,7 @@ mod tests {
 
     #[test]
     fn camera_params_count_checked() {
-        assert_eq!(
-            decode_camera_params_blob(&encode_f64s(&[1.0, 2.0, 3.0]), CameraModelId::SimplePinhole).unwrap().len(),
-            3
-        );
+        assert_eq!(decode_camera_params_blob(&encode_f64s(&[1.0, 2.0, 3.0]), CameraModelId::SimplePinhole).unwrap().len(), 3);
         assert!(decode_camera_params_blob(&encode_f64s(&[1.0, 2.0]), CameraModelId::SimplePinhole).is_err());
         assert!(decode_camera_params_blob(&[0u8; 7], CameraModelId::SimplePinhole).is_err());
     }

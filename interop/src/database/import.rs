@@ -112,8 +112,7 @@ pub fn import_database(src: &Path, dst: &Path) -> Result<ImportSummary, DbError>
             source: std::io::Error::from(std::io::ErrorKind::NotFound),
         });
     }
-    let temp =
-        TempFile { path: dir.join(format!(".{file_name}.gluemap-import-{}.tmp", std::process::id())), keep: false };
+    let temp = TempFile { path: dir.join(format!(".{file_name}.gluemap-import-{}.tmp", std::process::id())), keep: false };
     for p in std::iter::once(temp.path.clone()).chain(temp.side_files()) {
         if p.exists() {
             std::fs::remove_file(&p).map_err(|e| DbError::Io {
@@ -197,8 +196,7 @@ fn copy_all(src: &Database, out: &Database) -> Result<ImportSummary, DbError> {
     let mut rig_of_sensor: HashMap<SensorId, RigId> = HashMap::new();
     for rig in &rigs {
         let key = format!("rig_id={}", rig.rig_id);
-        let sensors =
-            std::iter::once((rig.ref_sensor_id, None)).chain(rig.non_ref_sensors.iter().map(|(s, p)| (*s, Some(p))));
+        let sensors = std::iter::once((rig.ref_sensor_id, None)).chain(rig.non_ref_sensors.iter().map(|(s, p)| (*s, Some(p))));
         for (sensor, pose) in sensors {
             if sensor.sensor_type == SensorType::Invalid {
                 return Err(bad(src, "rigs", key, "a sensor has type INVALID".into()));
@@ -216,12 +214,7 @@ fn copy_all(src: &Database, out: &Database) -> Result<ImportSummary, DbError> {
             }
             if let Some(Some(p)) = pose {
                 if !p.is_finite() {
-                    return Err(bad(
-                        src,
-                        "rig_sensors",
-                        key,
-                        format!("sensor_from_rig of sensor {} is not finite", sensor.id),
-                    ));
+                    return Err(bad(src, "rig_sensors", key, format!("sensor_from_rig of sensor {} is not finite", sensor.id)));
                 }
             }
         }
@@ -323,11 +316,7 @@ fn copy_all(src: &Database, out: &Database) -> Result<ImportSummary, DbError> {
             return Err(bad(src, "keypoints", key, "the image is not in table 'images'".into()));
         }
         if let Some((i, v)) = k.data.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(src.row_err(
-                "keypoints",
-                key,
-                DecodeError::NonFinite { what: "keypoints", index: i, value: *v as f64 },
-            ));
+            return Err(src.row_err("keypoints", key, DecodeError::NonFinite { what: "keypoints", index: i, value: *v as f64 }));
         }
         out.write_keypoints(image_id, &k)?;
         num_keypoints.insert(image_id, k.rows);

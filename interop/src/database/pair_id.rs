@@ -25,8 +25,7 @@ pub fn should_swap_image_pair(image_id1: ImageId, image_id2: ImageId) -> bool {
 /// `pair_id = min(id1, id2) * 2147483647 + max(id1, id2)` (symmetric in its arguments).
 #[inline]
 pub fn pair_id_from_image_ids(image_id1: ImageId, image_id2: ImageId) -> PairId {
-    let (a, b) =
-        if should_swap_image_pair(image_id1, image_id2) { (image_id2, image_id1) } else { (image_id1, image_id2) };
+    let (a, b) = if should_swap_image_pair(image_id1, image_id2) { (image_id2, image_id1) } else { (image_id1, image_id2) };
     MAX_NUM_IMAGES * a as u64 + b as u64
 }
 

@@ -203,8 +203,7 @@ fn sqlite_err(path: &Path, context: &str, e: rusqlite::Error) -> DbError {
 /// non-SQLite file surfaces here as [`DbError::NotSqlite`].
 fn table_names(conn: &Connection, path: &Path) -> Result<HashSet<String>, DbError> {
     let ctx = "listing the tables";
-    let mut stmt =
-        conn.prepare("SELECT name FROM sqlite_master WHERE type = 'table'").map_err(|e| sqlite_err(path, ctx, e))?;
+    let mut stmt = conn.prepare("SELECT name FROM sqlite_master WHERE type = 'table'").map_err(|e| sqlite_err(path, ctx, e))?;
     let rows = stmt.query_map([], |r| r.get::<_, String>(0)).map_err(|e| sqlite_err(path, ctx, e))?;
     rows.collect::<Result<HashSet<_>, _>>().map_err(|e| sqlite_err(path, ctx, e))
 }
@@ -286,19 +285,9 @@ pub fn detect_schema(conn: &Connection, path: &Path) -> Result<Schema, DbError> 
         if cols.contains("pose_prior_id") {
             require_columns(
                 "pose_priors",
-                &[
-                    "pose_prior_id",
-                    "corr_data_id",
-                    "corr_sensor_id",
-                    "corr_sensor_type",
-                    "position",
-                    "coordinate_system",
-                ],
+                &["pose_prior_id", "corr_data_id", "corr_sensor_id", "corr_sensor_type", "position", "coordinate_system"],
             )?;
-            PosePriorLayout::DataKeyed {
-                covariance: cols.contains("position_covariance"),
-                gravity: cols.contains("gravity"),
-            }
+            PosePriorLayout::DataKeyed { covariance: cols.contains("position_covariance"), gravity: cols.contains("gravity") }
         } else if cols.contains("image_id") {
             require_columns("pose_priors", &["image_id", "position", "coordinate_system"])?;
             PosePriorLayout::ImageKeyed { covariance: cols.contains("position_covariance") }
@@ -309,9 +298,8 @@ pub fn detect_schema(conn: &Connection, path: &Path) -> Result<Schema, DbError> 
         PosePriorLayout::Absent
     };
 
-    let user_version: i64 = conn
-        .query_row("PRAGMA user_version", [], |r| r.get(0))
-        .map_err(|e| sqlite_err(path, "reading user_version", e))?;
+    let user_version: i64 =
+        conn.query_row("PRAGMA user_version", [], |r| r.get(0)).map_err(|e| sqlite_err(path, "reading user_version", e))?;
 
     Ok(Schema {
         user_version,

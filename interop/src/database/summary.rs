@@ -58,10 +58,8 @@ impl Database {
                 .map(|(a, b, c)| (a.max(0) as u64, b.max(0) as u64, c.max(0) as u64))
                 .map_err(|e| self.sql_err(ctx, e))
         };
-        let (keypoint_images, keypoints, max_keypoints) = triple(
-            "SELECT COUNT(*), COALESCE(SUM(rows), 0), COALESCE(MAX(rows), 0) FROM keypoints",
-            "summarising keypoints",
-        )?;
+        let (keypoint_images, keypoints, max_keypoints) =
+            triple("SELECT COUNT(*), COALESCE(SUM(rows), 0), COALESCE(MAX(rows), 0) FROM keypoints", "summarising keypoints")?;
         let (descriptor_images, descriptors, _) =
             triple("SELECT COUNT(*), COALESCE(SUM(rows), 0), 0 FROM descriptors", "summarising descriptors")?;
         let (matched_pairs, matches, _) =
@@ -163,13 +161,7 @@ impl fmt::Display for DatabaseSummary {
         )?;
         let types: Vec<String> =
             self.descriptor_types.iter().map(|(t, n)| format!("{} x{}", descriptor_type_name(*t), n)).collect();
-        writeln!(
-            f,
-            "descriptors:       {} in {} images [{}]",
-            self.descriptors,
-            self.descriptor_images,
-            types.join(", ")
-        )?;
+        writeln!(f, "descriptors:       {} in {} images [{}]", self.descriptors, self.descriptor_images, types.join(", "))?;
         writeln!(f, "matched pairs:     {} ({} matches)", self.matched_pairs, self.matches)?;
         writeln!(
             f,

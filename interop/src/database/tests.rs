@@ -29,11 +29,7 @@ fn pose(a: f64) -> Rigid3 {
 /// 4 images, keypoints of all widths, SIFT and ALIKED descriptors, matches (also empty),
 /// geometries with and without every optional field, pose priors with NaN and NULL values.
 fn fill(db: &Database) -> Fixture {
-    let cams = vec![
-        camera(1, CameraModelId::SimpleRadial),
-        camera(2, CameraModelId::OpenCv),
-        camera(5, CameraModelId::Pinhole),
-    ];
+    let cams = vec![camera(1, CameraModelId::SimpleRadial), camera(2, CameraModelId::OpenCv), camera(5, CameraModelId::Pinhole)];
     let rigs = vec![
         Rig {
             rig_id: 1,
@@ -56,10 +52,7 @@ fn fill(db: &Database) -> Fixture {
             frame_id: 1,
             rig_id: 1,
             rig_from_world: None,
-            data_ids: vec![
-                DataId { sensor_id: SensorId::camera(1), id: 1 },
-                DataId { sensor_id: SensorId::camera(2), id: 2 },
-            ],
+            data_ids: vec![DataId { sensor_id: SensorId::camera(1), id: 1 }, DataId { sensor_id: SensorId::camera(2), id: 2 }],
         },
         Database::trivial_frame(3, 7, &images[2]),
         Database::trivial_frame(4, 7, &images[3]),
@@ -72,15 +65,7 @@ fn fill(db: &Database) -> Fixture {
     ];
     let descs = vec![
         (1, Descriptors::sift(3, 128, (0..384).map(|i| (i % 251) as u8).collect()).unwrap()),
-        (
-            2,
-            Descriptors {
-                rows: 4,
-                cols: 16,
-                data: (0..64).map(|i| i as u8).collect(),
-                type_: DescriptorType::AlikedN32.id(),
-            },
-        ),
+        (2, Descriptors { rows: 4, cols: 16, data: (0..64).map(|i| i as u8).collect(), type_: DescriptorType::AlikedN32.id() }),
         (3, Descriptors::sift(3, 128, vec![7; 384]).unwrap()),
     ];
     let mut g12 = TwoViewGeometry::new(TwoViewGeometryConfig::Calibrated, Matches(vec![[0, 1], [2, 3]]));
@@ -255,9 +240,8 @@ fn created_ddl_is_colmaps_verbatim() {
     let path = dir.path().join("db.db");
     Database::create(&path).unwrap().close().unwrap();
     let conn = Connection::open(&path).unwrap();
-    let mut stmt = conn
-        .prepare("SELECT sql FROM sqlite_master WHERE sql IS NOT NULL AND name != 'sqlite_sequence' ORDER BY rowid")
-        .unwrap();
+    let mut stmt =
+        conn.prepare("SELECT sql FROM sqlite_master WHERE sql IS NOT NULL AND name != 'sqlite_sequence' ORDER BY rowid").unwrap();
     let stored: Vec<String> = stmt.query_map([], |r| r.get(0)).unwrap().map(|r| r.unwrap()).collect();
     let expected: Vec<String> = schema::CREATE_STATEMENTS.iter().map(|s| s.replacen(" IF NOT EXISTS", "", 1)).collect();
     assert_eq!(stored, expected);
@@ -307,9 +291,8 @@ fn updates_and_deletes() {
     let im = db.add_image("new.jpg", id).unwrap();
     assert_eq!(im, 11);
     assert_eq!(db.add_rig(&Database::trivial_rig(0, id)).unwrap(), 8);
-    let fid = db
-        .add_frame(&Database::trivial_frame(0, 8, &ImageRow { image_id: im, name: String::new(), camera_id: id }))
-        .unwrap();
+    let fid =
+        db.add_frame(&Database::trivial_frame(0, 8, &ImageRow { image_id: im, name: String::new(), camera_id: id })).unwrap();
     assert_eq!(fid, 5);
     // The (corr_data_id, sensor) of an existing prior is refused by COLMAP's unique index.
     assert!(db.add_pose_prior(&fx.priors[1]).map_err(|e| e.to_string()).unwrap_err().contains("UNIQUE"));
@@ -338,10 +321,7 @@ fn writers_reject_bad_values() {
     g.f = Some(Matrix3::repeat(f64::INFINITY));
     assert!(matches!(db.write_two_view_geometry(1, 2, &g), Err(DbError::InvalidInput { .. })));
     // Foreign keys are on, as in COLMAP: an image of an unknown camera is refused.
-    assert!(matches!(
-        db.insert_image(&ImageRow { image_id: 1, name: "x".into(), camera_id: 42 }),
-        Err(DbError::Sqlite { .. })
-    ));
+    assert!(matches!(db.insert_image(&ImageRow { image_id: 1, name: "x".into(), camera_id: 42 }), Err(DbError::Sqlite { .. })));
 }
 
 #[test]
@@ -501,12 +481,7 @@ fn import_3x_creates_trivial_rigs_and_frames() {
     assert_eq!(frames.len(), 3);
     assert_eq!(
         frames[2],
-        Frame {
-            frame_id: 3,
-            rig_id: 2,
-            rig_from_world: None,
-            data_ids: vec![DataId { sensor_id: SensorId::camera(2), id: 3 }]
-        }
+        Frame { frame_id: 3, rig_id: 2, rig_from_world: None, data_ids: vec![DataId { sensor_id: SensorId::camera(2), id: 3 }] }
     );
     let v3 = Database::open_read_only(&src).unwrap();
     assert_eq!(db.read_all_cameras().unwrap(), v3.read_all_cameras().unwrap());
@@ -549,11 +524,8 @@ fn corrupt_inputs_give_clear_errors() {
     let dir = tmp();
     // A text file.
     let text = dir.path().join("notes.db");
-    std::fs::write(
-        &text,
-        "this is not a database, just some text that is long enough ......................................",
-    )
-    .unwrap();
+    std::fs::write(&text, "this is not a database, just some text that is long enough ......................................")
+        .unwrap();
     assert!(matches!(Database::open(&text), Err(DbError::NotSqlite { .. })));
     assert!(matches!(Database::open_read_only(&text), Err(DbError::NotSqlite { .. })));
     assert!(expect_err(&text, |_| Ok(())).contains("not a SQLite database"));
@@ -589,10 +561,7 @@ fn corrupt_inputs_give_clear_errors() {
     };
     let p = make("trunc.db", "UPDATE keypoints SET data = substr(data, 1, 13) WHERE image_id = 2;");
     let msg = expect_err(&p, |db| db.read_all_keypoints().map(|_| ()));
-    assert!(
-        msg.contains("table 'keypoints', image_id=2") && msg.contains("13 bytes") && msg.contains("48 bytes"),
-        "{msg}"
-    );
+    assert!(msg.contains("table 'keypoints', image_id=2") && msg.contains("13 bytes") && msg.contains("48 bytes"), "{msg}");
     assert!(expect_err(&p, |db| db.read_keypoints(2).map(|_| ())).contains("image_id=2"));
     let p = make("model.db", "UPDATE cameras SET model = 42 WHERE camera_id = 2;");
     let msg = expect_err(&p, |db| db.read_all_cameras().map(|_| ()));
@@ -614,9 +583,7 @@ fn corrupt_inputs_give_clear_errors() {
     let p = make("rowtype.db", "UPDATE keypoints SET rows = 'many' WHERE image_id = 1;");
     assert!(expect_err(&p, |db| db.read_all_keypoints().map(|_| ())).contains("expected an integer"));
     let p = make("fblob.db", "UPDATE two_view_geometries SET F = X'00';");
-    assert!(
-        expect_err(&p, |db| db.read_all_two_view_geometries().map(|_| ())).contains("F: blob has 1 bytes, expected 72")
-    );
+    assert!(expect_err(&p, |db| db.read_all_two_view_geometries().map(|_| ())).contains("F: blob has 1 bytes, expected 72"));
     // 3 * 2147483647 + 2: images (3, 2), the larger id first.
     let p = make("pair.db", "UPDATE matches SET pair_id = 6442450943;");
     assert!(expect_err(&p, |db| db.read_all_matches().map(|_| ())).contains("pair_id 6442450943"));

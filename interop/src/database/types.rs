@@ -172,11 +172,7 @@ impl Descriptors {
                 self.cols,
                 n
             ))),
-            None => Err(DecodeError::DimensionsTooLarge {
-                what: "descriptors",
-                rows: self.rows as i64,
-                cols: self.cols as i64,
-            }),
+            None => Err(DecodeError::DimensionsTooLarge { what: "descriptors", rows: self.rows as i64, cols: self.cols as i64 }),
         }
     }
 
@@ -359,8 +355,7 @@ mod tests {
         let mut g = TwoViewGeometry::new(TwoViewGeometryConfig::Calibrated, Matches(vec![[1, 2], [3, 4]]));
         g.f = Some(Matrix3::new(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 9.0));
         g.h = Some(Matrix3::new(2.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0, 0.0, 1.0));
-        g.cam2_from_cam1 =
-            Some(Rigid3::new(UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3), Vector3::new(1.0, 2.0, 3.0)));
+        g.cam2_from_cam1 = Some(Rigid3::new(UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3), Vector3::new(1.0, 2.0, 3.0)));
         let inv = g.inverted();
         assert_eq!(inv.inlier_matches, Matches(vec![[2, 1], [4, 3]]));
         assert_eq!(inv.f.unwrap()[(0, 1)], 3.0);

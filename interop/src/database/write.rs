@@ -86,12 +86,7 @@ impl Database {
             return Err(self.invalid(
                 table,
                 format!("image_id={image_id}"),
-                DecodeError::OutOfRange {
-                    column: "image_id",
-                    value: image_id as i64,
-                    min: 0,
-                    max: MAX_NUM_IMAGES as i64 - 1,
-                },
+                DecodeError::OutOfRange { column: "image_id", value: image_id as i64, min: 0, max: MAX_NUM_IMAGES as i64 - 1 },
             ));
         }
         Ok(())
@@ -104,11 +99,7 @@ impl Database {
         check_camera(camera, "camera params").map_err(|e| self.invalid("cameras", key.clone(), e))?;
         let dim = |v: u64, column: &'static str| {
             i64::try_from(v).map_err(|_| {
-                self.invalid(
-                    "cameras",
-                    key.clone(),
-                    DecodeError::OutOfRange { column, value: -1, min: 0, max: i64::MAX },
-                )
+                self.invalid("cameras", key.clone(), DecodeError::OutOfRange { column, value: -1, min: 0, max: i64::MAX })
             })
         };
         Ok(vec![
@@ -252,11 +243,7 @@ impl Database {
                 "rigs",
                 format!("rig_id={}", rig.rig_id),
                 "UPDATE rigs SET ref_sensor_id=?1, ref_sensor_type=?2 WHERE rig_id=?3",
-                &[
-                    int(rig.ref_sensor_id.id as i64),
-                    sensor_type_value(rig.ref_sensor_id.sensor_type),
-                    int(rig.rig_id as i64),
-                ],
+                &[int(rig.ref_sensor_id.id as i64), sensor_type_value(rig.ref_sensor_id.sensor_type), int(rig.rig_id as i64)],
             )?;
             db.exec("rig_sensors", "DELETE FROM rig_sensors WHERE rig_id = ?1", &[int(rig.rig_id as i64)])?;
             db.write_rig_sensors(rig.rig_id, rig)
@@ -277,12 +264,7 @@ impl Database {
             self.exec(
                 "frame_data",
                 "INSERT INTO frame_data(frame_id, data_id, sensor_id, sensor_type) VALUES(?1, ?2, ?3, ?4)",
-                &[
-                    int(frame_id as i64),
-                    int(data_id),
-                    int(d.sensor_id.id as i64),
-                    sensor_type_value(d.sensor_id.sensor_type),
-                ],
+                &[int(frame_id as i64), int(data_id), int(d.sensor_id.id as i64), sensor_type_value(d.sensor_id.sensor_type)],
             )?;
         }
         Ok(())
@@ -466,11 +448,7 @@ impl Database {
         self.require_writable("matches")?;
         let pair_id = self.pair_check("matches", image_id1, image_id2)?;
         let [r, c, d] = self.match_values(image_id1, image_id2, matches);
-        self.exec(
-            "matches",
-            "INSERT INTO matches(pair_id, rows, cols, data) VALUES(?1, ?2, ?3, ?4)",
-            &[int(pair_id), r, c, d],
-        )?;
+        self.exec("matches", "INSERT INTO matches(pair_id, rows, cols, data) VALUES(?1, ?2, ?3, ?4)", &[int(pair_id), r, c, d])?;
         Ok(())
     }
 
@@ -495,12 +473,7 @@ impl Database {
 
     // ---------------------------------------------------------------------------- two-view geometries
 
-    fn two_view_values(
-        &self,
-        image_id1: ImageId,
-        image_id2: ImageId,
-        g: &TwoViewGeometry,
-    ) -> Result<Vec<Value>, DbError> {
+    fn two_view_values(&self, image_id1: ImageId, image_id2: ImageId, g: &TwoViewGeometry) -> Result<Vec<Value>, DbError> {
         let stored = if should_swap_image_pair(image_id1, image_id2) { g.inverted() } else { g.clone() };
         let key = format!("images ({image_id1}, {image_id2})");
         let mat = |m: &Option<nalgebra::Matrix3<f64>>, what: &'static str| -> Result<Value, DbError> {
@@ -529,9 +502,7 @@ impl Database {
         };
         let (qvec, tvec) = match &stored.cam2_from_cam1 {
             None => (Value::Null, Value::Null),
-            Some(p) => {
-                (Value::Blob(blob::encode_f64s(&p.quat_wxyz())), Value::Blob(blob::encode_f64s(&p.translation_array())))
-            }
+            Some(p) => (Value::Blob(blob::encode_f64s(&p.quat_wxyz())), Value::Blob(blob::encode_f64s(&p.translation_array()))),
         };
         Ok(vec![
             int(stored.inlier_matches.len() as i64),
