@@ -455,7 +455,7 @@ mod tests {
         for f in ["b.jpg", "a.PNG", "sub/c.tif", "notes.txt", "db.db"] {
             std::fs::write(dir.path().join(f), b"x").unwrap();
         }
-        assert_eq!(list_images(dir.path()).unwrap(), vec!["a.PNG", "b.jpg", "sub/c.tif"]);
+        assert_eq!(list_images(dir.path()).ok().unwrap(), vec!["a.PNG", "b.jpg", "sub/c.tif"]);
     }
 
     #[test]

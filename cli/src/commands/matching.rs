@@ -23,9 +23,7 @@ use gluemap_core::geometry::two_view::{estimate_two_view_geometry, TwoViewGeomet
 use gluemap_core::matching::{match_descriptors, PreparedDescriptors, SiftMatchingOptions};
 use gluemap_core::pipeline::stages::{Features, ImagePair, Keypoint, RetrievalInput, Retriever};
 use gluemap_core::scene::{Camera, CameraId, ImageId};
-use gluemap_interop::database::{
-    pair_id_from_image_ids, Database, ImageRow, Keypoints, Matches, TwoViewGeometry, TwoViewGeometryConfig,
-};
+use gluemap_interop::database::{pair_id_from_image_ids, Database, ImageRow, Keypoints, Matches, TwoViewGeometry};
 use nalgebra::Vector2;
 use rayon::prelude::*;
 
@@ -42,7 +40,7 @@ pub struct MatchArgs {
     /// Sequential: each image is paired with the next `overlap` images (by name order).
     #[arg(long, default_value_t = 10)]
     overlap: usize,
-    /// Retrieval: neighbours per image.
+    /// Retrieval (exhaustive up to 100 images, VLAD kNN above): neighbours per image.
     #[arg(long, default_value_t = 100)]
     num_neighbors: usize,
     /// Worker threads (default: all cores).
@@ -107,15 +105,21 @@ fn make_retriever(args: &MatchArgs) -> Result<Box<dyn Retriever>, CliError> {
             if args.num_neighbors == 0 {
                 return Err(CliError::usage("--num-neighbors must be at least 1"));
             }
-            return Err(CliError::failure(anyhow::anyhow!("--pairs retrieval: the VLAD retriever (gluemap_retrieval::Auto) is not in this build yet; use exhaustive or sequential")));
+            Box::new(gluemap_retrieval::Auto {
+                vlad: gluemap_retrieval::Vlad {
+                    num_neighbors: args.num_neighbors,
+                    seed: args.seed,
+                    ..Default::default()
+                },
+                ..Default::default()
+            })
         }
     })
 }
 
 /// Converts H2's geometry into the database row (cameras are not stored, as pycolmap does not).
 fn geometry_row(g: gluemap_core::geometry::two_view::TwoViewGeometry) -> TwoViewGeometry {
-    let config = TwoViewGeometryConfig::from_i64(g.config.id() as i64).unwrap_or(TwoViewGeometryConfig::Undefined);
-    let mut row = TwoViewGeometry::new(config, Matches(g.inlier_matches));
+    let mut row = TwoViewGeometry::new(g.config, Matches(g.inlier_matches));
     row.f = g.f;
     row.e = g.e;
     row.h = g.h;
