@@ -91,13 +91,13 @@ def run_pycolmap(images: Path, db: Path, threads: int):
 def run_gluemap(binary: Path, images: Path, db: Path, threads: int):
     t0 = time.perf_counter()
     subprocess.run(
-        [str(binary), "-q", "features", "--images", str(images), "--database", str(db), "--camera-mode", "per-image",
+        [str(binary), "features", "-q", "--images", str(images), "--database", str(db), "--camera-mode", "per-image",
          "--threads", str(threads)],
         check=True,
     )
     t1 = time.perf_counter()
     subprocess.run(
-        [str(binary), "-q", "match", "--database", str(db), "--pairs", "exhaustive", "--threads", str(threads)],
+        [str(binary), "match", "-q", "--database", str(db), "--pairs", "exhaustive", "--threads", str(threads)],
         check=True,
     )
     t2 = time.perf_counter()
@@ -141,7 +141,15 @@ def read_db(path: Path):
         inl = np.frombuffer(data, np.uint32).reshape(rows, 2) if rows else np.zeros((0, 2), np.uint32)
         Fm = np.frombuffer(F, np.float64).reshape(3, 3) if F else None
         Em = np.frombuffer(E, np.float64).reshape(3, 3) if E else None
-        geoms[(names[i1], names[i2])] = dict(config=config, inliers=inl, F=Fm, E=Em, cam1=cams[image_cam[i1]], cam2=cams[image_cam[i2]])
+        g = dict(config=config, inliers=inl, F=Fm, E=Em, cam1=cams[image_cam[i1]], cam2=cams[image_cam[i2]])
+        n1, n2 = names[i1], names[i2]
+        if n1 > n2:
+            # Key pairs by name order (image ids need not follow names): view the geometry from
+            # the other image, as COLMAP's TwoViewGeometry::Invert does.
+            n1, n2 = n2, n1
+            g = dict(config=config, inliers=inl[:, ::-1].copy(), F=None if Fm is None else Fm.T.copy(),
+                     E=None if Em is None else Em.T.copy(), cam1=g["cam2"], cam2=g["cam1"])
+        geoms[(n1, n2)] = g
     c.close()
     return kps, geoms
 
@@ -328,7 +336,12 @@ def main():
     ap.add_argument("--work", type=Path, default=Path("/tmp/gluemap_frontend_bench"))
     ap.add_argument("--out", type=Path, default=HERE)
     ap.add_argument("--global-mapper", default="fountain-P11", help="scene for the global-mapper check ('' to skip)")
+    ap.add_argument("--score-only", action="store_true",
+                    help="recompute the metrics from the databases of a previous run (timings from its results.json)")
     args = ap.parse_args()
+    previous = {}
+    if args.score_only and (args.out / "results.json").exists():
+        previous = json.loads((args.out / "results.json").read_text())
     if not args.gluemap.exists():
         sys.exit(f"{args.gluemap} not found: cargo build --release -p gluemap-cli")
     args.work.mkdir(parents=True, exist_ok=True)
@@ -337,22 +350,26 @@ def main():
         scene = DATA / name
         images = scene / "images"
         w = args.work / name
-        if w.exists():
-            shutil.rmtree(w)
-        w.mkdir(parents=True)
         cdb, odb = w / "colmap.db", w / "ours.db"
         log(f"== {name}")
-        ce, cm = run_pycolmap(images, cdb, args.threads)
-        oe, om = run_gluemap(args.gluemap, images, odb, args.threads)
-        cv = run_opencv(images, args.threads)
-        r = dict(colmap_extract_s=ce, colmap_match_s=cm, ours_extract_s=oe, ours_match_s=om, opencv_extract_s=cv)
+        if args.score_only:
+            keys = ("colmap_extract_s", "colmap_match_s", "ours_extract_s", "ours_match_s", "opencv_extract_s")
+            r = {k: previous.get("scenes", {}).get(name, {}).get(k) for k in keys}
+        else:
+            if w.exists():
+                shutil.rmtree(w)
+            w.mkdir(parents=True)
+            ce, cm = run_pycolmap(images, cdb, args.threads)
+            oe, om = run_gluemap(args.gluemap, images, odb, args.threads)
+            cv = run_opencv(images, args.threads)
+            r = dict(colmap_extract_s=ce, colmap_match_s=cm, ours_extract_s=oe, ours_match_s=om, opencv_extract_s=cv)
         r.update(score_scene(scene, cdb, odb))
-        r["extract_ratio"] = oe / ce
-        r["match_ratio"] = om / cm
+        r["extract_ratio"] = r["ours_extract_s"] / r["colmap_extract_s"] if r["colmap_extract_s"] else None
+        r["match_ratio"] = r["ours_match_s"] / r["colmap_match_s"] if r["colmap_match_s"] else None
         results[name] = r
         log(json.dumps(r, indent=1))
-    gm = None
-    if args.global_mapper:
+    gm = previous.get("global_mapper") if args.score_only else None
+    if args.global_mapper and not args.score_only:
         scene = DATA / args.global_mapper
         w = args.work / args.global_mapper
         if not (w / "ours.db").exists():
