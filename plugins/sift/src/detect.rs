@@ -84,33 +84,61 @@ fn scan_row(
     centre: &mut [f32],
     mut report: impl FnMut(usize),
 ) {
-    let g = |l: usize, yy: usize| &levels[l].data[yy * w..(yy + 1) * w];
-    let (g0, g1) = (g(li, y), g(li + 1, y));
-    for ((c, &a), &b) in centre.iter_mut().zip(g0).zip(g1) {
+    let row = |l: usize, yy: usize| &levels[l].data[yy * w..(yy + 1) * w];
+    // g[k][r]: row y-1+r of Gaussian level li-1+k, k = 0..4 (DoG level li-1+k' = g[k'+1] - g[k']).
+    let g: [[&[f32]; 3]; 4] = std::array::from_fn(|k| std::array::from_fn(|r| row(li - 1 + k, y - 1 + r)));
+    for ((c, &a), &b) in centre.iter_mut().zip(g[1][1]).zip(g[2][1]) {
         *c = b - a;
     }
     let thr = 0.8 * peak_thresh;
-    // DoG rows of the 3 levels (li-1, li, li+1) at y-1, y, y+1, computed only around candidates.
-    for x in 1..w - 1 {
+    // The smallest f32 t with t ≥ thr in double precision: |v| ≥ t ⟺ v ≥ thr or v ≤ -thr.
+    let mut t32 = thr as f32;
+    if (t32 as f64) < thr {
+        t32 = f32::from_bits(t32.to_bits() + 1);
+    }
+    let mut x0 = 1;
+    while x0 < w - 1 {
+        let x1 = (x0 + 32).min(w - 1);
+        // Branch-free test of a whole chunk (vectorizes); most chunks hold no candidate.
+        let any = centre[x0..x1].iter().fold(false, |a, v| a | (v.abs() >= t32));
+        if any {
+            for x in x0..x1 {
+                check_pixel(&g, centre, x, thr, &mut report);
+            }
+        }
+        x0 = x1;
+    }
+}
+
+/// The full 26-neighbour test of pixel x (row buffers as in [`scan_row`]).
+#[allow(clippy::needless_range_loop)]
+#[inline(always)]
+fn check_pixel(g: &[[&[f32]; 3]; 4], centre: &[f32], x: usize, thr: f64, report: &mut impl FnMut(usize)) {
+    {
         let v = centre[x];
         let vd = v as f64;
         let is_max = vd >= thr;
-        let is_min = vd <= -thr;
-        if !is_max && !is_min {
-            continue;
+        if !is_max && vd > -thr {
+            return;
+        }
+        // Cheap early rejection by the two neighbours in the same row (the order of the 26
+        // comparisons does not change the outcome).
+        let (l, r) = (centre[x - 1], centre[x + 1]);
+        let beats_row = if is_max { v > l && v > r } else { v < l && v < r };
+        if !beats_row {
+            return;
         }
         let mut ok = true;
-        'outer: for dl in 0..3usize {
-            let l = li + dl - 1;
-            for dy in 0..3usize {
-                let yy = y + dy - 1;
-                let (ra, rb) = (g(l, yy), g(l + 1, yy));
+        'outer: for k in 0..3usize {
+            for r in 0..3usize {
+                let (ra, rb) = (g[k][r], g[k + 1][r]);
                 for xx in x - 1..=x + 1 {
-                    if dl == 1 && dy == 1 && xx == x {
+                    if k == 1 && r == 1 && xx == x {
                         continue;
                     }
                     let n = rb[xx] - ra[xx];
-                    if (is_max && !(v > n)) || (is_min && !(v < n)) {
+                    let beats = if is_max { v > n } else { v < n };
+                    if !beats {
                         ok = false;
                         break 'outer;
                     }
@@ -188,6 +216,7 @@ fn refine(levels: &[Plane], o: i32, x0: usize, y0: usize, s: i32, xper: f64, p: 
 
 /// VLFeat's 3×3 Gauss elimination with partial pivoting followed by back substitution; `b` becomes
 /// the solution, or 0 when a pivot magnitude is below 1e-10. `a[i][j]` is row i, column j.
+#[allow(clippy::needless_range_loop)]
 fn solve3(a: &mut [[f64; 3]; 3], b: &mut [f64; 3]) {
     for j in 0..3 {
         let (mut maxa, mut maxabsa, mut maxi) = (0.0f64, 0.0f64, usize::MAX);
