@@ -11,7 +11,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use super::linear::{apply_similarity, mat3_from_row_major, normalization_transform, Design9};
 use super::poly;
 use super::ransac::Estimator;
-use super::sampson::squared_sampson_error;
+use super::sampson::squared_sampson_errors;
 
 #[inline]
 fn epipolar_row(a: &Vector2<f64>, b: &Vector2<f64>) -> [f64; 9] {
@@ -45,9 +45,13 @@ impl FundamentalSevenPoint {
             return;
         }
         let (d, t1, t2) = normalized_design(x1, x2);
-        let Some(v) = d.right_singular_vectors_ascending() else { return };
-        let f1 = mat3_from_row_major(&v[0]);
-        let f2 = mat3_from_row_major(&v[1]);
+        let (f1, f2) = match d.exact_null_space::<2>() {
+            Some([a, b]) => (mat3_from_row_major(&a), mat3_from_row_major(&b)),
+            None => {
+                let Some(v) = d.right_singular_vectors_ascending() else { return };
+                (mat3_from_row_major(&v[0]), mat3_from_row_major(&v[1]))
+            }
+        };
         // det(α F₁ + F₂) = c₃α³ + c₂α² + c₁α + c₀ from its values at α = 0, 1, −1, 2.
         let p = |a: f64| (f1 * a + f2).determinant();
         let (p0, p1, pm1, p2) = (p(0.0), p(1.0), p(-1.0), p(2.0));
@@ -90,8 +94,14 @@ impl FundamentalEightPoint {
             return;
         }
         let (d, t1, t2) = normalized_design(x1, x2);
-        let Some(v) = d.right_singular_vectors_ascending() else { return };
-        let f_hat = enforce_rank2(&mat3_from_row_major(&v[0]));
+        let null = match d.exact_null_space::<1>() {
+            Some([v]) => v,
+            None => {
+                let Some(v) = d.right_singular_vectors_ascending() else { return };
+                v[0]
+            }
+        };
+        let f_hat = enforce_rank2(&mat3_from_row_major(&null));
         if let Some(f) = finish(&f_hat, &t1, &t2) {
             models.push(f);
         }
@@ -100,6 +110,9 @@ impl FundamentalEightPoint {
 
 /// The closest rank-2 matrix in Frobenius norm (smallest singular value set to zero).
 pub fn enforce_rank2(f: &Matrix3<f64>) -> Matrix3<f64> {
+    if !f.iter().all(|v| v.is_finite()) {
+        return *f;
+    }
     let svd = f.svd(true, true);
     let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return *f };
     let mut s = svd.singular_values;
@@ -122,9 +135,7 @@ impl Estimator for FundamentalEightPoint {
 }
 
 fn sampson_residuals(x: &[Vector2<f64>], y: &[Vector2<f64>], model: &Matrix3<f64>, residuals: &mut [f64]) {
-    for ((r, a), b) in residuals.iter_mut().zip(x).zip(y) {
-        *r = squared_sampson_error(model, a, b);
-    }
+    squared_sampson_errors(model, x, y, residuals);
 }
 
 #[cfg(test)]

@@ -28,8 +28,14 @@ impl HomographyDlt {
             d.push(&[-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u]);
             d.push(&[0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v]);
         }
-        let Some(vs) = d.right_singular_vectors_ascending() else { return };
-        let h_hat = mat3_from_row_major(&vs[0]);
+        let null = match d.exact_null_space::<1>() {
+            Some([v]) => v,
+            None => {
+                let Some(vs) = d.right_singular_vectors_ascending() else { return };
+                vs[0]
+            }
+        };
+        let h_hat = mat3_from_row_major(&null);
         let Some(t2_inv) = t2.try_inverse() else { return };
         let h = t2_inv * h_hat * t1;
         let s = h[(2, 2)];
@@ -61,8 +67,15 @@ impl Estimator for HomographyDlt {
         Self::solve(x, y, models);
     }
     fn residuals(&self, x: &[Vector2<f64>], y: &[Vector2<f64>], model: &Matrix3<f64>, residuals: &mut [f64]) {
+        // Entries hoisted into scalars (column-major slice) for a bounds-check-free hot loop.
+        let [h00, h10, h20, h01, h11, h21, h02, h12, h22] = *model.as_slice() else { unreachable!() };
         for ((r, a), b) in residuals.iter_mut().zip(x).zip(y) {
-            *r = squared_transfer_error(model, a, b);
+            // Branch-free so the loop vectorizes: a point mapped to infinity (w = 0) gives an
+            // infinite or NaN residual, which never passes `r ≤ max_residual`.
+            let iw = 1.0 / (h20 * a.x + h21 * a.y + h22);
+            let u = (h00 * a.x + h01 * a.y + h02) * iw - b.x;
+            let v = (h10 * a.x + h11 * a.y + h12) * iw - b.y;
+            *r = u * u + v * v;
         }
     }
 }
@@ -100,8 +113,11 @@ mod tests {
             HomographyDlt::solve(&x1, &x2, &mut models);
             assert_eq!(models.len(), 1);
             assert!(same_up_to_scale(&models[0], &h, 1e-7), "seed {seed}");
-            for (a, b) in x1.iter().zip(&x2) {
+            let mut r = vec![0.0; x1.len()];
+            HomographyDlt.residuals(&x1, &x2, &models[0], &mut r);
+            for ((a, b), ri) in x1.iter().zip(&x2).zip(&r) {
                 assert!(squared_transfer_error(&models[0], a, b) < 1e-12);
+                assert!((ri - squared_transfer_error(&models[0], a, b)).abs() < 1e-12);
             }
         }
     }

@@ -43,14 +43,13 @@ impl Design9 {
     #[inline]
     pub fn push(&mut self, row: &[f64; 9]) {
         if self.n < 9 {
-            for j in 0..9 {
-                self.rows[(self.n, j)] = row[j];
+            for (j, v) in row.iter().enumerate() {
+                self.rows[(self.n, j)] = *v;
             }
         }
-        for i in 0..9 {
-            let ri = row[i];
-            for j in i..9 {
-                self.ata[(i, j)] += ri * row[j];
+        for (i, ri) in row.iter().enumerate() {
+            for (j, rj) in row.iter().enumerate().skip(i) {
+                self.ata[(i, j)] += ri * rj;
             }
         }
         self.n += 1;
@@ -59,6 +58,10 @@ impl Design9 {
     /// The right singular vectors of `A`, ordered by **increasing** singular value (so the
     /// null-space basis comes first). `None` if the decomposition failed.
     pub fn right_singular_vectors_ascending(&self) -> Option<[SVector<f64, 9>; 9]> {
+        // nalgebra's SVD/eigen iterations are uncapped: never feed them non-finite entries.
+        if !(self.rows.iter().all(|v| v.is_finite()) && self.ata.iter().all(|v| v.is_finite())) {
+            return None;
+        }
         let mut out = [SVector::<f64, 9>::zeros(); 9];
         if self.n <= 9 {
             let svd = self.rows.svd(false, true);
@@ -87,6 +90,78 @@ impl Design9 {
         } else {
             None
         }
+    }
+}
+
+impl Design9 {
+    /// The exact null space of a system with exactly `9 − K` rows (a minimal sample), by
+    /// Gauss–Jordan elimination with partial pivoting: for each free column `f`, `v_f = 1` and
+    /// `v_p = −A'_{p f}` on the pivot columns of the reduced matrix `A'`. The basis is not
+    /// orthonormal, which the minimal solvers do not need. `None` when the rows are (numerically)
+    /// rank-deficient or the row count is not `9 − K`; callers then fall back to the SVD.
+    pub fn exact_null_space<const K: usize>(&self) -> Option<[SVector<f64, 9>; K]> {
+        let r = 9 - K;
+        if self.n != r {
+            return None;
+        }
+        let mut a = self.rows;
+        let scale = a.amax();
+        if !(scale > 0.0 && scale.is_finite()) {
+            return None;
+        }
+        let mut pivot_cols = [0usize; 9];
+        let mut row = 0;
+        let mut free = [0usize; 9];
+        let mut nfree = 0;
+        for col in 0..9 {
+            if row == r {
+                free[nfree] = col;
+                nfree += 1;
+                continue;
+            }
+            let mut best = row;
+            for i in row + 1..r {
+                if a[(i, col)].abs() > a[(best, col)].abs() {
+                    best = i;
+                }
+            }
+            if a[(best, col)].abs() <= 1e-12 * scale {
+                free[nfree] = col;
+                nfree += 1;
+                continue;
+            }
+            a.swap_rows(row, best);
+            let inv = 1.0 / a[(row, col)];
+            for j in col..9 {
+                a[(row, j)] *= inv;
+            }
+            for i in 0..r {
+                if i != row {
+                    let f = a[(i, col)];
+                    if f != 0.0 {
+                        for j in col..9 {
+                            a[(i, j)] -= f * a[(row, j)];
+                        }
+                    }
+                }
+            }
+            pivot_cols[row] = col;
+            row += 1;
+        }
+        if nfree != K || row != r {
+            return None;
+        }
+        let mut out = [SVector::<f64, 9>::zeros(); K];
+        for (k, v) in out.iter_mut().enumerate() {
+            let f = free[k];
+            v[f] = 1.0;
+            for i in 0..r {
+                v[pivot_cols[i]] = -a[(i, f)];
+            }
+            let n = v.norm();
+            *v /= n;
+        }
+        Some(out)
     }
 }
 

@@ -14,6 +14,9 @@
 //!   `min(max_num_trials, ComputeNumTrials(min_inlier_ratio · N))` and the loop stops as soon as
 //!   `trials ≥ dyn_max_num_trials` and `trials ≥ min_num_trials`.
 //!
+//! One departure that changes no result: a sample model's residuals are computed in blocks and
+//! the model is abandoned once it cannot reach the best inlier count (see `RESIDUAL_BLOCK`).
+//!
 //! The inner loop allocates nothing after the first few trials: sample, residual, inlier and
 //! model buffers live in the [`Ransac`] object and are reused.
 
@@ -76,7 +79,7 @@ impl RansacOptions {
         if !(0.0..=1.0).contains(&self.confidence) {
             return Err(format!("ransac confidence must be in [0, 1], got {}", self.confidence));
         }
-        if !(self.dyn_num_trials_multiplier > 0.0) {
+        if self.dyn_num_trials_multiplier.is_nan() || self.dyn_num_trials_multiplier <= 0.0 {
             return Err(format!(
                 "ransac dyn_num_trials_multiplier must be > 0, got {}",
                 self.dyn_num_trials_multiplier
@@ -173,6 +176,9 @@ pub fn compute_num_trials(
     }
 }
 
+/// Correspondences per residual block of the early-termination test.
+const RESIDUAL_BLOCK: usize = 128;
+
 /// LO-RANSAC with a minimal estimator `E` and a local (non-minimal) estimator `L` on the same data.
 pub struct Ransac<E: Estimator, L: Estimator<X = E::X, Y = E::Y, Model = E::Model>> {
     pub options: RansacOptions,
@@ -255,9 +261,31 @@ impl<E: Estimator, L: Estimator<X = E::X, Y = E::Y, Model = E::Model>> Ransac<E,
             self.estimator.estimate(&self.x_sample, &self.y_sample, &mut self.models);
 
             for mi in 0..self.models.len() {
-                self.estimator.residuals(x, y, &self.models[mi], &mut self.residuals);
-                let support = Support::evaluate(&self.residuals, max_residual);
-                if !support.is_better_than(&best_support) {
+                // Residuals in blocks, abandoning a model as soon as it cannot reach the best
+                // inlier count even if every remaining correspondence were an inlier. This
+                // changes no decision: such a model could never be `is_better_than` the best.
+                let mut support = Support { num_inliers: 0, residual_sum: 0.0 };
+                let mut hopeless = false;
+                let mut start = 0;
+                while start < n {
+                    let end = (start + RESIDUAL_BLOCK).min(n);
+                    let block = &mut self.residuals[start..end];
+                    self.estimator.residuals(&x[start..end], &y[start..end], &self.models[mi], block);
+                    let (mut cnt, mut sum) = (0usize, 0.0f64);
+                    for &r in block.iter() {
+                        let inl = r <= max_residual;
+                        cnt += inl as usize;
+                        sum += if inl { r } else { 0.0 };
+                    }
+                    support.num_inliers += cnt;
+                    support.residual_sum += sum;
+                    if support.num_inliers + (n - end) < best_support.num_inliers {
+                        hopeless = true;
+                        break;
+                    }
+                    start = end;
+                }
+                if hopeless || !support.is_better_than(&best_support) {
                     continue;
                 }
                 best_support = support;

@@ -10,6 +10,9 @@ use crate::scene::{Camera, Rigid3};
 
 /// The two rotations and the unit translation (up to sign) of an essential matrix.
 pub fn decompose_essential(e: &Matrix3<f64>) -> Option<(Matrix3<f64>, Matrix3<f64>, Vector3<f64>)> {
+    if !e.iter().all(|v| v.is_finite()) {
+        return None;
+    }
     let svd = e.svd(true, true);
     let (mut u, mut vt) = (svd.u?, svd.v_t?);
     // Order by singular value so the third column of U is the null direction.
@@ -68,7 +71,8 @@ fn cheirality_points(
 /// the inliers. `None` if no candidate has a point in front.
 pub fn pose_from_essential(e: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Option<RelativePose> {
     let (r1, r2, t) = decompose_essential(e)?;
-    let mut best: Option<(Matrix3<f64>, Vector3<f64>, Vec<Vector3<f64>>)> = None;
+    type Candidate = (Matrix3<f64>, Vector3<f64>, Vec<Vector3<f64>>);
+    let mut best: Option<Candidate> = None;
     for (r, t) in [(r1, t), (r2, t), (r1, -t), (r2, -t)] {
         let pts = cheirality_points(&r, &t, x1, x2);
         if best.as_ref().is_none_or(|b| pts.len() > b.2.len()) {

@@ -141,13 +141,17 @@ fn too_few_matches_are_degenerate() {
 }
 
 #[test]
-fn out_of_range_match_indices_are_ignored() {
+fn out_of_range_and_non_finite_matches_are_ignored() {
     let cam = camera(true);
     let s = scene(4, 100, 0.0, false, &cam);
     let mut m = s.matches.clone();
     m.push([1000, 0]);
-    let g = estimate_two_view_geometry(&cam, &s.points1, &cam, &s.points2, &m, &Default::default());
-    assert!(g.inlier_matches.iter().all(|x| x[0] < 100));
+    let mut p1 = s.points1.clone();
+    p1[0] = Vector2::new(f64::NAN, 3.0);
+    p1[1] = Vector2::new(f64::INFINITY, 3.0);
+    let g = estimate_two_view_geometry(&cam, &p1, &cam, &s.points2, &m, &Default::default());
+    assert_eq!(g.config, TwoViewGeometryConfig::Calibrated);
+    assert!(g.inlier_matches.iter().all(|x| x[0] < 100 && x[0] > 1));
 }
 
 #[test]
@@ -186,4 +190,29 @@ fn defaults_match_pycolmap() {
     assert_eq!((o.ransac.max_error, o.ransac.min_inlier_ratio, o.ransac.confidence), (4.0, 0.25, 0.999));
     assert_eq!((o.ransac.min_num_trials, o.ransac.max_num_trials), (100, 10000));
     assert!(o.validate().is_ok());
+}
+
+#[test]
+fn force_h_use_and_compute_relative_pose_options() {
+    let cam = camera(false);
+    let s = scene(31, 200, 0.2, false, &cam);
+    let forced = TwoViewGeometryOptions { force_h_use: true, ..Default::default() };
+    let g = estimate_two_view_geometry(&cam, &s.points1, &cam, &s.points2, &s.matches, &forced);
+    assert!(matches!(g.config, TwoViewGeometryConfig::PlanarOrPanoramic | TwoViewGeometryConfig::Degenerate));
+    assert!(g.f.is_none() && g.e.is_none() && g.h.is_some());
+
+    let with_pose = TwoViewGeometryOptions { compute_relative_pose: true, ..Default::default() };
+    let g = estimate_two_view_geometry(&cam, &s.points1, &cam, &s.points2, &s.matches, &with_pose);
+    assert_eq!(g.config, TwoViewGeometryConfig::Uncalibrated);
+    let pose = g.cam2_from_cam1.expect("compute_relative_pose gives a pose from E = K2ᵀ F K1");
+    let dr = (pose.rotation.inverse() * s.cam2_from_cam1.rotation).angle().to_degrees();
+    assert!(dr < 2.0, "rotation error {dr}°");
+}
+
+#[test]
+fn stationary_matches_are_filtered() {
+    let p1 = vec![Vector2::new(10.0, 10.0), Vector2::new(50.0, 50.0)];
+    let p2 = vec![Vector2::new(11.0, 10.0), Vector2::new(80.0, 50.0)];
+    let kept = filter_stationary_matches(4.0, &p1, &p2, &[[0, 0], [1, 1], [0, 1]]);
+    assert_eq!(kept, vec![[1, 1], [0, 1]]);
 }
