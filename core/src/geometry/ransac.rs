@@ -1,14 +1,17 @@
 //! LO-RANSAC, exactly as COLMAP's `LORANSAC<Estimator, LocalEstimator>` (`colmap/optim/loransac.h`)
-//! with `RandomSampler` and `InlierSupportMeasurer`.
+//! with `RandomSampler` and `InlierSupportMeasurer` or `MEstimatorSupportMeasurer`.
 //!
 //! * **Sampling**: uniform, without replacement: a partial Fisher–Yates shuffle of the index
 //!   list (COLMAP's `RandomSampler::Sample` → `Shuffle(num_samples, &sample_idxs_)`), seeded
 //!   ([`RansacOptions::random_seed`], ChaCha8).
 //! * **Support**: the number of inliers (`r_i ≤ max_error²`, residuals are squared), ties broken
-//!   by the smaller sum of inlier residuals (`InlierSupportMeasurer::IsLeftBetter`).
+//!   by the smaller sum of inlier residuals (`InlierSupportMeasurer::IsLeftBetter`), or the MSAC
+//!   cost `Σ min(r_i, max_error²)` (`MEstimatorSupportMeasurer`), see [`SupportMeasure`].
 //! * **Local optimization**: whenever a minimal-sample model becomes the best one and has more
-//!   than `kMinNumSamples` inliers, the local (non-minimal) estimator is fitted to its inliers;
-//!   this repeats (at most 10 times) while the best inlier count grows.
+//!   than `kMinNumSamples` inliers, the local estimator is run on its inliers
+//!   ([`Estimator::estimate_local`]: a non-minimal fit, or a refinement of the current best model
+//!   as COLMAP does for a local estimator with `Refine`); this repeats (at most 10 times) while
+//!   the best inlier count grows.
 //! * **Trial count**: `ComputeNumTrials(n_inl, N, p, m) = ⌈log(1 − p) / log(1 − (n_inl/N)^k) · m⌉`
 //!   with `k = kMinNumSamples`; the upper bound is
 //!   `min(max_num_trials, ComputeNumTrials(min_inlier_ratio · N))` and the loop stops as soon as
@@ -36,6 +39,27 @@ pub trait Estimator {
     fn estimate(&self, x: &[Self::X], y: &[Self::Y], models: &mut Vec<Self::Model>);
     /// Writes the squared residual of every correspondence into `residuals` (same length as `x`).
     fn residuals(&self, x: &[Self::X], y: &[Self::Y], model: &Self::Model, residuals: &mut [f64]);
+    /// The local-optimization step of LO-RANSAC on the current inliers, given the current best
+    /// model. Default: a fresh non-minimal fit ([`Estimator::estimate`]). COLMAP's `loransac.h`
+    /// instead calls `LocalEstimator::Refine(X, Y, &model)` on a copy of the best model when the
+    /// local estimator has one (e.g. `FundamentalMatrixSampsonEstimator`); such estimators
+    /// override this and push the refined model (nothing if the refinement fails).
+    fn estimate_local(&self, x: &[Self::X], y: &[Self::Y], initial: &Self::Model, models: &mut Vec<Self::Model>) {
+        let _ = initial;
+        self.estimate(x, y, models);
+    }
+}
+
+/// How RANSAC ranks models (COLMAP's `SupportMeasurer` template argument).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SupportMeasure {
+    /// `InlierSupportMeasurer`: more inliers wins, ties broken by the smaller inlier residual sum.
+    #[default]
+    InlierCount,
+    /// `MEstimatorSupportMeasurer` (MSAC, Torr & Zisserman 2000): the smaller truncated cost
+    /// `Σᵢ min(rᵢ, max_error²)` wins. COLMAP 4.2 ranks its F and H hypotheses this way; it
+    /// prefers the more accurate of two models with similar inlier counts.
+    MEstimator,
 }
 
 /// COLMAP's `RANSACOptions`. [`Default`] is the value nested in pycolmap 4.2.1's
@@ -95,31 +119,54 @@ impl RansacOptions {
     }
 }
 
-/// COLMAP's `InlierSupportMeasurer::Support`.
+/// COLMAP's `InlierSupportMeasurer::Support` and `MEstimatorSupportMeasurer::Support` in one.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Support {
     pub num_inliers: usize,
     /// Sum of the (squared) residuals of the inliers.
     pub residual_sum: f64,
+    /// MSAC cost `Σᵢ min(rᵢ, max_residual)` over all correspondences.
+    pub score: f64,
 }
 
 impl Default for Support {
     fn default() -> Self {
-        Self { num_inliers: 0, residual_sum: f64::MAX }
+        Self { num_inliers: 0, residual_sum: f64::MAX, score: f64::MAX }
     }
 }
 
 impl Support {
-    /// `InlierSupportMeasurer::Evaluate`.
+    /// An empty accumulator (no correspondence seen yet).
+    pub fn zero() -> Self {
+        Self { num_inliers: 0, residual_sum: 0.0, score: 0.0 }
+    }
+
+    /// `InlierSupportMeasurer::Evaluate` and `MEstimatorSupportMeasurer::Evaluate`.
     pub fn evaluate(residuals: &[f64], max_residual: f64) -> Self {
-        let mut s = Support { num_inliers: 0, residual_sum: 0.0 };
+        let mut s = Support::zero();
+        s.accumulate(residuals, max_residual);
+        s
+    }
+
+    /// Adds the residuals of more correspondences.
+    fn accumulate(&mut self, residuals: &[f64], max_residual: f64) {
         for &r in residuals {
             if r <= max_residual {
-                s.num_inliers += 1;
-                s.residual_sum += r;
+                self.num_inliers += 1;
+                self.residual_sum += r;
+                self.score += r;
+            } else {
+                self.score += max_residual;
             }
         }
-        s
+    }
+
+    /// `IsLeftBetter` of the chosen measurer.
+    pub fn is_better_by(&self, other: &Support, measure: SupportMeasure) -> bool {
+        match measure {
+            SupportMeasure::InlierCount => self.is_better_than(other),
+            SupportMeasure::MEstimator => self.score < other.score,
+        }
     }
 
     /// `InlierSupportMeasurer::IsLeftBetter`: more inliers, or as many with a smaller residual sum.
@@ -182,6 +229,8 @@ const RESIDUAL_BLOCK: usize = 128;
 /// LO-RANSAC with a minimal estimator `E` and a local (non-minimal) estimator `L` on the same data.
 pub struct Ransac<E: Estimator, L: Estimator<X = E::X, Y = E::Y, Model = E::Model>> {
     pub options: RansacOptions,
+    /// How hypotheses are ranked ([`SupportMeasure::InlierCount`] unless set).
+    pub support_measure: SupportMeasure,
     pub estimator: E,
     pub local_estimator: L,
     // Reused buffers.
@@ -199,6 +248,7 @@ impl<E: Estimator, L: Estimator<X = E::X, Y = E::Y, Model = E::Model>> Ransac<E,
     pub fn new(options: RansacOptions, estimator: E, local_estimator: L) -> Self {
         Self {
             options,
+            support_measure: SupportMeasure::InlierCount,
             estimator,
             local_estimator,
             sample_idxs: Vec::new(),
@@ -210,6 +260,12 @@ impl<E: Estimator, L: Estimator<X = E::X, Y = E::Y, Model = E::Model>> Ransac<E,
             models: Vec::new(),
             local_models: Vec::new(),
         }
+    }
+
+    /// Ranks hypotheses by `measure` (COLMAP's `SupportMeasurer` template argument).
+    pub fn with_support_measure(mut self, measure: SupportMeasure) -> Self {
+        self.support_measure = measure;
+        self
     }
 
     /// COLMAP's `LORANSAC::Estimate`. `x` and `y` must have the same length.
@@ -261,31 +317,29 @@ impl<E: Estimator, L: Estimator<X = E::X, Y = E::Y, Model = E::Model>> Ransac<E,
             self.estimator.estimate(&self.x_sample, &self.y_sample, &mut self.models);
 
             for mi in 0..self.models.len() {
-                // Residuals in blocks, abandoning a model as soon as it cannot reach the best
-                // inlier count even if every remaining correspondence were an inlier. This
-                // changes no decision: such a model could never be `is_better_than` the best.
-                let mut support = Support { num_inliers: 0, residual_sum: 0.0 };
+                // Residuals in blocks, abandoning a model as soon as it cannot beat the best one
+                // whatever the remaining residuals are (inlier count: even if all of them were
+                // inliers; MSAC: the cost only grows). This changes no decision.
+                let measure = self.support_measure;
+                let mut support = Support::zero();
                 let mut hopeless = false;
                 let mut start = 0;
                 while start < n {
                     let end = (start + RESIDUAL_BLOCK).min(n);
                     let block = &mut self.residuals[start..end];
                     self.estimator.residuals(&x[start..end], &y[start..end], &self.models[mi], block);
-                    let (mut cnt, mut sum) = (0usize, 0.0f64);
-                    for &r in block.iter() {
-                        let inl = r <= max_residual;
-                        cnt += inl as usize;
-                        sum += if inl { r } else { 0.0 };
-                    }
-                    support.num_inliers += cnt;
-                    support.residual_sum += sum;
-                    if support.num_inliers + (n - end) < best_support.num_inliers {
+                    support.accumulate(block, max_residual);
+                    let cannot_win = match measure {
+                        SupportMeasure::InlierCount => support.num_inliers + (n - end) < best_support.num_inliers,
+                        SupportMeasure::MEstimator => support.score >= best_support.score,
+                    };
+                    if cannot_win {
                         hopeless = true;
                         break;
                     }
                     start = end;
                 }
-                if hopeless || !support.is_better_than(&best_support) {
+                if hopeless || !support.is_better_by(&best_support, measure) {
                     continue;
                 }
                 best_support = support;
@@ -304,12 +358,18 @@ impl<E: Estimator, L: Estimator<X = E::X, Y = E::Y, Model = E::Model>> Ransac<E,
                             }
                         }
                         self.local_models.clear();
-                        self.local_estimator.estimate(&self.x_inlier, &self.y_inlier, &mut self.local_models);
+                        let Some(initial) = best_model.as_ref() else { break };
+                        self.local_estimator.estimate_local(
+                            &self.x_inlier,
+                            &self.y_inlier,
+                            initial,
+                            &mut self.local_models,
+                        );
                         let prev_best_num_inliers = best_support.num_inliers;
                         for lm in &self.local_models {
                             self.local_estimator.residuals(x, y, lm, &mut self.residuals);
                             let local_support = Support::evaluate(&self.residuals, max_residual);
-                            if local_support.is_better_than(&best_support) {
+                            if local_support.is_better_by(&best_support, measure) {
                                 best_support = local_support;
                                 best_model = Some(lm.clone());
                                 best_model_is_local = true;
@@ -368,12 +428,26 @@ mod tests {
 
     #[test]
     fn support_tie_break_on_residual_sum() {
-        let a = Support { num_inliers: 5, residual_sum: 1.0 };
-        let b = Support { num_inliers: 5, residual_sum: 2.0 };
-        let c = Support { num_inliers: 6, residual_sum: 9.0 };
+        let a = Support { num_inliers: 5, residual_sum: 1.0, score: 0.0 };
+        let b = Support { num_inliers: 5, residual_sum: 2.0, score: 0.0 };
+        let c = Support { num_inliers: 6, residual_sum: 9.0, score: 0.0 };
         assert!(a.is_better_than(&b));
         assert!(!b.is_better_than(&a));
         assert!(c.is_better_than(&a));
         assert!(a.is_better_than(&Support::default()));
+    }
+
+    #[test]
+    fn msac_prefers_smaller_truncated_cost_over_more_inliers() {
+        // Threshold 1: `a` has 3 inliers but a cost of 0.9·3 + 1 = 3.7; `b` has 2 inliers and a
+        // cost of 0 + 0 + 1 + 1 = 2. Inlier counting prefers `a`, MSAC prefers `b`.
+        let a = Support::evaluate(&[0.9, 0.9, 0.9, 5.0], 1.0);
+        let b = Support::evaluate(&[0.0, 0.0, 5.0, 5.0], 1.0);
+        assert_eq!((a.num_inliers, b.num_inliers), (3, 2));
+        assert!((a.score - 3.7).abs() < 1e-12 && (b.score - 2.0).abs() < 1e-12);
+        assert!(a.is_better_by(&b, SupportMeasure::InlierCount));
+        assert!(b.is_better_by(&a, SupportMeasure::MEstimator));
+        assert!(!a.is_better_by(&b, SupportMeasure::MEstimator));
+        assert!(b.is_better_by(&Support::default(), SupportMeasure::MEstimator));
     }
 }

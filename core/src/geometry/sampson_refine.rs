@@ -11,7 +11,9 @@
 
 use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, Vector2, Vector3};
 
-use super::sampson::sampson_residual_and_gradient;
+use super::fundamental::FundamentalEightPoint;
+use super::ransac::Estimator;
+use super::sampson::{sampson_residual_and_gradient, squared_sampson_errors};
 
 /// Which manifold the matrix lives on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -200,6 +202,41 @@ pub fn refine_sampson(
     }
     let n = current.norm();
     (n > 0.0 && n.is_finite()).then(|| current / n)
+}
+
+/// COLMAP 4.2's `FundamentalMatrixSampsonEstimator`: the local estimator of the fundamental
+/// matrix LO-RANSAC when `use_sampson_refinement` is set. Instead of refitting the 8-point
+/// algorithm on the inliers, each local-optimization step refines the **current best model** on
+/// the current inliers by Sampson error ([`refine_sampson`], ≤ 25 iterations as COLMAP's
+/// `RefineFundamentalMatrixSampson`), so the hypothesis that RANSAC ranks (MSAC) is the one that
+/// minimizes the residual it is ranked by. `estimate` (a fresh fit without a starting model) is
+/// the normalized 8-point algorithm.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FundamentalSampsonLocal;
+
+impl Estimator for FundamentalSampsonLocal {
+    type X = Vector2<f64>;
+    type Y = Vector2<f64>;
+    type Model = Matrix3<f64>;
+    const MIN_NUM_SAMPLES: usize = 8;
+    fn estimate(&self, x: &[Vector2<f64>], y: &[Vector2<f64>], models: &mut Vec<Matrix3<f64>>) {
+        FundamentalEightPoint.estimate(x, y, models);
+    }
+    fn estimate_local(
+        &self,
+        x: &[Vector2<f64>],
+        y: &[Vector2<f64>],
+        initial: &Matrix3<f64>,
+        models: &mut Vec<Matrix3<f64>>,
+    ) {
+        let options = SampsonRefineOptions { max_iterations: 25, ..Default::default() };
+        if let Some(f) = refine_sampson(initial, x, y, EpipolarKind::Fundamental, &options) {
+            models.push(f);
+        }
+    }
+    fn residuals(&self, x: &[Vector2<f64>], y: &[Vector2<f64>], model: &Matrix3<f64>, residuals: &mut [f64]) {
+        squared_sampson_errors(model, x, y, residuals);
+    }
 }
 
 #[cfg(test)]

@@ -9,9 +9,13 @@
 //!   `(max_error / f̄₁ + max_error / f̄₂) / 2` (COLMAP's `CamFromImgThreshold`), `F` (7-point
 //!   minimal, 8-point local) and `H` (4-point DLT) on pixels; otherwise
 //!   `EstimateUncalibratedTwoViewGeometry` (`F` and `H` only).
-//! * `use_sampson_refinement`: the final `E`/`F` is refined on its inliers by Sampson error
-//!   ([`refine_sampson`]) and its inliers recomputed; the refined model replaces the RANSAC one
-//!   (unless it keeps fewer than half of the inliers).
+//! * `F` and `H` hypotheses are ranked by MSAC (COLMAP 4.2's `MEstimatorSupportMeasurer`:
+//!   smallest `Σ min(r_i, max_error²)`), not by inlier count.
+//! * `use_sampson_refinement`: the LO step of the `F` LO-RANSAC refines the current best `F` on
+//!   its inliers by Sampson error (COLMAP's `FundamentalMatrixSampsonEstimator`, see
+//!   [`FundamentalSampsonLocal`]) and the LO-RANSAC model is stored unchanged; the final `E` is
+//!   refined on its inliers ([`refine_sampson`]) and its inliers recomputed (the refined model
+//!   replaces the RANSAC one unless it keeps fewer than half of the inliers).
 //! * Decision (calibrated): `E` succeeded, `n_E / n_F > min_E_F_inlier_ratio` and
 //!   `n_E ≥ min_num_inliers` → `CALIBRATED` with the inliers of the larger of `E`/`F`, or
 //!   `PLANAR_OR_PANORAMIC` if `n_H / n_E > max_H_inlier_ratio` (taking `H`'s inliers when more);
@@ -29,10 +33,10 @@ use super::config::TwoViewGeometryConfig;
 use super::essential::EssentialFivePoint;
 use super::fundamental::{FundamentalEightPoint, FundamentalSevenPoint};
 use super::homography::HomographyDlt;
-use super::ransac::{Estimator, Ransac, RansacOptions, RansacReport, Support};
+use super::ransac::{Estimator, Ransac, RansacOptions, RansacReport, Support, SupportMeasure};
 use super::relative_pose::{calibration_matrix, essential_from_fundamental, normalized_matches, pose_from_essential};
 use super::sampson::squared_sampson_error;
-use super::sampson_refine::{refine_sampson, EpipolarKind, SampsonRefineOptions};
+use super::sampson_refine::{refine_sampson, EpipolarKind, FundamentalSampsonLocal, SampsonRefineOptions};
 use super::translation::Translation2;
 use crate::scene::{Camera, Rigid3};
 
@@ -296,7 +300,9 @@ fn estimate_homography_only(
         return TwoViewGeometry::with_config(TwoViewGeometryConfig::Degenerate);
     }
     let (p1, p2) = matched_points(points1, points2, matches);
-    let h = run_ransac(&options.ransac, HomographyDlt, HomographyDlt, &p1, &p2);
+    let h = Ransac::new(options.ransac.clone(), HomographyDlt, HomographyDlt)
+        .with_support_measure(SupportMeasure::MEstimator)
+        .estimate(&p1, &p2);
     let mut g = TwoViewGeometry::with_config(TwoViewGeometryConfig::Degenerate);
     g.h = h.model;
     if !h.success || h.support.num_inliers < options.min_num_inliers {
@@ -362,11 +368,21 @@ fn estimate_epipolar(
         r
     });
 
-    let mut f_report = run_ransac(&ransac_options, FundamentalSevenPoint, FundamentalEightPoint, &p1, &p2);
-    if options.use_sampson_refinement {
-        sampson_refine_report(&mut f_report, &p1, &p2, ransac_options.max_error, EpipolarKind::Fundamental);
-    }
-    let h_report = run_ransac(&ransac_options, HomographyDlt, HomographyDlt, &p1, &p2);
+    // COLMAP 4.2: F and H hypotheses are ranked by MSAC (`MEstimatorSupportMeasurer`); with
+    // `use_sampson_refinement` the LO step refines the best F by Sampson error
+    // (`FundamentalMatrixSampsonEstimator`) and the LO-RANSAC model is stored as is.
+    let f_report = if options.use_sampson_refinement {
+        Ransac::new(ransac_options.clone(), FundamentalSevenPoint, FundamentalSampsonLocal)
+            .with_support_measure(SupportMeasure::MEstimator)
+            .estimate(&p1, &p2)
+    } else {
+        Ransac::new(ransac_options.clone(), FundamentalSevenPoint, FundamentalEightPoint)
+            .with_support_measure(SupportMeasure::MEstimator)
+            .estimate(&p1, &p2)
+    };
+    let h_report = Ransac::new(ransac_options.clone(), HomographyDlt, HomographyDlt)
+        .with_support_measure(SupportMeasure::MEstimator)
+        .estimate(&p1, &p2);
 
     let mut g = TwoViewGeometry::with_config(TwoViewGeometryConfig::Degenerate);
     g.e = e_report.as_ref().and_then(|r| r.model);
