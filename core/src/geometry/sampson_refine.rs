@@ -204,10 +204,48 @@ pub fn refine_sampson(
     (n > 0.0 && n.is_finite()).then(|| current / n)
 }
 
+/// [`refine_sampson`] of a fundamental matrix on centred and commonly scaled points, as COLMAP's
+/// `RefineFundamentalMatrixSampson`: each image is translated to its centroid and both are scaled
+/// by one factor `s = √2 / √(d̄₁ d̄₂)` (`d̄ᵢ` = mean distance to the centroid). The Sampson error is
+/// invariant to translations of either image and only multiplied by `s²` under a common scale,
+/// so the minimizer is the same; the normal equations are far better conditioned than on raw
+/// pixels. Returns `F` in pixels, unit Frobenius norm.
+pub fn refine_fundamental_normalized(
+    f: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    options: &SampsonRefineOptions,
+) -> Option<Matrix3<f64>> {
+    if x1.is_empty() || x1.len() != x2.len() {
+        return None;
+    }
+    let centroid = |x: &[Vector2<f64>]| x.iter().sum::<Vector2<f64>>() / x.len() as f64;
+    let (c1, c2) = (centroid(x1), centroid(x2));
+    let mean_dist =
+        |x: &[Vector2<f64>], c: &Vector2<f64>| x.iter().map(|p| (p - c).norm()).sum::<f64>() / x.len() as f64;
+    let (d1, d2) = (mean_dist(x1, &c1), mean_dist(x2, &c2));
+    let s = std::f64::consts::SQRT_2 / (d1 * d2).sqrt();
+    if !(s.is_finite() && s > 0.0) {
+        return refine_sampson(f, x1, x2, EpipolarKind::Fundamental, options);
+    }
+    // T maps pixels to normalized points: x̂ = s (x − c).
+    let t = |c: &Vector2<f64>| Matrix3::new(s, 0.0, -s * c[0], 0.0, s, -s * c[1], 0.0, 0.0, 1.0);
+    let (t1, t2) = (t(&c1), t(&c2));
+    let n1: Vec<Vector2<f64>> = x1.iter().map(|p| (p - c1) * s).collect();
+    let n2: Vec<Vector2<f64>> = x2.iter().map(|p| (p - c2) * s).collect();
+    // x₂ᵀ F x₁ = x̂₂ᵀ (T₂⁻ᵀ F T₁⁻¹) x̂₁.
+    let (t1_inv, t2_inv) = (t1.try_inverse()?, t2.try_inverse()?);
+    let f_n = t2_inv.transpose() * f * t1_inv;
+    let refined_n = refine_sampson(&f_n, &n1, &n2, EpipolarKind::Fundamental, options)?;
+    let refined = t2.transpose() * refined_n * t1;
+    let norm = refined.norm();
+    (norm > 0.0 && norm.is_finite()).then(|| refined / norm)
+}
+
 /// COLMAP 4.2's `FundamentalMatrixSampsonEstimator`: the local estimator of the fundamental
 /// matrix LO-RANSAC when `use_sampson_refinement` is set. Instead of refitting the 8-point
 /// algorithm on the inliers, each local-optimization step refines the **current best model** on
-/// the current inliers by Sampson error ([`refine_sampson`], ≤ 25 iterations as COLMAP's
+/// the current inliers by Sampson error ([`refine_fundamental_normalized`], ≤ 25 iterations as COLMAP's
 /// `RefineFundamentalMatrixSampson`), so the hypothesis that RANSAC ranks (MSAC) is the one that
 /// minimizes the residual it is ranked by. `estimate` (a fresh fit without a starting model) is
 /// the normalized 8-point algorithm.
@@ -230,7 +268,7 @@ impl Estimator for FundamentalSampsonLocal {
         models: &mut Vec<Matrix3<f64>>,
     ) {
         let options = SampsonRefineOptions { max_iterations: 25, ..Default::default() };
-        if let Some(f) = refine_sampson(initial, x, y, EpipolarKind::Fundamental, &options) {
+        if let Some(f) = refine_fundamental_normalized(initial, x, y, &options) {
             models.push(f);
         }
     }
@@ -288,5 +326,30 @@ mod tests {
         let mut s: Vec<f64> = sv.iter().copied().collect();
         s.sort_by(|a, b| b.total_cmp(a));
         assert!((s[0] - s[1]).abs() < 1e-9 && s[2] < 1e-9, "{s:?}");
+    }
+
+    #[test]
+    fn normalized_refinement_reaches_a_lower_cost_than_the_pixel_one_and_recovers_exact_data() {
+        // Noisy data: the normalized refinement must not end above the raw-pixel one (same
+        // minimizer, better conditioning), and both must beat the 8-point start.
+        for seed in 0..10 {
+            let (_, x1, x2) = random_pixel_pair(seed, 80, 1.0);
+            let mut models = Vec::new();
+            super::super::fundamental::FundamentalEightPoint::solve(&x1, &x2, &mut models);
+            let f0 = models[0];
+            let opts = SampsonRefineOptions { max_iterations: 25, ..Default::default() };
+            let raw = refine_sampson(&f0, &x1, &x2, EpipolarKind::Fundamental, &opts).unwrap();
+            let nrm = refine_fundamental_normalized(&f0, &x1, &x2, &opts).unwrap();
+            let (c0, cr, cn) = (cost(&f0, &x1, &x2), cost(&raw, &x1, &x2), cost(&nrm, &x1, &x2));
+            assert!(cn < c0 && cn <= cr * (1.0 + 1e-6), "seed {seed}: {cn} vs raw {cr}, start {c0}");
+            assert!(nrm.determinant().abs() < 1e-12 && (nrm.norm() - 1.0).abs() < 1e-12);
+        }
+        // Noise-free data from a perturbed start: the true F is recovered (local estimator path).
+        let (f_true, x1, x2) = random_pixel_pair(7, 60, 0.0);
+        let f_start = f_true / f_true.norm() + Matrix3::from_fn(|r, c| 1e-6 * ((r * 3 + c) as f64 - 4.0));
+        let mut out = Vec::new();
+        FundamentalSampsonLocal.estimate_local(&x1, &x2, &f_start, &mut out);
+        assert_eq!(out.len(), 1);
+        assert!(super::super::test_util::same_up_to_scale(&out[0], &f_true, 1e-6));
     }
 }
