@@ -74,15 +74,16 @@ def make_problem(case, seed, path):
 
 
 def run_ours(binary, path, args):
-    """Runs `ba_bench solve`; also returns its peak resident memory (MiB) in vals["peak_rss_mib"]."""
-    proc = subprocess.Popen([binary, "solve", path] + args, stdout=subprocess.PIPE, text=True)
-    out = proc.stdout.read()
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode != 0:
-        raise RuntimeError(f"{binary} solve {path} exited with {proc.returncode}")
-    vals = dict(re.findall(r"(\w+)=(\S+)", out))
-    vals["peak_rss_mib"] = usage.ru_maxrss / 1024.0
+    """Runs `ba_bench solve`; vals["peak_rss_mib"] is its peak resident memory, measured by
+    /usr/bin/time (the rusage of a child that Python starts by vfork reports the parent's pages)."""
+    cmd = [binary, "solve", path] + args
+    timer = shutil.which("time", path="/usr/bin")
+    if timer:
+        cmd = [timer, "-f", "peak_rss_kb=%M"] + cmd
+    proc = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    vals = dict(re.findall(r"(\w+)=(\S+)", proc.stdout))
+    rss = re.search(r"peak_rss_kb=(\d+)", proc.stderr)
+    vals["peak_rss_mib"] = int(rss.group(1)) / 1024.0 if rss else float("nan")
     return float(vals["time_s"]), float(vals["final_rms_px"]), int(vals["iterations"]), vals
 
 

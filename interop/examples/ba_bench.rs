@@ -98,7 +98,7 @@ fn main() -> Result<(), String> {
     let s = bundle_adjust(&mut rec, &o).map_err(|e| e.to_string())?;
     let time = t.elapsed().as_secs_f64();
     println!(
-        "time_s={time:.4} initial_rms_px={initial:.9} final_rms_px={:.9} iterations={} termination={} solver={} summary_final_rms_px={:.9} t_solver={:.3} t_eval={:.3} t_lin={:.3} t_solve={:.3}",
+        "time_s={time:.4} initial_rms_px={initial:.9} final_rms_px={:.9} iterations={} termination={} solver={} summary_final_rms_px={:.9} t_solver={:.3} t_eval={:.3} t_lin={:.3} t_solve={:.3} linear_iterations={} mixed_fallbacks={}",
         rms(&rec),
         s.iterations,
         s.termination.name(),
@@ -107,7 +107,9 @@ fn main() -> Result<(), String> {
         s.time_solver_s,
         s.time_evaluate_s,
         s.time_linearize_s,
-        s.time_linear_solve_s
+        s.time_linear_solve_s,
+        s.linear_solver_iterations,
+        s.mixed_precision_fallbacks
     );
     Ok(())
 }

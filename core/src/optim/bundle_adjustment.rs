@@ -238,6 +238,10 @@ pub struct BaSummary {
     pub time_linearize_s: f64,
     pub time_linear_solve_s: f64,
     pub time_solver_s: f64,
+    /// Linear-solver iterations (PCG or mixed-precision refinement steps) and mixed-precision
+    /// fallbacks to f64 (see [`lm::SolverSummary`]).
+    pub linear_solver_iterations: usize,
+    pub mixed_precision_fallbacks: usize,
 }
 
 impl BaSummary {
@@ -694,6 +698,8 @@ fn run(
         time_linearize_s: s.time_linearize_s,
         time_linear_solve_s: s.time_linear_solve_s,
         time_solver_s: s.total_time_s,
+        linear_solver_iterations: s.linear_solver_iterations,
+        mixed_precision_fallbacks: s.mixed_precision_fallbacks,
     })
 }
 

@@ -173,8 +173,11 @@ pub struct SolverSummary {
     pub num_residuals: usize,
     pub num_free_parameters: usize,
     pub total_time_s: f64,
-    /// Total PCG iterations (iterative Schur only).
+    /// Total PCG iterations (iterative Schur) or iterative-refinement steps (mixed-precision
+    /// dense Schur).
     pub linear_solver_iterations: usize,
+    /// Mixed-precision dense solves that fell back to the f64 factorization.
+    pub mixed_precision_fallbacks: usize,
     /// Wall time in residual/Jacobian evaluation, in forming `JᵀJ` blocks, and in the linear
     /// solves (Schur complement, factorization, back substitution).
     pub time_evaluate_s: f64,
@@ -222,6 +225,7 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
         num_free_parameters: program.n_free,
         total_time_s: 0.0,
         linear_solver_iterations: 0,
+        mixed_precision_fallbacks: 0,
         time_evaluate_s: 0.0,
         time_linearize_s: 0.0,
         time_linear_solve_s: 0.0,
@@ -359,6 +363,7 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
         let solved = solver.solve(&st, &lin, &d2, &mut y);
         summary.time_linear_solve_s += ts.elapsed().as_secs_f64();
         summary.linear_solver_iterations += solver.last_cg_iterations;
+        summary.mixed_precision_fallbacks = solver.mixed_fallbacks;
         let model_cost_change = match solved {
             Ok(()) => model_cost_change(&program, &jac, &res, &y),
             Err(SolveFailure::NotPositiveDefinite) | Err(SolveFailure::NonFinite) => f64::NAN,

@@ -728,7 +728,7 @@ impl MixedPrecision {
     }
 
     /// Assembles `S` (f32) and `b` (`rhs`, f64), then `x` solves `S x = b` to
-    /// [`MIXED_PRECISION_TOLERANCE`]; false when it could not.
+    /// [`MIXED_PRECISION_TOLERANCE`]: the number of refinement steps, or None when it could not.
     fn solve(
         &mut self,
         st: &SchurStructure,
@@ -737,7 +737,7 @@ impl MixedPrecision {
         d2: &[f64],
         rhs: &mut [f64],
         x: &mut [f64],
-    ) -> bool {
+    ) -> Option<usize> {
         let n = st.n_f;
         let fp = SyncPtr(self.factor.as_mut_ptr());
         let rp = SyncPtr(rhs.as_mut_ptr());
@@ -771,16 +771,16 @@ impl MixedPrecision {
         )
         .is_err()
         {
-            return false;
+            return None;
         }
         let b: &[f64] = rhs;
         let b_norm = dot(b, b).sqrt();
         x.iter_mut().for_each(|v| *v = 0.0);
         if b_norm == 0.0 {
-            return true;
+            return Some(0);
         }
         self.residual.copy_from_slice(b);
-        for _ in 0..MIXED_PRECISION_MAX_STEPS {
+        for step in 1..=MIXED_PRECISION_MAX_STEPS {
             // x += (L Lᵀ)⁻¹ r in f32.
             for (r32, r) in self.r32.iter_mut().zip(&self.residual) {
                 *r32 = *r as f32;
@@ -800,13 +800,13 @@ impl MixedPrecision {
                 r_norm2 += *r * *r;
             }
             if !r_norm2.is_finite() {
-                return false;
+                return None;
             }
             if r_norm2.sqrt() <= MIXED_PRECISION_TOLERANCE * b_norm {
-                return true;
+                return Some(step);
             }
         }
-        false
+        None
     }
 }
 
@@ -853,6 +853,8 @@ pub(crate) struct SchurSolver {
     pub max_cg_iterations: usize,
     pub eta: f64,
     pub last_cg_iterations: usize,
+    /// Mixed-precision solves that the f64 factorization had to redo.
+    pub mixed_fallbacks: usize,
 }
 
 impl SchurSolver {
@@ -886,6 +888,7 @@ impl SchurSolver {
             max_cg_iterations,
             eta,
             last_cg_iterations: 0,
+            mixed_fallbacks: 0,
         };
         match kind {
             LinearSolverKind::DenseSchur => {
@@ -1131,9 +1134,11 @@ impl SchurSolver {
     ) -> Result<(), SolveFailure> {
         let n = st.n_f;
         if let Some(mixed) = self.mixed.as_mut() {
-            if mixed.solve(st, lin, &self.vinv, d2, &mut self.rhs, yf) {
+            if let Some(steps) = mixed.solve(st, lin, &self.vinv, d2, &mut self.rhs, yf) {
+                self.last_cg_iterations = steps;
                 return Ok(());
             }
+            self.mixed_fallbacks += 1;
             // Not positive definite in f32 or the refinement stalled: the f64 factorization
             // decides (its buffer is made on first need).
             if self.dense.is_empty() {
