@@ -694,6 +694,31 @@ const MIXED_PRECISION_MAX_STEPS: usize = 10;
 /// f64 factorization reaches ~1e-13 here; LM needs far less (Ceres' inexact steps use 0.1).
 const MIXED_PRECISION_TOLERANCE: f64 = 1e-10;
 
+/// Cholesky `S = L Lᵀ` in place (f64 or f32), `S` given by its lower triangle in a row-major
+/// `n × n` buffer. That buffer is the upper triangle of a column-major matrix; its transpose
+/// view holds S's lower triangle, which faer factors in place. False if `S` is not positive
+/// definite.
+fn factor_lower_rows_in_place<T: faer::traits::RealField>(buf: &mut [T], n: usize, mem: &mut MemBuffer) -> bool {
+    let a = MatMut::from_column_major_slice_mut(buf, n, n).transpose_mut();
+    faer::linalg::cholesky::llt::factor::cholesky_in_place(
+        a,
+        LltRegularization::default(),
+        Par::rayon(0),
+        MemStack::new(mem),
+        Default::default(),
+    )
+    .is_ok()
+}
+
+/// `x ← (L Lᵀ)⁻¹ x` with the factor of [`factor_lower_rows_in_place`].
+fn solve_with_lower_rows<T: faer::traits::RealField>(buf: &[T], n: usize, x: &mut [T]) {
+    let l = faer::MatRef::from_column_major_slice(buf, n, n).transpose();
+    let mut x = MatMut::from_column_major_slice_mut(x, n, 1);
+    let par = Par::rayon(0);
+    faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, x.as_mut(), par);
+    faer::linalg::triangular_solve::solve_upper_triangular_in_place(l.transpose(), x.as_mut(), par);
+}
+
 /// Mixed-precision solve of the dense reduced system `S x = b` (Higham, "Accuracy and Stability
 /// of Numerical Algorithms", §12.1, iterative refinement): each block row of `S` is assembled in
 /// f64 and stored rounded to f32, `S ≈ L Lᵀ` is factored there (half the memory and memory
@@ -760,17 +785,7 @@ impl MixedPrecision {
                 }
             },
         );
-        let a = MatMut::from_column_major_slice_mut(&mut self.factor, n, n).transpose_mut();
-        let par = Par::rayon(0);
-        if faer::linalg::cholesky::llt::factor::cholesky_in_place(
-            a,
-            LltRegularization::default(),
-            par,
-            MemStack::new(&mut self.mem),
-            Default::default(),
-        )
-        .is_err()
-        {
+        if !factor_lower_rows_in_place(&mut self.factor, n, &mut self.mem) {
             return None;
         }
         let b: &[f64] = rhs;
@@ -785,10 +800,7 @@ impl MixedPrecision {
             for (r32, r) in self.r32.iter_mut().zip(&self.residual) {
                 *r32 = *r as f32;
             }
-            let l = faer::MatRef::from_column_major_slice(&self.factor, n, n).transpose();
-            let mut z = MatMut::from_column_major_slice_mut(&mut self.r32, n, 1);
-            faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, z.as_mut(), par);
-            faer::linalg::triangular_solve::solve_upper_triangular_in_place(l.transpose(), z.as_mut(), par);
+            solve_with_lower_rows(&self.factor, n, &mut self.r32);
             for (xi, zi) in x.iter_mut().zip(&self.r32) {
                 *xi += *zi as f64;
             }
@@ -1165,27 +1177,12 @@ impl SchurSolver {
         if use_gemm {
             self.eliminate_with_gemm(st, lin);
         }
-        // The buffer holds S's lower triangle row-major = the upper triangle of a column-major
-        // matrix; its transpose view has S's lower triangle, which faer factors in place.
-        let a = MatMut::from_column_major_slice_mut(&mut self.dense, n, n).transpose_mut();
         let mem = self.dense_mem.as_mut().expect("dense scratch");
-        let par = Par::rayon(0);
-        if faer::linalg::cholesky::llt::factor::cholesky_in_place(
-            a,
-            LltRegularization::default(),
-            par,
-            MemStack::new(mem),
-            Default::default(),
-        )
-        .is_err()
-        {
+        if !factor_lower_rows_in_place(&mut self.dense, n, mem) {
             return Err(SolveFailure::NotPositiveDefinite);
         }
         yf.copy_from_slice(&self.rhs);
-        let l = faer::MatRef::from_column_major_slice(&self.dense, n, n).transpose();
-        let mut x = MatMut::from_column_major_slice_mut(yf, n, 1);
-        faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, x.as_mut(), par);
-        faer::linalg::triangular_solve::solve_upper_triangular_in_place(l.transpose(), x.as_mut(), par);
+        solve_with_lower_rows(&self.dense, n, yf);
         Ok(())
     }
 
