@@ -222,6 +222,10 @@ fn dense_sparse_and_pcg_agree() {
     assert_eq!(results[3].0.iterations, s0.iterations);
     assert_eq!(results[4].0.linear_solver, Some(LinearSolverKind::DenseSchur));
     assert_eq!(results[4].0.iterations, s0.iterations);
+    // The mixed path ran (refinement steps are counted only there) and never fell back.
+    assert_eq!(s0.linear_solver_iterations, 0);
+    assert!(results[4].0.linear_solver_iterations >= results[4].0.iterations, "{:?}", results[4].0);
+    assert_eq!(results[4].0.mixed_precision_fallbacks, 0);
 }
 
 /// Keeps each point's observations only in a window of `w` consecutive images (a chain-like
