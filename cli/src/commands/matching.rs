@@ -6,7 +6,8 @@
 //! * Descriptors are prepared once per image ([`PreparedDescriptors`]) and matched with COLMAP's
 //!   `SiftMatchingOptions` defaults (ratio 0.8, distance 0.7, cross check, ≤ 32768 matches).
 //! * Verification: [`estimate_two_view_geometry`] with pycolmap's `TwoViewGeometryOptions()`
-//!   defaults and the two images' cameras from the database; RANSAC is seeded per pair with
+//!   defaults plus gluemap's robust polish of the stored `F` / `E` (`--no-polish`: COLMAP's models
+//!   exactly), and the two images' cameras from the database; RANSAC is seeded per pair with
 //!   `seed ⊕ pair_id`, so results do not depend on the thread schedule.
 //! * Like COLMAP, every processed pair gets a `matches` row and a `two_view_geometries` row
 //!   (possibly empty, `DEGENERATE`). Pairs that already have both rows are skipped (resumable);
@@ -49,6 +50,10 @@ pub struct MatchArgs {
     /// Seed of every random choice (RANSAC sampling, retrieval vocabulary).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Store the LO-RANSAC F and E exactly as COLMAP does, without gluemap's robust polish
+    /// (Cauchy IRLS on the Sampson errors, core/src/geometry/epipolar_polish.rs).
+    #[arg(long)]
+    no_polish: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -234,7 +239,10 @@ pub fn run(args: MatchArgs) -> Result<(), CliError> {
     drop(features);
 
     let match_options = SiftMatchingOptions::default();
-    let base_geometry = TwoViewGeometryOptions::default();
+    let mut base_geometry = TwoViewGeometryOptions::default();
+    if args.no_polish {
+        base_geometry.polish = None;
+    }
     let progress = indicatif::ProgressBar::new(todo.len() as u64);
     progress.set_style(
         indicatif::ProgressStyle::with_template("match {bar:30} {pos}/{len} pairs, {elapsed} (eta {eta})")

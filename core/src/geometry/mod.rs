@@ -6,6 +6,7 @@
 
 pub mod absolute_pose;
 pub mod config;
+pub mod epipolar_polish;
 pub mod essential;
 pub mod fundamental;
 pub mod homography;

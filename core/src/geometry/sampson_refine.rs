@@ -130,6 +130,16 @@ fn cost(f: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> f64 {
     x1.iter().zip(x2).map(|(a, b)| super::sampson::squared_sampson_error(f, a, b)).sum()
 }
 
+/// `Σ wᵢ rᵢ²` (all weights 1 when `weights` is `None`).
+fn weighted_cost(f: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>], weights: Option<&[f64]>) -> f64 {
+    match weights {
+        None => cost(f, x1, x2),
+        Some(w) => {
+            x1.iter().zip(x2).zip(w).map(|((a, b), w)| w * super::sampson::squared_sampson_error(f, a, b)).sum()
+        }
+    }
+}
+
 /// Refines `f` on the correspondences `x1[i] ↔ x2[i]` (pixels for `F`, normalized coordinates for
 /// `E`); returns the refined matrix scaled to unit Frobenius norm, or `None` if `f` is zero or the
 /// data too small (fewer than 8 correspondences). Never returns a matrix with a larger cost.
@@ -140,7 +150,20 @@ pub fn refine_sampson(
     kind: EpipolarKind,
     options: &SampsonRefineOptions,
 ) -> Option<Matrix3<f64>> {
-    if x1.len() < 8 || x1.len() != x2.len() {
+    refine_sampson_weighted(f, x1, x2, None, kind, options)
+}
+
+/// [`refine_sampson`] of the weighted cost `Σ wᵢ rᵢ²` (`wᵢ ≥ 0`, one per correspondence; `None`
+/// = all 1): the inner solve of an iteratively reweighted robust refinement.
+pub fn refine_sampson_weighted(
+    f: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    weights: Option<&[f64]>,
+    kind: EpipolarKind,
+    options: &SampsonRefineOptions,
+) -> Option<Matrix3<f64>> {
+    if x1.len() < 8 || x1.len() != x2.len() || weights.is_some_and(|w| w.len() != x1.len()) {
         return None;
     }
     let scale = f.norm();
@@ -153,17 +176,18 @@ pub fn refine_sampson(
         EpipolarKind::Essential => 6,
     };
     let mut current = state.matrix();
-    let mut current_cost = cost(&current, x1, x2);
+    let mut current_cost = weighted_cost(&current, x1, x2, weights);
     let mut lambda = 1e-4;
     for _ in 0..options.max_iterations {
         let dfdp = state.jacobian();
         let mut jtj = SMatrix::<f64, 7, 7>::zeros();
         let mut jtr = SVector::<f64, 7>::zeros();
-        for (a, b) in x1.iter().zip(x2) {
+        for (i, (a, b)) in x1.iter().zip(x2).enumerate() {
+            let w = weights.map_or(1.0, |w| w[i]);
             let (r, g) = sampson_residual_and_gradient(&current, a, b);
             let jrow = g * dfdp; // 1 × 7
-            jtj += jrow.transpose() * jrow;
-            jtr += jrow.transpose() * r;
+            jtj += w * jrow.transpose() * jrow;
+            jtr += w * jrow.transpose() * r;
         }
         let mut improved = false;
         for _ in 0..10 {
@@ -184,7 +208,7 @@ pub fn refine_sampson(
             };
             let cand = state.retract(&delta.as_slice()[..np]);
             let cand_m = cand.matrix();
-            let cand_cost = cost(&cand_m, x1, x2);
+            let cand_cost = weighted_cost(&cand_m, x1, x2, weights);
             if cand_cost < current_cost {
                 let rel = (current_cost - cand_cost) / current_cost.max(f64::MIN_POSITIVE);
                 state = cand;
@@ -216,6 +240,19 @@ pub fn refine_fundamental_normalized(
     x2: &[Vector2<f64>],
     options: &SampsonRefineOptions,
 ) -> Option<Matrix3<f64>> {
+    refine_fundamental_normalized_weighted(f, x1, x2, None, options)
+}
+
+/// [`refine_fundamental_normalized`] of the weighted cost `Σ wᵢ rᵢ²` (see
+/// [`refine_sampson_weighted`]); the common scale multiplies every term by `s²`, so the weights
+/// keep their meaning.
+pub fn refine_fundamental_normalized_weighted(
+    f: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    weights: Option<&[f64]>,
+    options: &SampsonRefineOptions,
+) -> Option<Matrix3<f64>> {
     if x1.is_empty() || x1.len() != x2.len() {
         return None;
     }
@@ -226,7 +263,7 @@ pub fn refine_fundamental_normalized(
     let (d1, d2) = (mean_dist(x1, &c1), mean_dist(x2, &c2));
     let s = std::f64::consts::SQRT_2 / (d1 * d2).sqrt();
     if !(s.is_finite() && s > 0.0) {
-        return refine_sampson(f, x1, x2, EpipolarKind::Fundamental, options);
+        return refine_sampson_weighted(f, x1, x2, weights, EpipolarKind::Fundamental, options);
     }
     // T maps pixels to normalized points: x̂ = s (x − c).
     let t = |c: &Vector2<f64>| Matrix3::new(s, 0.0, -s * c[0], 0.0, s, -s * c[1], 0.0, 0.0, 1.0);
@@ -236,7 +273,7 @@ pub fn refine_fundamental_normalized(
     // x₂ᵀ F x₁ = x̂₂ᵀ (T₂⁻ᵀ F T₁⁻¹) x̂₁.
     let (t1_inv, t2_inv) = (t1.try_inverse()?, t2.try_inverse()?);
     let f_n = t2_inv.transpose() * f * t1_inv;
-    let refined_n = refine_sampson(&f_n, &n1, &n2, EpipolarKind::Fundamental, options)?;
+    let refined_n = refine_sampson_weighted(&f_n, &n1, &n2, weights, EpipolarKind::Fundamental, options)?;
     let refined = t2.transpose() * refined_n * t1;
     let norm = refined.norm();
     (norm > 0.0 && norm.is_finite()).then(|| refined / norm)

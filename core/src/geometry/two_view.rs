@@ -16,6 +16,11 @@
 //!   [`FundamentalSampsonLocal`]) and the LO-RANSAC model is stored unchanged; the final `E` is
 //!   refined on its inliers ([`refine_sampson`]) and its inliers recomputed (the refined model
 //!   replaces the RANSAC one unless it keeps fewer than half of the inliers).
+//! * `polish` (gluemap, not COLMAP; on by default): after LO-RANSAC the final `E` and `F` are
+//!   polished by a Cauchy-weighted Sampson refinement ([`polish_epipolar`]) and their inliers
+//!   recomputed at `max_error`, before the decision below. Measured on the scenes of
+//!   ../shared/data (bench/frontend/seeds.py), it raises the relative-pose AUC@5 of the stored
+//!   models above COLMAP's (bench/frontend/results.md).
 //! * Decision (calibrated): `E` succeeded, `n_E / n_F > min_E_F_inlier_ratio` and
 //!   `n_E ≥ min_num_inliers` → `CALIBRATED` with the inliers of the larger of `E`/`F`, or
 //!   `PLANAR_OR_PANORAMIC` if `n_H / n_E > max_H_inlier_ratio` (taking `H`'s inliers when more);
@@ -30,6 +35,7 @@
 use nalgebra::{Matrix3, Vector2};
 
 use super::config::TwoViewGeometryConfig;
+use super::epipolar_polish::{polish_epipolar, EpipolarPolishOptions};
 use super::essential::EssentialFivePoint;
 use super::fundamental::{FundamentalEightPoint, FundamentalSevenPoint};
 use super::homography::HomographyDlt;
@@ -41,7 +47,8 @@ use super::translation::Translation2;
 use crate::scene::{Camera, Rigid3};
 
 /// COLMAP's `TwoViewGeometryOptions`; [`Default`] = pycolmap 4.2.1 `TwoViewGeometryOptions()`
-/// (with a fixed `ransac.random_seed` instead of COLMAP's "random").
+/// (with a fixed `ransac.random_seed` instead of COLMAP's "random"), plus gluemap's `polish`
+/// (on by default; `polish: None` reproduces COLMAP's stored models).
 #[derive(Debug, Clone, PartialEq)]
 pub struct TwoViewGeometryOptions {
     pub min_num_inliers: usize,
@@ -58,6 +65,9 @@ pub struct TwoViewGeometryOptions {
     pub stationary_matches_max_error: f64,
     pub force_h_use: bool,
     pub use_sampson_refinement: bool,
+    /// gluemap's robust polish of the final `F` and `E` ([`polish_epipolar`]); `None` = COLMAP's
+    /// behaviour exactly (the LO-RANSAC models are stored as they are).
+    pub polish: Option<EpipolarPolishOptions>,
     pub compute_relative_pose: bool,
     pub ransac: RansacOptions,
 }
@@ -77,6 +87,7 @@ impl Default for TwoViewGeometryOptions {
             stationary_matches_max_error: 4.0,
             force_h_use: false,
             use_sampson_refinement: true,
+            polish: Some(EpipolarPolishOptions::default()),
             compute_relative_pose: false,
             ransac: RansacOptions::default(),
         }
@@ -166,6 +177,25 @@ fn sampson_refine_report(
         report.inlier_mask = residuals.iter().map(|&r| r <= max_residual).collect();
         report.model = Some(refined);
     }
+}
+
+/// Replaces a successful epipolar model by its [`polish_epipolar`] result and recomputes the inlier
+/// mask and support at `max_error`, as [`sampson_refine_report`] does.
+fn polish_report(
+    report: &mut RansacReport<Matrix3<f64>>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    max_error: f64,
+    kind: EpipolarKind,
+    options: &EpipolarPolishOptions,
+) {
+    let Some(model) = report.model.filter(|_| report.success) else { return };
+    let Some(polished) = polish_epipolar(&model, x1, x2, max_error, kind, options) else { return };
+    let max_residual = max_error * max_error;
+    let residuals: Vec<f64> = x1.iter().zip(x2).map(|(a, b)| squared_sampson_error(&polished, a, b)).collect();
+    report.support = Support::evaluate(&residuals, max_residual);
+    report.inlier_mask = residuals.iter().map(|&r| r <= max_residual).collect();
+    report.model = Some(polished);
 }
 
 fn extract_inliers(matches: &[[u32; 2]], mask: &[bool]) -> Vec<[u32; 2]> {
@@ -357,6 +387,9 @@ fn estimate_epipolar(
         if options.use_sampson_refinement {
             sampson_refine_report(&mut r, &n1, &n2, eo.max_error, EpipolarKind::Essential);
         }
+        if let Some(polish) = &options.polish {
+            polish_report(&mut r, &n1, &n2, eo.max_error, EpipolarKind::Essential, polish);
+        }
         // Map the mask back to all matches.
         if r.success {
             let mut mask = vec![false; p1.len()];
@@ -371,7 +404,7 @@ fn estimate_epipolar(
     // COLMAP 4.2: F and H hypotheses are ranked by MSAC (`MEstimatorSupportMeasurer`); with
     // `use_sampson_refinement` the LO step refines the best F by Sampson error
     // (`FundamentalMatrixSampsonEstimator`) and the LO-RANSAC model is stored as is.
-    let f_report = if options.use_sampson_refinement {
+    let mut f_report = if options.use_sampson_refinement {
         Ransac::new(ransac_options.clone(), FundamentalSevenPoint, FundamentalSampsonLocal)
             .with_support_measure(SupportMeasure::MEstimator)
             .estimate(&p1, &p2)
@@ -380,6 +413,9 @@ fn estimate_epipolar(
             .with_support_measure(SupportMeasure::MEstimator)
             .estimate(&p1, &p2)
     };
+    if let Some(polish) = &options.polish {
+        polish_report(&mut f_report, &p1, &p2, ransac_options.max_error, EpipolarKind::Fundamental, polish);
+    }
     let h_report = Ransac::new(ransac_options.clone(), HomographyDlt, HomographyDlt)
         .with_support_measure(SupportMeasure::MEstimator)
         .estimate(&p1, &p2);
