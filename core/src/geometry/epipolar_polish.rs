@@ -133,9 +133,8 @@ mod tests {
                 .collect();
             let opts = SampsonRefineOptions { max_iterations: 25, ..Default::default() };
             let ls = refine_fundamental_normalized_weighted(&f_true, &clean1, &noisy2, None, &opts).unwrap();
-            let polished =
-                polish_epipolar(&ls, &clean1, &noisy2, 4.0, EpipolarKind::Fundamental, &Default::default())
-                    .unwrap_or(ls);
+            let polished = polish_epipolar(&ls, &clean1, &noisy2, 4.0, EpipolarKind::Fundamental, &Default::default())
+                .unwrap_or(ls);
             let (e_ls, e_pol) = (rms_on(&ls, &clean1, &clean2), rms_on(&polished, &clean1, &clean2));
             assert!(polished.determinant().abs() < 1e-10, "rank 2 kept");
             if e_pol < e_ls {

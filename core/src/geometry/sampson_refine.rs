@@ -134,9 +134,7 @@ fn cost(f: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> f64 {
 fn weighted_cost(f: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>], weights: Option<&[f64]>) -> f64 {
     match weights {
         None => cost(f, x1, x2),
-        Some(w) => {
-            x1.iter().zip(x2).zip(w).map(|((a, b), w)| w * super::sampson::squared_sampson_error(f, a, b)).sum()
-        }
+        Some(w) => x1.iter().zip(x2).zip(w).map(|((a, b), w)| w * super::sampson::squared_sampson_error(f, a, b)).sum(),
     }
 }
 
