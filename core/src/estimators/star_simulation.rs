@@ -79,6 +79,63 @@ pub struct SimulatedStars {
     pub swapped: Vec<(usize, ImageId, ImageId)>,
 }
 
+/// Zero-mean Gaussian noise of one simulated member pose (see the module docs). Shared by
+/// [`simulate_stars`] and the simulated feedforward backend (`gluemap-synthetic`), so both use
+/// one noise model.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PoseNoise {
+    /// Standard deviation (degrees) of the rotation-noise angle, about a uniformly random axis.
+    pub rotation_noise_deg: f64,
+    /// Standard deviation (degrees) of the rotation of the member's position about an axis ⊥ it.
+    pub direction_noise_deg: f64,
+    /// The baseline `‖p‖` is multiplied by `max(0.05, 1 + N(0, σ²))`.
+    pub baseline_noise_rel: f64,
+    /// The focal length is multiplied by `1 + N(0, σ²)`.
+    pub focal_noise_rel: f64,
+}
+
+impl PoseNoise {
+    /// Every standard deviation multiplied by `k` (a per-star difficulty factor).
+    pub fn scaled(&self, k: f64) -> Self {
+        Self {
+            rotation_noise_deg: self.rotation_noise_deg * k,
+            direction_noise_deg: self.direction_noise_deg * k,
+            baseline_noise_rel: self.baseline_noise_rel * k,
+            focal_noise_rel: self.focal_noise_rel * k,
+        }
+    }
+}
+
+/// Perturbs one member's relative pose: `rel = R_ij` (`cam_j_from_cam_i`) and its position
+/// `p = s R_i (c_j − c_i)` in the centre frame. Rotation noise left-multiplies `rel`, direction
+/// noise rotates `p` about an axis ⊥ `p`, baseline noise scales `‖p‖` (in this order; the random
+/// draws happen in this order too, which keeps seeded outputs stable).
+pub fn perturb_member_pose(
+    rng: &mut ChaCha8Rng,
+    rel: UnitQuaternion<f64>,
+    p: Vector3<f64>,
+    noise: &PoseNoise,
+) -> (UnitQuaternion<f64>, Vector3<f64>) {
+    let rel = noise_rotation(rng, noise.rotation_noise_deg) * rel;
+    let mut p = perturb_direction(rng, &p, noise.direction_noise_deg);
+    if noise.baseline_noise_rel > 0.0 {
+        p *= (1.0 + noise.baseline_noise_rel * gaussian(rng)).max(0.05);
+    }
+    (rel, p)
+}
+
+/// An outlier member: a uniformly random rotation and a uniformly random direction of the same
+/// length as `p`.
+pub fn outlier_member_pose(rng: &mut ChaCha8Rng, p: &Vector3<f64>) -> (UnitQuaternion<f64>, Vector3<f64>) {
+    let rel = random_rotation(rng);
+    (rel, random_unit(rng) * p.norm())
+}
+
+/// A focal length `f · (1 + N(0, σ²))` with `σ = noise.focal_noise_rel`.
+pub fn perturb_focal(rng: &mut ChaCha8Rng, focal: f64, noise: &PoseNoise) -> f64 {
+    focal * (1.0 + noise.focal_noise_rel * gaussian(rng))
+}
+
 /// A Gaussian angle (radians) with standard deviation `sigma_deg`, about a random unit axis.
 fn noise_rotation(rng: &mut ChaCha8Rng, sigma_deg: f64) -> UnitQuaternion<f64> {
     if sigma_deg <= 0.0 {
@@ -88,14 +145,15 @@ fn noise_rotation(rng: &mut ChaCha8Rng, sigma_deg: f64) -> UnitQuaternion<f64> {
     UnitQuaternion::from_scaled_axis(axis * gaussian(rng) * sigma_deg.to_radians())
 }
 
-fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-    // Box–Muller.
+/// A standard normal sample (Box–Muller).
+pub fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
     let u1: f64 = rng.random::<f64>().max(1e-300);
     let u2: f64 = rng.random();
     (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
 
-fn random_unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
+/// A uniformly distributed unit vector.
+pub fn random_unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
     loop {
         let v = Vector3::new(gaussian(rng), gaussian(rng), gaussian(rng));
         let n = v.norm();
@@ -105,7 +163,8 @@ fn random_unit(rng: &mut ChaCha8Rng) -> Vector3<f64> {
     }
 }
 
-fn random_rotation(rng: &mut ChaCha8Rng) -> UnitQuaternion<f64> {
+/// A uniformly distributed rotation (normalised Gaussian quaternion).
+pub fn random_rotation(rng: &mut ChaCha8Rng) -> UnitQuaternion<f64> {
     let q = nalgebra::Quaternion::new(gaussian(rng), gaussian(rng), gaussian(rng), gaussian(rng));
     UnitQuaternion::from_quaternion(q)
 }
@@ -123,15 +182,187 @@ fn perturb_direction(rng: &mut ChaCha8Rng, v: &Vector3<f64>, sigma_deg: f64) -> 
     UnitQuaternion::from_scaled_axis(axis.normalize() * gaussian(rng) * sigma_deg.to_radians()) * v
 }
 
-struct CameraInfo {
-    id: ImageId,
-    center: Vector3<f64>,
-    axis: Vector3<f64>,
-    pose: Rigid3,
-    depth: f64,
-    half_width: f64,
-    focal: f64,
-    principal_point: [f64; 2],
+/// One registered camera as the overlap model sees it.
+#[derive(Debug, Clone)]
+pub struct ViewInfo {
+    pub id: ImageId,
+    pub center: Vector3<f64>,
+    /// Optical axis in world coordinates.
+    pub axis: Vector3<f64>,
+    pub pose: Rigid3,
+    /// Scene depth along the axis (see the module docs).
+    pub depth: f64,
+    /// Half the longer image side over the focal length (footprint half-width per unit depth).
+    pub half_width: f64,
+    pub focal: f64,
+    pub principal_point: [f64; 2],
+}
+
+/// The overlap and triangulation-angle model of the module docs over the registered images of
+/// a ground-truth model: covisibility when the model has tracks, else the footprint proxy.
+#[derive(Debug, Clone)]
+pub struct ViewGeometry {
+    pub views: Vec<ViewInfo>,
+    index: HashMap<ImageId, usize>,
+    /// Per view, covisibility overlap with the other views (tracks only).
+    covisibility: Option<Vec<HashMap<usize, f64>>>,
+}
+
+impl ViewGeometry {
+    /// Builds the model. `view_depths` (optional, e.g. median rendered depths) replaces the
+    /// point-based depth `D_i` of the images it names.
+    pub fn new(gt: &Reconstruction, view_depths: Option<&HashMap<ImageId, f64>>) -> Result<Self, EstimatorError> {
+        let ids = gt.registered_image_ids();
+        if ids.len() < 2 {
+            return Err(EstimatorError::InvalidInput(format!(
+                "the model has {} registered images, need at least 2",
+                ids.len()
+            )));
+        }
+        let mut views: Vec<ViewInfo> = Vec::with_capacity(ids.len());
+        for &id in &ids {
+            let pose =
+                gt.cam_from_world(id).ok_or_else(|| EstimatorError::InvalidInput(format!("image {id} has no pose")))?;
+            let im = &gt.images[&id];
+            let cam = gt.cameras.get(&im.camera_id).ok_or_else(|| {
+                EstimatorError::InvalidInput(format!("image {id} refers to missing camera {}", im.camera_id))
+            })?;
+            let focal = cam.mean_focal_length();
+            if !(focal.is_finite() && focal > 0.0) {
+                return Err(EstimatorError::InvalidInput(format!("camera {} has focal length {focal}", cam.camera_id)));
+            }
+            let axis = pose.rotation.inverse() * Vector3::z();
+            views.push(ViewInfo {
+                id,
+                center: pose.center(),
+                axis,
+                pose,
+                depth: 0.0,
+                half_width: cam.width.max(cam.height) as f64 / (2.0 * focal),
+                focal,
+                principal_point: cam.principal_point(),
+            });
+        }
+        let n = views.len();
+        let needs_depth =
+            |id: ImageId| view_depths.and_then(|d| d.get(&id)).is_none_or(|d| !(d.is_finite() && *d > 0.0));
+        if views.iter().any(|v| needs_depth(v.id)) {
+            // Depths from points within 45° of the axis; else 5 × the median nearest-camera distance.
+            let pts: Vec<Vector3<f64>> = gt.points3d.values().map(|p| p.xyz).collect();
+            let mut nn: Vec<f64> = Vec::with_capacity(n);
+            for a in 0..n {
+                let mut best = f64::INFINITY;
+                for b in 0..n {
+                    if a != b {
+                        best = best.min((views[a].center - views[b].center).norm());
+                    }
+                }
+                nn.push(best);
+            }
+            nn.sort_by(|a, b| a.total_cmp(b));
+            let fallback_depth = 5.0 * nn[(n - 1) / 2].max(1e-9);
+            let cos45 = std::f64::consts::FRAC_1_SQRT_2;
+            for c in views.iter_mut().filter(|v| needs_depth(v.id)) {
+                let mut d: Vec<f64> = pts
+                    .iter()
+                    .filter_map(|p| {
+                        let v = p - c.center;
+                        let z = v.dot(&c.axis);
+                        (z > 0.0 && z >= cos45 * v.norm()).then_some(z)
+                    })
+                    .collect();
+                c.depth = if d.is_empty() {
+                    fallback_depth
+                } else {
+                    d.sort_by(|a, b| a.total_cmp(b));
+                    d[(d.len() - 1) / 2]
+                };
+            }
+        }
+        if let Some(depths) = view_depths {
+            for c in views.iter_mut() {
+                if let Some(&d) = depths.get(&c.id).filter(|d| d.is_finite() && **d > 0.0) {
+                    c.depth = d;
+                }
+            }
+        }
+        let index: HashMap<ImageId, usize> = views.iter().enumerate().map(|(k, c)| (c.id, k)).collect();
+        let has_tracks = gt.points3d.values().any(|p| p.track.len() >= 2);
+        let covisibility = has_tracks.then(|| {
+            let mut count: Vec<HashMap<usize, usize>> = vec![HashMap::new(); n];
+            let mut obs = vec![0usize; n];
+            for p in gt.points3d.values() {
+                let mut ims: Vec<usize> = p.track.iter().filter_map(|t| index.get(&t.image_id).copied()).collect();
+                ims.sort_unstable();
+                ims.dedup();
+                for &a in &ims {
+                    obs[a] += 1;
+                    for &b in &ims {
+                        if a != b {
+                            *count[a].entry(b).or_insert(0) += 1;
+                        }
+                    }
+                }
+            }
+            (0..n)
+                .map(|a| {
+                    count[a].iter().map(|(&b, &shared)| (b, shared as f64 / obs[a].min(obs[b]).max(1) as f64)).collect()
+                })
+                .collect()
+        });
+        Ok(Self { views, index, covisibility })
+    }
+
+    /// Position of an image in [`Self::views`].
+    pub fn position(&self, id: ImageId) -> Option<usize> {
+        self.index.get(&id).copied()
+    }
+
+    /// The point `a_i = c_i + D_i z_i` camera `a` looks at.
+    pub fn look_at_point(&self, a: usize) -> Vector3<f64> {
+        let c = &self.views[a];
+        c.center + c.axis * c.depth
+    }
+
+    /// Overlap `o_ab` of views `a` and `b` (positions, `a ≠ b`; see the module docs).
+    pub fn overlap(&self, a: usize, b: usize) -> f64 {
+        if let Some(cov) = &self.covisibility {
+            return cov[a].get(&b).copied().unwrap_or(0.0);
+        }
+        let (ca, cb) = (&self.views[a], &self.views[b]);
+        let cos = ca.axis.dot(&cb.axis);
+        if cos <= 0.0 {
+            return 0.0;
+        }
+        let r = 0.5 * (ca.depth + cb.depth) * ca.half_width;
+        cos * (1.0 - (self.look_at_point(a) - self.look_at_point(b)).norm() / r).max(0.0)
+    }
+
+    /// Triangulation angle (degrees) of the edge `a → b`: the angle at `a_a` between `c_a` and `c_b`.
+    pub fn triangulation_angle_deg(&self, a: usize, b: usize) -> f64 {
+        let look = self.look_at_point(a);
+        let (u, v) = (self.views[a].center - look, self.views[b].center - look);
+        (u.dot(&v) / (u.norm() * v.norm()).max(1e-300)).clamp(-1.0, 1.0).acos().to_degrees()
+    }
+
+    /// Per view (positions), its up to `max_neighbors` neighbours of highest overlap
+    /// `> min_overlap`, as `(position, overlap)` sorted by position.
+    pub fn neighbors(&self, max_neighbors: usize, min_overlap: f64) -> Vec<Vec<(usize, f64)>> {
+        let n = self.views.len();
+        (0..n)
+            .map(|a| {
+                let mut list: Vec<(usize, f64)> = match &self.covisibility {
+                    Some(cov) => cov[a].iter().map(|(&b, &o)| (b, o)).collect(),
+                    None => (0..n).filter(|&b| b != a).map(|b| (b, self.overlap(a, b))).filter(|x| x.1 > 0.0).collect(),
+                };
+                list.retain(|x| x.1 > min_overlap);
+                list.sort_by(|x, y| y.1.total_cmp(&x.1).then(x.0.cmp(&y.0)));
+                list.truncate(max_neighbors);
+                list.sort_by_key(|x| x.0);
+                list
+            })
+            .collect()
+    }
 }
 
 /// Builds a star set from the registered images of `gt` (see the module docs).
@@ -141,121 +372,16 @@ pub fn simulate_stars(gt: &Reconstruction, options: &StarSimulationOptions) -> R
         return Err(EstimatorError::InvalidInput(format!("scale range [{lo}, {hi}] must satisfy 0 < lo ≤ hi")));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let ids = gt.registered_image_ids();
-    if ids.len() < 2 {
-        return Err(EstimatorError::InvalidInput(format!(
-            "the model has {} registered images, need at least 2",
-            ids.len()
-        )));
-    }
-    // Per-camera geometry.
-    let mut cams: Vec<CameraInfo> = Vec::with_capacity(ids.len());
-    for &id in &ids {
-        let pose =
-            gt.cam_from_world(id).ok_or_else(|| EstimatorError::InvalidInput(format!("image {id} has no pose")))?;
-        let im = &gt.images[&id];
-        let cam = gt.cameras.get(&im.camera_id).ok_or_else(|| {
-            EstimatorError::InvalidInput(format!("image {id} refers to missing camera {}", im.camera_id))
-        })?;
-        let focal = cam.mean_focal_length();
-        if !(focal.is_finite() && focal > 0.0) {
-            return Err(EstimatorError::InvalidInput(format!("camera {} has focal length {focal}", cam.camera_id)));
-        }
-        let axis = pose.rotation.inverse() * Vector3::z();
-        cams.push(CameraInfo {
-            id,
-            center: pose.center(),
-            axis,
-            pose,
-            depth: 0.0,
-            half_width: cam.width.max(cam.height) as f64 / (2.0 * focal),
-            focal,
-            principal_point: cam.principal_point(),
-        });
-    }
+    let geometry = ViewGeometry::new(gt, None)?;
+    let cams = &geometry.views;
     let n = cams.len();
-    // Depths from points within 45° of the axis.
-    let pts: Vec<Vector3<f64>> = gt.points3d.values().map(|p| p.xyz).collect();
-    let mut nn: Vec<f64> = Vec::with_capacity(n);
-    for a in 0..n {
-        let mut best = f64::INFINITY;
-        for b in 0..n {
-            if a != b {
-                best = best.min((cams[a].center - cams[b].center).norm());
-            }
-        }
-        nn.push(best);
-    }
-    nn.sort_by(|a, b| a.total_cmp(b));
-    let fallback_depth = 5.0 * nn[(n - 1) / 2].max(1e-9);
-    let cos45 = std::f64::consts::FRAC_1_SQRT_2;
-    for c in cams.iter_mut() {
-        let mut d: Vec<f64> = pts
-            .iter()
-            .filter_map(|p| {
-                let v = p - c.center;
-                let z = v.dot(&c.axis);
-                (z > 0.0 && z >= cos45 * v.norm()).then_some(z)
-            })
-            .collect();
-        c.depth = if d.is_empty() {
-            fallback_depth
-        } else {
-            d.sort_by(|a, b| a.total_cmp(b));
-            d[(d.len() - 1) / 2]
-        };
-    }
-    // Overlap.
-    let has_tracks = gt.points3d.values().any(|p| p.track.len() >= 2);
-    let pos_of: HashMap<ImageId, usize> = cams.iter().enumerate().map(|(k, c)| (c.id, k)).collect();
-    let mut neighbors: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
-    if has_tracks {
-        let mut count: Vec<HashMap<usize, usize>> = vec![HashMap::new(); n];
-        let mut obs = vec![0usize; n];
-        for p in gt.points3d.values() {
-            let mut ims: Vec<usize> = p.track.iter().filter_map(|t| pos_of.get(&t.image_id).copied()).collect();
-            ims.sort_unstable();
-            ims.dedup();
-            for &a in &ims {
-                obs[a] += 1;
-                for &b in &ims {
-                    if a != b {
-                        *count[a].entry(b).or_insert(0) += 1;
-                    }
-                }
-            }
-        }
-        for a in 0..n {
-            for (&b, &shared) in &count[a] {
-                let o = shared as f64 / obs[a].min(obs[b]).max(1) as f64;
-                neighbors[a].push((b, o));
-            }
-        }
-    } else {
-        let look: Vec<Vector3<f64>> = cams.iter().map(|c| c.center + c.axis * c.depth).collect();
-        for a in 0..n {
-            for b in 0..n {
-                if a == b {
-                    continue;
-                }
-                let cos = cams[a].axis.dot(&cams[b].axis);
-                if cos <= 0.0 {
-                    continue;
-                }
-                let r = 0.5 * (cams[a].depth + cams[b].depth) * cams[a].half_width;
-                let o = cos * (1.0 - (look[a] - look[b]).norm() / r).max(0.0);
-                if o > 0.0 {
-                    neighbors[a].push((b, o));
-                }
-            }
-        }
-    }
-    for list in neighbors.iter_mut() {
-        list.retain(|x| x.1 > options.min_overlap);
-        list.sort_by(|x, y| y.1.total_cmp(&x.1).then(x.0.cmp(&y.0)));
-        list.truncate(options.max_neighbors);
-        list.sort_by_key(|x| x.0);
-    }
+    let neighbors = geometry.neighbors(options.max_neighbors, options.min_overlap);
+    let noise = PoseNoise {
+        rotation_noise_deg: options.rotation_noise_deg,
+        direction_noise_deg: options.direction_noise_deg,
+        baseline_noise_rel: options.baseline_noise_rel,
+        focal_noise_rel: options.focal_noise_rel,
+    };
 
     // Stars.
     let centres: Vec<usize> = (0..n).filter(|&a| !neighbors[a].is_empty()).collect();
@@ -288,7 +414,7 @@ pub fn simulate_stars(gt: &Reconstruction, options: &StarSimulationOptions) -> R
     for c in gt.cameras.values() {
         set.cameras.insert(c.camera_id, c.clone());
     }
-    for c in &cams {
+    for c in cams {
         let im = &gt.images[&c.id];
         set.images.insert(c.id, StarImage { image_id: c.id, name: im.name.clone(), camera_id: im.camera_id });
     }
@@ -296,9 +422,8 @@ pub fn simulate_stars(gt: &Reconstruction, options: &StarSimulationOptions) -> R
     let mut outlier_stars = Vec::new();
     for (l, &a) in centres.iter().enumerate() {
         let ca = &cams[a];
-        let look = ca.center + ca.axis * ca.depth;
-        let sample = |rng: &mut ChaCha8Rng, c: &CameraInfo| {
-            let f = c.focal * (1.0 + options.focal_noise_rel * gaussian(rng));
+        let sample = |rng: &mut ChaCha8Rng, c: &ViewInfo| {
+            let f = perturb_focal(rng, c.focal, &noise);
             Some(IntrinsicsSample { fx: f, fy: f, principal_point: Some(c.principal_point) })
         };
         let mut views = vec![StarView {
@@ -311,27 +436,20 @@ pub fn simulate_stars(gt: &Reconstruction, options: &StarSimulationOptions) -> R
         let mut poses: Vec<(UnitQuaternion<f64>, Vector3<f64>)> = Vec::new();
         for &(b, o) in &neighbors[a] {
             let cb = &cams[b];
-            let mut rel = cb.pose.rotation * ca.pose.rotation.inverse();
-            let mut p = (ca.pose.rotation * (cb.center - ca.center)) * scales[l];
-            if outlier[l] {
-                rel = random_rotation(&mut rng);
-                p = random_unit(&mut rng) * p.norm();
+            let rel = cb.pose.rotation * ca.pose.rotation.inverse();
+            let p = (ca.pose.rotation * (cb.center - ca.center)) * scales[l];
+            let pose = if outlier[l] {
+                outlier_member_pose(&mut rng, &p)
             } else {
-                rel = noise_rotation(&mut rng, options.rotation_noise_deg) * rel;
-                p = perturb_direction(&mut rng, &p, options.direction_noise_deg);
-                if options.baseline_noise_rel > 0.0 {
-                    p *= (1.0 + options.baseline_noise_rel * gaussian(&mut rng)).max(0.05);
-                }
-            }
-            poses.push((rel, p));
-            let (u, v) = (ca.center - look, cb.center - look);
-            let tri = (u.dot(&v) / (u.norm() * v.norm()).max(1e-300)).clamp(-1.0, 1.0).acos().to_degrees();
+                perturb_member_pose(&mut rng, rel, p, &noise)
+            };
+            poses.push(pose);
             views.push(StarView {
                 image_id: cb.id,
                 cam_from_star: Rigid3::identity(),
                 overlap: o.min(1.0),
                 intrinsics: sample(&mut rng, cb),
-                triangulation_angle_deg: Some(tri),
+                triangulation_angle_deg: Some(geometry.triangulation_angle_deg(a, b)),
             });
         }
         if swap[l] {
