@@ -9,8 +9,10 @@ pub mod dynamic;
 
 use std::fmt;
 use std::path::{Path, PathBuf};
+use std::sync::RwLock;
 
 use crate::optim::loss::{BuiltinLoss, LossKind, RobustLoss, ALL_LOSS_KINDS};
+use crate::pipeline::stages::LocalReconstructor;
 pub use dynamic::{load_plugin, DynamicLoss, LoadedPlugin};
 
 /// The pipeline slots a plugin can fill (ARCHITECTURE.md, "Plugins").
@@ -146,11 +148,39 @@ impl PluginRegistry {
         out
     }
 
+    /// A local reconstructor by name: one of the built-ins registered with
+    /// [`register_builtin_local_reconstructor`] (dynamic local-reconstructor plugins are not
+    /// adapted yet: the C ABI has no local-reconstructor entry points).
+    pub fn create_local_reconstructor(
+        &self,
+        name: &str,
+        args: &LocalReconstructorArgs<'_>,
+    ) -> Result<Box<dyn LocalReconstructor>, PluginError> {
+        let builtins = BUILTIN_LOCAL_RECONSTRUCTORS.read().unwrap_or_else(|e| e.into_inner());
+        if let Some(b) = builtins.iter().find(|b| b.name == name) {
+            return (b.create)(args);
+        }
+        let available: Vec<String> =
+            self.list().into_iter().filter(|i| i.kind == PluginKind::LocalReconstructor).map(|i| i.name).collect();
+        Err(PluginError::UnknownName {
+            kind: PluginKind::LocalReconstructor,
+            name: name.to_string(),
+            available: if available.is_empty() { "none registered".into() } else { available.join(", ") },
+        })
+    }
+
     /// A robust loss by name: a built-in (`trivial`, `huber`, …) or a loaded plugin.
     /// `scale` is passed to built-ins and, as `scale = …`, to plugins (merged into `options`).
-    pub fn create_loss(&self, name: &str, scale: f64, options: &toml::Table) -> Result<Box<dyn RobustLoss>, PluginError> {
+    pub fn create_loss(
+        &self,
+        name: &str,
+        scale: f64,
+        options: &toml::Table,
+    ) -> Result<Box<dyn RobustLoss>, PluginError> {
         if let Ok(kind) = name.parse::<LossKind>() {
-            return BuiltinLoss::new(kind, scale).map(|l| Box::new(l) as Box<dyn RobustLoss>).map_err(PluginError::BadOption);
+            return BuiltinLoss::new(kind, scale)
+                .map(|l| Box::new(l) as Box<dyn RobustLoss>)
+                .map_err(PluginError::BadOption);
         }
         if let Some(p) = self.dynamic.iter().find(|p| p.name == name) {
             let mut cfg = options.clone();
@@ -159,13 +189,57 @@ impl PluginRegistry {
         }
         let available: Vec<String> =
             self.list().into_iter().filter(|i| i.kind == PluginKind::RobustLoss).map(|i| i.name).collect();
-        Err(PluginError::UnknownName { kind: PluginKind::RobustLoss, name: name.to_string(), available: available.join(", ") })
+        Err(PluginError::UnknownName {
+            kind: PluginKind::RobustLoss,
+            name: name.to_string(),
+            available: available.join(", "),
+        })
     }
 }
 
-/// The built-in plugins of this build.
+/// What a built-in local reconstructor is created from: the `[local] options` table of the
+/// config (backend-specific keys), the config file's directory (relative paths in the options
+/// are relative to it) and the run's seed (`[run] seed`).
+#[derive(Debug, Clone, Copy)]
+pub struct LocalReconstructorArgs<'a> {
+    pub options: &'a toml::Table,
+    pub base_dir: &'a Path,
+    pub seed: u64,
+}
+
+/// Creates a local reconstructor from its options; refusals are [`PluginError::Create`] /
+/// [`PluginError::BadOption`].
+pub type LocalReconstructorFactory =
+    fn(&LocalReconstructorArgs<'_>) -> Result<Box<dyn LocalReconstructor>, PluginError>;
+
+/// A local reconstructor compiled into this program. The core cannot depend on plugin crates,
+/// so the program that links them (the CLI) registers them at start-up.
+#[derive(Debug, Clone, Copy)]
+pub struct BuiltinLocalReconstructor {
+    pub name: &'static str,
+    pub description: &'static str,
+    pub create: LocalReconstructorFactory,
+}
+
+/// The process-wide list of built-in local reconstructors (registration order).
+static BUILTIN_LOCAL_RECONSTRUCTORS: RwLock<Vec<BuiltinLocalReconstructor>> = RwLock::new(Vec::new());
+
+/// Registers a built-in local reconstructor for every [`PluginRegistry`] of this process.
+/// Registering a name again is a no-op (returns false), so start-up code and tests may call
+/// a crate's registration function more than once.
+pub fn register_builtin_local_reconstructor(entry: BuiltinLocalReconstructor) -> bool {
+    let mut list = BUILTIN_LOCAL_RECONSTRUCTORS.write().unwrap_or_else(|e| e.into_inner());
+    if list.iter().any(|b| b.name == entry.name) {
+        return false;
+    }
+    list.push(entry);
+    true
+}
+
+/// The built-in plugins of this build: the robust losses, then the registered local
+/// reconstructors.
 pub fn builtin_plugins() -> Vec<PluginInfo> {
-    ALL_LOSS_KINDS
+    let mut out: Vec<PluginInfo> = ALL_LOSS_KINDS
         .iter()
         .map(|k| PluginInfo {
             kind: PluginKind::RobustLoss,
@@ -173,7 +247,15 @@ pub fn builtin_plugins() -> Vec<PluginInfo> {
             description: format!("built-in {} loss (Ceres semantics)", k.name()),
             path: None,
         })
-        .collect()
+        .collect();
+    let locals = BUILTIN_LOCAL_RECONSTRUCTORS.read().unwrap_or_else(|e| e.into_inner());
+    out.extend(locals.iter().map(|b| PluginInfo {
+        kind: PluginKind::LocalReconstructor,
+        name: b.name.to_string(),
+        description: b.description.to_string(),
+        path: None,
+    }));
+    out
 }
 
 #[cfg(test)]
@@ -187,6 +269,49 @@ mod tests {
         assert_eq!(l.evaluate(16.0).unwrap()[0], 2.0 * 2.0 * 4.0 - 4.0);
         let Err(err) = reg.create_loss("nope", 1.0, &toml::Table::new()) else { panic!("unknown loss accepted") };
         assert!(err.to_string().contains("huber"), "{err}");
+    }
+
+    struct Fixed;
+    impl LocalReconstructor for Fixed {
+        fn name(&self) -> &str {
+            "test-fixed"
+        }
+        fn reconstruct(
+            &self,
+            star: &crate::pipeline::stages::Star,
+        ) -> Result<crate::pipeline::stages::StarReconstruction, crate::pipeline::stages::StageError> {
+            Ok(crate::pipeline::stages::StarReconstruction { star: star.clone(), members: Vec::new() })
+        }
+    }
+
+    fn create_fixed(args: &LocalReconstructorArgs<'_>) -> Result<Box<dyn LocalReconstructor>, PluginError> {
+        if let Some(k) = args.options.keys().next() {
+            return Err(PluginError::BadOption(format!("test-fixed: unknown option '{k}'")));
+        }
+        Ok(Box::new(Fixed))
+    }
+
+    #[test]
+    fn builtin_local_reconstructor_is_listed_and_created_by_name() {
+        let entry = BuiltinLocalReconstructor { name: "test-fixed", description: "test", create: create_fixed };
+        register_builtin_local_reconstructor(entry);
+        assert!(!register_builtin_local_reconstructor(entry), "second registration of a name is a no-op");
+        let reg = PluginRegistry::new();
+        let listed = reg.list();
+        assert_eq!(
+            listed.iter().filter(|i| i.kind == PluginKind::LocalReconstructor && i.name == "test-fixed").count(),
+            1
+        );
+        let table = toml::Table::new();
+        let args = LocalReconstructorArgs { options: &table, base_dir: Path::new("."), seed: 0 };
+        assert_eq!(reg.create_local_reconstructor("test-fixed", &args).unwrap().name(), "test-fixed");
+        let Err(err) = reg.create_local_reconstructor("nope", &args) else { panic!("unknown backend accepted") };
+        assert!(matches!(err, PluginError::UnknownName { kind: PluginKind::LocalReconstructor, .. }), "{err}");
+        assert!(err.to_string().contains("test-fixed"), "{err}");
+        let mut bad = toml::Table::new();
+        bad.insert("colour".into(), toml::Value::String("blue".into()));
+        let args = LocalReconstructorArgs { options: &bad, ..args };
+        assert!(reg.create_local_reconstructor("test-fixed", &args).is_err());
     }
 
     #[test]

@@ -1,0 +1,144 @@
+//! Where the backend's ground truth comes from: poses, cameras, symmetries and z-depth.
+//!
+//! Two sources: a `gluemap_synth::SynthScene` (analytic depth by ray casting at any
+//! resolution, `crate::analytic::AnalyticSource`) and a scene folder written by `gluemap synth`
+//! ([`FolderSource`]: `DIR/gt` COLMAP model, `DIR/depth/<image name>.npy` float32 H × W).
+
+use std::path::{Path, PathBuf};
+
+use gluemap_core::scene::{ImageId, Reconstruction, Rigid3};
+
+use crate::npy::read_npy_f32;
+use crate::SyntheticError;
+
+/// Ground truth the simulated backend perturbs.
+pub trait GroundTruthSource: Send + Sync {
+    /// GT cameras and registered images (`cam_from_world`).
+    fn reconstruction(&self) -> &Reconstruction;
+    /// World-to-world maps under which the scene looks (nearly) the same (may be empty).
+    fn symmetries(&self) -> &[Rigid3];
+    /// z-depth of image `image_id` on a `width × height` grid: grid pixel `(c, r)` is the image
+    /// point `((c + 0.5)·W/width, (r + 0.5)·H/height)` (COLMAP pixels), 0 = no surface. Row-major.
+    fn depth(&self, image_id: ImageId, width: u32, height: u32) -> Result<Vec<f32>, SyntheticError>;
+    /// What to name in error messages (a folder, or the scene kind).
+    fn describe(&self) -> String;
+    /// A file or folder to name in a [`gluemap_core::pipeline::stages::StageError::BadInput`].
+    fn path(&self) -> PathBuf;
+}
+
+/// Ground truth from a scene folder: `DIR/gt` (COLMAP model, text or binary) and
+/// `DIR/depth/<image name>.npy` (or `<image stem>.npy`), full-resolution z-depth.
+/// Symmetries are read from `DIR/gt/symmetries.txt` when present (one `qw qx qy qz tx ty tz`
+/// line per map, `#` comments), else there are none.
+#[derive(Debug, Clone)]
+pub struct FolderSource {
+    pub dir: PathBuf,
+    reconstruction: Reconstruction,
+    symmetries: Vec<Rigid3>,
+}
+
+impl FolderSource {
+    pub fn open(dir: &Path) -> Result<Self, SyntheticError> {
+        let gt = dir.join("gt");
+        if !gt.is_dir() {
+            return Err(SyntheticError::BadFile {
+                path: gt,
+                message: "no ground-truth model folder (expected DIR/gt)".into(),
+            });
+        }
+        let reconstruction = gluemap_interop::model::read_model(&gt)
+            .map_err(|e| SyntheticError::BadFile { path: gt.clone(), message: e.to_string() })?;
+        let sym_path = gt.join("symmetries.txt");
+        let symmetries = if sym_path.is_file() { read_symmetries(&sym_path)? } else { Vec::new() };
+        if !dir.join("depth").is_dir() {
+            return Err(SyntheticError::BadFile { path: dir.join("depth"), message: "no depth folder".into() });
+        }
+        Ok(Self { dir: dir.to_path_buf(), reconstruction, symmetries })
+    }
+
+    fn depth_path(&self, name: &str) -> PathBuf {
+        let full = self.dir.join("depth").join(format!("{name}.npy"));
+        if full.is_file() {
+            return full;
+        }
+        let stem = Path::new(name).with_extension("npy");
+        self.dir.join("depth").join(stem)
+    }
+}
+
+fn read_symmetries(path: &Path) -> Result<Vec<Rigid3>, SyntheticError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| SyntheticError::Io { path: path.to_path_buf(), message: e.to_string() })?;
+    let mut out = Vec::new();
+    for (k, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let v: Vec<f64> =
+            line.split_whitespace().map(str::parse).collect::<Result<_, _>>().map_err(|_| SyntheticError::BadFile {
+                path: path.to_path_buf(),
+                message: format!("line {}: expected 7 numbers qw qx qy qz tx ty tz", k + 1),
+            })?;
+        if v.len() != 7 || v.iter().any(|x| !x.is_finite()) {
+            return Err(SyntheticError::BadFile {
+                path: path.to_path_buf(),
+                message: format!("line {}: expected 7 finite numbers qw qx qy qz tx ty tz", k + 1),
+            });
+        }
+        out.push(Rigid3::from_colmap([v[0], v[1], v[2], v[3]], [v[4], v[5], v[6]]));
+    }
+    Ok(out)
+}
+
+impl GroundTruthSource for FolderSource {
+    fn reconstruction(&self) -> &Reconstruction {
+        &self.reconstruction
+    }
+    fn symmetries(&self) -> &[Rigid3] {
+        &self.symmetries
+    }
+    /// Reads the full-resolution map and samples it at the grid's image points (nearest pixel:
+    /// the one whose `[col, col + 1) × [row, row + 1)` contains the point). At the native size
+    /// this is the map itself.
+    fn depth(&self, image_id: ImageId, width: u32, height: u32) -> Result<Vec<f32>, SyntheticError> {
+        let image = self.reconstruction.images.get(&image_id).ok_or_else(|| SyntheticError::BadFile {
+            path: self.dir.join("gt"),
+            message: format!("no image {image_id}"),
+        })?;
+        let path = self.depth_path(&image.name);
+        let map = read_npy_f32(&path)?;
+        let cam = self.reconstruction.cameras.get(&image.camera_id).ok_or_else(|| SyntheticError::BadFile {
+            path: self.dir.join("gt"),
+            message: format!("image {} refers to missing camera {}", image.name, image.camera_id),
+        })?;
+        if (map.width as u64, map.height as u64) != (cam.width, cam.height) {
+            return Err(SyntheticError::BadFile {
+                path,
+                message: format!(
+                    "depth map is {} × {}, the camera of {} is {} × {}",
+                    map.width, map.height, image.name, cam.width, cam.height
+                ),
+            });
+        }
+        if (width as usize, height as usize) == (map.width, map.height) {
+            return Ok(map.data);
+        }
+        let (sx, sy) = (map.width as f64 / width as f64, map.height as f64 / height as f64);
+        let mut out = Vec::with_capacity(width as usize * height as usize);
+        for r in 0..height as usize {
+            let y = (((r as f64 + 0.5) * sy).floor() as usize).min(map.height - 1);
+            for c in 0..width as usize {
+                let x = (((c as f64 + 0.5) * sx).floor() as usize).min(map.width - 1);
+                out.push(map.data[y * map.width + x]);
+            }
+        }
+        Ok(out)
+    }
+    fn describe(&self) -> String {
+        format!("scene folder {}", self.dir.display())
+    }
+    fn path(&self) -> PathBuf {
+        self.dir.clone()
+    }
+}
