@@ -1,0 +1,153 @@
+//! A bounding-volume hierarchy over the scene's primitives (binary, median split on the longest
+//! centroid axis, flattened depth-first), so that a ray tests O(log n) boxes instead of every
+//! primitive. Traversal uses a fixed-size stack: no allocation per ray.
+
+use nalgebra::Vector3;
+
+use crate::geometry::{Aabb, Hit, Primitive};
+
+/// Leaves hold at most this many primitives.
+const LEAF_SIZE: usize = 4;
+/// Traversal stack depth; a median-split tree over n primitives has depth ⌈log₂(n / LEAF_SIZE)⌉.
+const STACK: usize = 64;
+
+#[derive(Debug, Clone, PartialEq)]
+struct Node {
+    bounds: Aabb,
+    /// Leaf: `count > 0`, primitives `order[first..first + count]`. Inner: `count == 0`, the left
+    /// child is the next node, the right child is `first`.
+    first: u32,
+    count: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Bvh {
+    nodes: Vec<Node>,
+    /// Primitive indices in leaf order.
+    order: Vec<u32>,
+}
+
+impl Bvh {
+    pub fn build(prims: &[Primitive]) -> Self {
+        let boxes: Vec<Aabb> = prims.iter().map(|p| p.shape.aabb()).collect();
+        let mut order: Vec<u32> = (0..prims.len() as u32).collect();
+        let mut nodes = Vec::with_capacity(2 * prims.len() / LEAF_SIZE + 1);
+        if !prims.is_empty() {
+            build_rec(&boxes, &mut order, 0, prims.len(), &mut nodes, 0);
+        }
+        Self { nodes, order }
+    }
+
+    /// The nearest hit of `o + t·d` among `prims` (the slice the tree was built on).
+    pub fn cast(&self, prims: &[Primitive], o: &Vector3<f64>, d: &Vector3<f64>) -> Option<Hit> {
+        if self.nodes.is_empty() {
+            return None;
+        }
+        let inv_d = Vector3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+        let mut best: Option<(f64, Vector3<f64>, [f64; 2], u32)> = None;
+        let mut t_max = f64::INFINITY;
+        let mut stack = [0u32; STACK];
+        let mut sp = 1usize;
+        while sp > 0 {
+            sp -= 1;
+            let idx = stack[sp];
+            let node = &self.nodes[idx as usize];
+            if node.bounds.ray_entry(o, &inv_d, t_max).is_none() {
+                continue;
+            }
+            if node.count > 0 {
+                for &pi in &self.order[node.first as usize..(node.first + node.count) as usize] {
+                    if let Some((t, n, uv)) = prims[pi as usize].shape.intersect(o, d, t_max) {
+                        t_max = t;
+                        best = Some((t, n, uv, pi));
+                    }
+                }
+            } else if sp + 2 <= STACK {
+                // Push right then left, so the left child (next node) is visited first.
+                stack[sp] = node.first;
+                stack[sp + 1] = idx + 1;
+                sp += 2;
+            }
+        }
+        best.map(|(t, normal, uv, pi)| Hit {
+            t,
+            point: o + d * t,
+            normal,
+            uv,
+            primitive: pi,
+            material: prims[pi as usize].material,
+        })
+    }
+}
+
+fn build_rec(boxes: &[Aabb], order: &mut [u32], lo: usize, hi: usize, nodes: &mut Vec<Node>, depth: usize) -> usize {
+    let bounds = order[lo..hi].iter().fold(Aabb::empty(), |b, &i| b.union(&boxes[i as usize]));
+    let me = nodes.len();
+    nodes.push(Node { bounds, first: lo as u32, count: (hi - lo) as u32 });
+    if hi - lo <= LEAF_SIZE || depth + 2 >= STACK {
+        return me;
+    }
+    let cb = order[lo..hi].iter().fold(Aabb::empty(), |b, &i| {
+        let c = boxes[i as usize].centroid();
+        b.union(&Aabb { min: c, max: c })
+    });
+    let ext = cb.max - cb.min;
+    let axis = if ext.x >= ext.y && ext.x >= ext.z {
+        0
+    } else if ext.y >= ext.z {
+        1
+    } else {
+        2
+    };
+    let mid = (lo + hi) / 2;
+    // Deterministic median split (ties broken by primitive index).
+    order[lo..hi].sort_by(|&a, &b| {
+        let (ca, cb) = (boxes[a as usize].centroid()[axis], boxes[b as usize].centroid()[axis]);
+        ca.total_cmp(&cb).then(a.cmp(&b))
+    });
+    build_rec(boxes, order, lo, mid, nodes, depth + 1);
+    let right = build_rec(boxes, order, mid, hi, nodes, depth + 1);
+    nodes[me].first = right as u32;
+    nodes[me].count = 0;
+    me
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{Quad, Shape, Sphere};
+    use rand::{Rng, SeedableRng};
+
+    /// The BVH returns exactly the brute-force nearest hit.
+    #[test]
+    fn bvh_matches_brute_force() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut prims = Vec::new();
+        for i in 0..200 {
+            let c = Vector3::new(rng.random_range(-10.0..10.0), rng.random_range(-10.0..10.0), rng.random_range(-10.0..10.0));
+            let shape = if i % 2 == 0 {
+                Shape::Sphere(Sphere { center: c, radius: rng.random_range(0.1..1.0) })
+            } else {
+                let u = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)).normalize();
+                let v = u.cross(&Vector3::new(0.3, 0.5, 0.7)).normalize();
+                Shape::Quad(Quad { center: c, u, v, half_u: 1.0, half_v: 0.5 })
+            };
+            prims.push(Primitive { shape, material: 0 });
+        }
+        let bvh = Bvh::build(&prims);
+        let mut hits = 0;
+        for _ in 0..2000 {
+            let o = Vector3::new(rng.random_range(-12.0..12.0), rng.random_range(-12.0..12.0), rng.random_range(-12.0..12.0));
+            let d = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            let brute = prims
+                .iter()
+                .enumerate()
+                .filter_map(|(i, p)| p.shape.intersect(&o, &d, f64::INFINITY).map(|h| (h.0, i as u32)))
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            let got = bvh.cast(&prims, &o, &d).map(|h| (h.t, h.primitive));
+            assert_eq!(brute, got);
+            hits += got.is_some() as usize;
+        }
+        assert!(hits > 200, "the test should exercise hits, got {hits}");
+    }
+}
