@@ -14,21 +14,20 @@
 //!   [`metrics`]: pose errors and AUC of star outputs; [`registration`]: the built-in
 //!   plugin entry (`[local] backend = "synthetic"`).
 
-// pub mod analytic;
+pub mod analytic;
 pub mod backend;
 pub mod depth;
 pub mod metrics;
-pub mod npy;
 pub mod options;
-// pub mod registration;
+pub mod registration;
 pub mod source;
 
 use std::path::PathBuf;
 
-// pub use analytic::AnalyticSource;
+pub use analytic::AnalyticSource;
 pub use backend::{SimulatedStar, SyntheticBackend};
 pub use options::{NoiseModel, Preset, SyntheticBackendOptions, ALL_PRESETS};
-// pub use registration::register_builtin;
+pub use registration::register_builtin;
 pub use source::{FolderSource, GroundTruthSource};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

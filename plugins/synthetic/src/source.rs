@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 
 use gluemap_core::scene::{ImageId, Reconstruction, Rigid3};
 
-use crate::npy::read_npy_f32;
 use crate::SyntheticError;
+use gluemap_synth::npy::read_f32;
 
 /// Ground truth the simulated backend perturbs.
 pub trait GroundTruthSource: Send + Sync {
@@ -107,7 +107,8 @@ impl GroundTruthSource for FolderSource {
             message: format!("no image {image_id}"),
         })?;
         let path = self.depth_path(&image.name);
-        let map = read_npy_f32(&path)?;
+        let map =
+            read_f32(&path).map_err(|e| SyntheticError::BadFile { path: path.clone(), message: e.to_string() })?;
         let cam = self.reconstruction.cameras.get(&image.camera_id).ok_or_else(|| SyntheticError::BadFile {
             path: self.dir.join("gt"),
             message: format!("image {} refers to missing camera {}", image.name, image.camera_id),
