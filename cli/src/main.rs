@@ -89,6 +89,8 @@ fn main() -> ExitCode {
         }
     };
     init_logging(cli.verbose, cli.quiet);
+    // Built-in plugin crates register their slots here: the core cannot depend on them.
+    gluemap_synthetic::register_builtin();
     let result: Result<(), CliError> = match cli.command {
         Some(Command::Model(c)) => commands::model::run(c),
         Some(Command::Db(c)) => commands::db::run(c),
