@@ -45,12 +45,12 @@ impl Preset {
             // MapAnything 5.1 / 11.1 / 18.3); bench/synthetic/README.md has the measurement.
             Self::Pi3Like => NoiseModel {
                 pose: PoseNoise {
-                    rotation_noise_deg: 1.6,
-                    direction_noise_deg: 3.2,
+                    rotation_noise_deg: 0.75,
+                    direction_noise_deg: 1.5,
                     baseline_noise_rel: 0.05,
                     focal_noise_rel: 0.03,
                 },
-                difficulty_spread: 0.8,
+                difficulty_spread: 1.0,
                 outlier_star_fraction: 0.03,
                 doppelganger_fraction: 0.05,
                 depth_noise_rel: 0.01,
@@ -63,12 +63,12 @@ impl Preset {
             },
             Self::VggtLike => NoiseModel {
                 pose: PoseNoise {
-                    rotation_noise_deg: 2.4,
-                    direction_noise_deg: 4.8,
+                    rotation_noise_deg: 1.2,
+                    direction_noise_deg: 2.4,
                     baseline_noise_rel: 0.08,
                     focal_noise_rel: 0.05,
                 },
-                difficulty_spread: 0.8,
+                difficulty_spread: 1.0,
                 outlier_star_fraction: 0.05,
                 doppelganger_fraction: 0.1,
                 depth_noise_rel: 0.015,
@@ -81,13 +81,13 @@ impl Preset {
             },
             Self::MapAnythingLike => NoiseModel {
                 pose: PoseNoise {
-                    rotation_noise_deg: 4.5,
-                    direction_noise_deg: 9.0,
+                    rotation_noise_deg: 3.2,
+                    direction_noise_deg: 6.4,
                     baseline_noise_rel: 0.12,
                     focal_noise_rel: 0.08,
                 },
-                difficulty_spread: 0.8,
-                outlier_star_fraction: 0.08,
+                difficulty_spread: 1.6,
+                outlier_star_fraction: 0.2,
                 doppelganger_fraction: 0.15,
                 depth_noise_rel: 0.02,
                 depth_field_rel: 0.08,
