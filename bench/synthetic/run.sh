@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Calibration of the synthetic backend's presets and the 10,000-image large-graph run.
+# Usage: bench/synthetic/run.sh   (from the repository root; writes bench/synthetic/results/)
+set -euo pipefail
+out=bench/synthetic/results
+mkdir -p "$out"
+nice -n 19 cargo build -p gluemap-synthetic --profile bench-fast --examples
+bin=target/bench-fast/examples
+"$bin/calibrate" --images 60 --seeds 3 | tee "$out/calibration.txt"
+"$bin/calibrate" --images 60 --seeds 3 --preset exact | tail -1 | tee -a "$out/calibration.txt"
+for n in 1000 10000; do
+  /usr/bin/time -v "$bin/large_graph" --kind street --images "$n" 2>&1 | tee "$out/large_street_$n.txt" \
+    | grep -E "street|scene |peak|largest|rotation|on-demand|Maximum resident|Elapsed"
+done
+"$bin/large_graph" --kind courtyard --images 2000 | tee "$out/large_courtyard_2000.txt"
+"$bin/large_graph" --kind street --images 1000 --preset exact | tee "$out/large_street_1000_exact.txt"
