@@ -228,10 +228,10 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let out = simulate_depth(&z, 40, 30, 1.0, &noise, &mut rng);
         assert!(out.artefacts > 20, "{}", out.artefacts);
-        let (w, h) = (40usize, 30usize);
-        for i in 0..w * h {
+        let w = 40usize;
+        for (i, &zi) in z.iter().enumerate() {
             let (x, y) = (i % w, i / w);
-            if out.depth[i] != z[i] {
+            if out.depth[i] != zi {
                 // Only within 2 pixels of the square's border or the hole.
                 let near_square =
                     (8..27).contains(&x) && (6..22).contains(&y) && !((12..23).contains(&x) && (10..18).contains(&y));
