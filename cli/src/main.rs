@@ -63,6 +63,8 @@ enum Command {
     /// Merge local star reconstructions into global models (rotation + similarity averaging),
     /// or simulate a star set from a ground-truth model.
     MergeStars(commands::merge_stars::MergeStarsArgs),
+    /// Render a synthetic scene with exact ground truth (images, depth, masks, GT model).
+    Synth(commands::synth::SynthArgs),
 }
 
 fn init_logging(verbose: u8, quiet: bool) {
@@ -99,6 +101,7 @@ fn main() -> ExitCode {
         Some(Command::Config(a)) => commands::config::run(a),
         Some(Command::Plugins(c)) => commands::plugins::run(c),
         Some(Command::MergeStars(a)) => commands::merge_stars::run(a),
+        Some(Command::Synth(a)) => commands::synth::run(a),
         None => match cli.run.config {
             Some(path) => commands::run::run(&path, &cli.run.set),
             None => Err(CliError::usage("nothing to do: pass --config pipeline.toml or a subcommand (see --help)")),

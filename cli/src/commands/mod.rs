@@ -8,3 +8,4 @@ pub mod merge_stars;
 pub mod model;
 pub mod plugins;
 pub mod run;
+pub mod synth;

@@ -8,7 +8,8 @@ use crate::geometry::{Aabb, Hit, Primitive};
 
 /// Leaves hold at most this many primitives.
 const LEAF_SIZE: usize = 4;
-/// Traversal stack depth; a median-split tree over n primitives has depth ⌈log₂(n / LEAF_SIZE)⌉.
+/// Traversal stack depth; a median-split tree over n primitives has depth ⌈log₂(n / LEAF_SIZE)⌉,
+/// and the stack holds at most depth + 1 entries.
 const STACK: usize = 64;
 
 #[derive(Debug, Clone, PartialEq)]
@@ -46,15 +47,21 @@ impl Bvh {
         let inv_d = Vector3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
         let mut best: Option<(f64, Vector3<f64>, [f64; 2], u32)> = None;
         let mut t_max = f64::INFINITY;
-        let mut stack = [0u32; STACK];
-        let mut sp = 1usize;
+        // Stack of (node, entry t): children are pushed far one first, so the near one is
+        // searched first and shrinks `t_max` for the other (front-to-back order).
+        let mut stack = [(0u32, 0f64); STACK];
+        let mut sp = 0usize;
+        if let Some(t0) = self.nodes[0].bounds.ray_entry(o, &inv_d, t_max) {
+            stack[0] = (0, t0);
+            sp = 1;
+        }
         while sp > 0 {
             sp -= 1;
-            let idx = stack[sp];
-            let node = &self.nodes[idx as usize];
-            if node.bounds.ray_entry(o, &inv_d, t_max).is_none() {
+            let (idx, entry) = stack[sp];
+            if entry >= t_max {
                 continue;
             }
+            let node = &self.nodes[idx as usize];
             if node.count > 0 {
                 for &pi in &self.order[node.first as usize..(node.first + node.count) as usize] {
                     if let Some((t, n, uv)) = prims[pi as usize].shape.intersect(o, d, t_max) {
@@ -62,11 +69,27 @@ impl Bvh {
                         best = Some((t, n, uv, pi));
                     }
                 }
-            } else if sp + 2 <= STACK {
-                // Push right then left, so the left child (next node) is visited first.
-                stack[sp] = node.first;
-                stack[sp + 1] = idx + 1;
-                sp += 2;
+                continue;
+            }
+            let (l, r) = (idx + 1, node.first);
+            let tl = self.nodes[l as usize].bounds.ray_entry(o, &inv_d, t_max);
+            let tr = self.nodes[r as usize].bounds.ray_entry(o, &inv_d, t_max);
+            match (tl, tr) {
+                (Some(a), Some(b)) => {
+                    let (near, far) = if a <= b { ((l, a), (r, b)) } else { ((r, b), (l, a)) };
+                    stack[sp] = far;
+                    stack[sp + 1] = near;
+                    sp += 2;
+                }
+                (Some(a), None) => {
+                    stack[sp] = (l, a);
+                    sp += 1;
+                }
+                (None, Some(b)) => {
+                    stack[sp] = (r, b);
+                    sp += 1;
+                }
+                (None, None) => {}
             }
         }
         best.map(|(t, normal, uv, pi)| Hit {
@@ -124,11 +147,17 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let mut prims = Vec::new();
         for i in 0..200 {
-            let c = Vector3::new(rng.random_range(-10.0..10.0), rng.random_range(-10.0..10.0), rng.random_range(-10.0..10.0));
+            let c = Vector3::new(
+                rng.random_range(-10.0..10.0),
+                rng.random_range(-10.0..10.0),
+                rng.random_range(-10.0..10.0),
+            );
             let shape = if i % 2 == 0 {
                 Shape::Sphere(Sphere { center: c, radius: rng.random_range(0.1..1.0) })
             } else {
-                let u = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)).normalize();
+                let u =
+                    Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))
+                        .normalize();
                 let v = u.cross(&Vector3::new(0.3, 0.5, 0.7)).normalize();
                 Shape::Quad(Quad { center: c, u, v, half_u: 1.0, half_v: 0.5 })
             };
@@ -137,7 +166,11 @@ mod tests {
         let bvh = Bvh::build(&prims);
         let mut hits = 0;
         for _ in 0..2000 {
-            let o = Vector3::new(rng.random_range(-12.0..12.0), rng.random_range(-12.0..12.0), rng.random_range(-12.0..12.0));
+            let o = Vector3::new(
+                rng.random_range(-12.0..12.0),
+                rng.random_range(-12.0..12.0),
+                rng.random_range(-12.0..12.0),
+            );
             let d = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
             let brute = prims
                 .iter()

@@ -46,6 +46,16 @@ pub struct Quad {
     pub half_v: f64,
 }
 
+/// A box: centre, orthonormal right-handed `axes`, half extents along them. Surface coordinates
+/// on the face normal to axis k are the in-face coordinates along axes k+1 and k+2 (mod 3),
+/// measured from the face's corner.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cuboid {
+    pub center: Vector3<f64>,
+    pub axes: [Vector3<f64>; 3],
+    pub half: [f64; 3],
+}
+
 /// A finite open cylinder (lateral surface only): axis from `base` along unit `axis` for
 /// `height`, radius `radius`. `ref_dir` (unit, ⟂ axis) fixes angle 0 of the surface coordinates
 /// `(radius · angle, height along the axis)`.
@@ -77,6 +87,7 @@ pub struct Sphere {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
     Quad(Quad),
+    Cuboid(Cuboid),
     Disk(Disk),
     Cylinder(Cylinder),
     Sphere(Sphere),
@@ -155,6 +166,10 @@ impl Shape {
                 let pad = Vector3::repeat(1e-9 * (1.0 + q.center.amax()));
                 Aabb { min: q.center - e - pad, max: q.center + e + pad }
             }
+            Shape::Cuboid(b) => {
+                let e = b.axes[0].abs() * b.half[0] + b.axes[1].abs() * b.half[1] + b.axes[2].abs() * b.half[2];
+                Aabb { min: b.center - e, max: b.center + e }
+            }
             Shape::Disk(k) => {
                 let n = k.u.cross(&k.v);
                 let e = Vector3::from_fn(|i, _| k.radius * (1.0 - n[i] * n[i]).max(0.0).sqrt());
@@ -178,6 +193,7 @@ impl Shape {
     pub fn intersect(&self, o: &Vector3<f64>, d: &Vector3<f64>, t_max: f64) -> Option<(f64, Vector3<f64>, [f64; 2])> {
         match self {
             Shape::Quad(q) => intersect_quad(q, o, d, t_max),
+            Shape::Cuboid(b) => intersect_cuboid(b, o, d, t_max),
             Shape::Disk(k) => intersect_disk(k, o, d, t_max),
             Shape::Cylinder(c) => intersect_cylinder(c, o, d, t_max),
             Shape::Sphere(s) => intersect_sphere(s, o, d, t_max),
@@ -206,6 +222,64 @@ fn intersect_quad(q: &Quad, o: &Vector3<f64>, d: &Vector3<f64>, t_max: f64) -> O
     }
     let normal = if denom < 0.0 { n } else { -n };
     Some((t, normal, [a + q.half_u, b + q.half_v]))
+}
+
+/// Slabs in the box's frame (Kay & Kajiya 1986): with `o' = Aᵀ(o − c)`, `d' = Aᵀ d`, each axis
+/// gives the interval `((±h_k − o'_k) / d'_k)`; the ray is inside the box on their intersection
+/// `[t_near, t_far]`. The hit is `t_near` (entering, on the face of the axis that set it), or
+/// `t_far` when the origin is inside.
+#[inline]
+fn intersect_cuboid(
+    b: &Cuboid,
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    t_max: f64,
+) -> Option<(f64, Vector3<f64>, [f64; 2])> {
+    let w = o - b.center;
+    let (mut t_near, mut t_far) = (f64::NEG_INFINITY, f64::INFINITY);
+    let (mut k_near, mut k_far) = (0usize, 0usize);
+    let mut ol = [0.0; 3];
+    let mut dl = [0.0; 3];
+    for k in 0..3 {
+        ol[k] = b.axes[k].dot(&w);
+        dl[k] = b.axes[k].dot(d);
+        if dl[k].abs() < 1e-300 {
+            if ol[k].abs() > b.half[k] {
+                return None;
+            }
+            continue;
+        }
+        let inv = 1.0 / dl[k];
+        let (mut t0, mut t1) = ((-b.half[k] - ol[k]) * inv, (b.half[k] - ol[k]) * inv);
+        if t0 > t1 {
+            std::mem::swap(&mut t0, &mut t1);
+        }
+        if t0 > t_near {
+            t_near = t0;
+            k_near = k;
+        }
+        if t1 < t_far {
+            t_far = t1;
+            k_far = k;
+        }
+    }
+    if t_near > t_far {
+        return None;
+    }
+    let (t, k) = if t_near > T_MIN {
+        (t_near, k_near)
+    } else if t_far > T_MIN {
+        (t_far, k_far)
+    } else {
+        return None;
+    };
+    if t >= t_max {
+        return None;
+    }
+    let normal = if dl[k] > 0.0 { -b.axes[k] } else { b.axes[k] };
+    let (i, j) = ((k + 1) % 3, (k + 2) % 3);
+    let uv = [ol[i] + dl[i] * t + b.half[i], ol[j] + dl[j] * t + b.half[j]];
+    Some((t, normal, uv))
 }
 
 /// The plane of the disc as for [`intersect_quad`], then `a² + b² ≤ r²`.
@@ -284,7 +358,12 @@ fn intersect_cylinder(
 
 /// `|o + t·d − c|² = r²`, the same stable quadratic as the cylinder.
 #[inline]
-fn intersect_sphere(s: &Sphere, o: &Vector3<f64>, d: &Vector3<f64>, t_max: f64) -> Option<(f64, Vector3<f64>, [f64; 2])> {
+fn intersect_sphere(
+    s: &Sphere,
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    t_max: f64,
+) -> Option<(f64, Vector3<f64>, [f64; 2])> {
     let w = o - s.center;
     let a = d.norm_squared();
     let b = w.dot(d);
@@ -313,7 +392,11 @@ fn intersect_sphere(s: &Sphere, o: &Vector3<f64>, d: &Vector3<f64>, t_max: f64) 
     }
     let lon = p.y.atan2(p.x);
     let lat = (p.z / s.radius).clamp(-1.0, 1.0).asin();
-    Some((t, normal.normalize(), [s.radius * (lon + std::f64::consts::PI), s.radius * (lat + std::f64::consts::FRAC_PI_2)]))
+    Some((
+        t,
+        normal.normalize(),
+        [s.radius * (lon + std::f64::consts::PI), s.radius * (lat + std::f64::consts::FRAC_PI_2)],
+    ))
 }
 
 #[cfg(test)]
@@ -322,13 +405,42 @@ mod tests {
 
     #[test]
     fn quad_hit_has_uv_and_facing_normal() {
-        let q = Quad { center: Vector3::new(0.0, 0.0, 5.0), u: Vector3::x(), v: Vector3::y(), half_u: 1.0, half_v: 2.0 };
-        let (t, n, uv) = Shape::Quad(q).intersect(&Vector3::new(0.5, -1.0, 0.0), &Vector3::new(0.0, 0.0, 2.0), 1e9).unwrap();
+        let q =
+            Quad { center: Vector3::new(0.0, 0.0, 5.0), u: Vector3::x(), v: Vector3::y(), half_u: 1.0, half_v: 2.0 };
+        let (t, n, uv) =
+            Shape::Quad(q).intersect(&Vector3::new(0.5, -1.0, 0.0), &Vector3::new(0.0, 0.0, 2.0), 1e9).unwrap();
         assert!((t - 2.5).abs() < 1e-12);
         assert!((n - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
         assert!((uv[0] - 1.5).abs() < 1e-12 && (uv[1] - 1.0).abs() < 1e-12);
         assert!(Shape::Quad(q).intersect(&Vector3::new(1.5, 0.0, 0.0), &Vector3::z(), 1e9).is_none());
         assert!(Shape::Quad(q).intersect(&Vector3::new(0.0, 0.0, 0.0), &Vector3::z(), 4.0).is_none());
+    }
+
+    #[test]
+    fn cuboid_matches_its_six_faces() {
+        let axes = [Vector3::new(0.6, 0.8, 0.0), Vector3::new(-0.8, 0.6, 0.0), Vector3::z()];
+        let (c, half) = (Vector3::new(1.0, -2.0, 0.5), [0.7, 0.3, 1.1]);
+        let cub = Shape::Cuboid(Cuboid { center: c, axes, half });
+        let faces = box_faces(&c, &axes, &half);
+        for k in 0..500 {
+            let a = k as f64 * 0.61;
+            let o = Vector3::new(4.0 * a.cos(), 4.0 * a.sin(), (k as f64 * 0.37).sin() * 3.0);
+            let d = c + Vector3::new((a * 3.1).sin(), (a * 1.7).cos(), (a * 2.3).sin()) * 0.9 - o;
+            let want = faces
+                .iter()
+                .filter_map(|q| Shape::Quad(*q).intersect(&o, &d, f64::INFINITY))
+                .map(|h| h.0)
+                .reduce(f64::min);
+            let got = cub.intersect(&o, &d, f64::INFINITY).map(|h| h.0);
+            match (want, got) {
+                (Some(a), Some(b)) => assert!((a - b).abs() < 1e-12, "{a} vs {b}"),
+                (None, None) => {}
+                other => panic!("ray {k}: faces {:?}, cuboid {:?}", other.0, other.1),
+            }
+        }
+        // From inside: the exit face.
+        let (t, n, _) = cub.intersect(&c, &axes[2], f64::INFINITY).unwrap();
+        assert!((t - 1.1).abs() < 1e-12 && (n + axes[2]).norm() < 1e-12);
     }
 
     #[test]

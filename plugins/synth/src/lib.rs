@@ -19,10 +19,10 @@ pub mod consistency;
 pub mod geometry;
 pub mod npy;
 pub mod options;
-
+pub mod render;
 pub mod scenes;
 pub mod texture;
-
+pub mod writer;
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 
@@ -111,7 +111,8 @@ pub fn build_scene(opts: &SceneOptions) -> Result<SynthScene, SynthError> {
     reconstruction.cameras.insert(CAMERA_ID, camera);
     for (i, pose) in parts.cams_from_world.into_iter().enumerate() {
         let image_id = (i + 1) as ImageId;
-        let image = Image { image_id, name: image_name(i), camera_id: CAMERA_ID, frame_id: image_id, points2d: Vec::new() };
+        let image =
+            Image { image_id, name: image_name(i), camera_id: CAMERA_ID, frame_id: image_id, points2d: Vec::new() };
         reconstruction.add_image_with_trivial_frame(image, Some(pose));
     }
     Ok(SynthScene {
@@ -210,7 +211,8 @@ mod tests {
     #[test]
     fn every_view_sees_surfaces() {
         for kind in ALL_SCENE_KINDS {
-            let s = build_scene(&SceneOptions { num_images: 6, width: 64, height: 48, ..SceneOptions::new(kind) }).unwrap();
+            let s =
+                build_scene(&SceneOptions { num_images: 6, width: 64, height: 48, ..SceneOptions::new(kind) }).unwrap();
             for id in s.image_ids() {
                 let d = s.render_depth(id, 32, 24);
                 let hit = d.iter().filter(|&&z| z > 0.0).count();

@@ -86,7 +86,13 @@ pub fn decode_f32(bytes: &[u8], what: &Path) -> Result<Array2F32, SynthError> {
     let body = &bytes[start + header_len..];
     let n = height.checked_mul(width).ok_or_else(|| bad("shape overflows".into()))?;
     if body.len() != 4 * n {
-        return Err(bad(format!("{}x{} float32 needs {} data bytes, the file has {}", height, width, 4 * n, body.len())));
+        return Err(bad(format!(
+            "{}x{} float32 needs {} data bytes, the file has {}",
+            height,
+            width,
+            4 * n,
+            body.len()
+        )));
     }
     let data = body.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
     Ok(Array2F32 { height, width, data })

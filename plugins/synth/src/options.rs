@@ -24,8 +24,14 @@ pub enum SceneKind {
     Forward,
 }
 
-pub const ALL_SCENE_KINDS: [SceneKind; 6] =
-    [SceneKind::Turntable, SceneKind::Courtyard, SceneKind::Room, SceneKind::Apartment, SceneKind::Street, SceneKind::Forward];
+pub const ALL_SCENE_KINDS: [SceneKind; 6] = [
+    SceneKind::Turntable,
+    SceneKind::Courtyard,
+    SceneKind::Room,
+    SceneKind::Apartment,
+    SceneKind::Street,
+    SceneKind::Forward,
+];
 
 impl SceneKind {
     pub fn name(self) -> &'static str {

@@ -54,7 +54,8 @@ pub enum Pattern {
 #[inline(always)]
 fn hash3(x: i64, y: i64, seed: u32) -> u32 {
     // A 32-bit integer mix (Wellons' "lowbias32" style) over the three inputs.
-    let mut h = (x as u32).wrapping_mul(0x8da6_b343) ^ (y as u32).wrapping_mul(0xd816_3841) ^ seed.wrapping_mul(0xcb1a_b31f);
+    let mut h =
+        (x as u32).wrapping_mul(0x8da6_b343) ^ (y as u32).wrapping_mul(0xd816_3841) ^ seed.wrapping_mul(0xcb1a_b31f);
     h ^= ((x >> 32) as u32).wrapping_mul(0x2c1b_3c6d) ^ ((y >> 32) as u32).wrapping_mul(0x297a_2d39);
     h ^= h >> 16;
     h = h.wrapping_mul(0x7feb_352d);
@@ -113,7 +114,9 @@ pub fn fbm(u: f64, v: f64, largest: f64, smallest: f64, footprint: f64, seed: u3
         // successive octaves do not line up.
         let (c, s) = (0.8, 0.6);
         let (ru, rv) = if o % 2 == 0 { (u, v) } else { (c * u - s * v, s * u + c * v) };
-        sum += w * amp * (value_noise(ru / lambda + o as f64 * 17.31, rv / lambda - o as f64 * 9.73, seed.wrapping_add(o)) - 0.5);
+        sum += w
+            * amp
+            * (value_noise(ru / lambda + o as f64 * 17.31, rv / lambda - o as f64 * 9.73, seed.wrapping_add(o)) - 0.5);
         lambda *= 0.5;
         amp *= 0.62;
         o += 1;
@@ -171,13 +174,11 @@ impl Material {
         let [u, v] = uv;
         let seed = self.seed;
         match self.pattern {
-            Pattern::Plain { amplitude } => {
-                mul(self.color, 1.0 + 2.0 * amplitude * fbm(u, v, 2.0, 0.5, w, seed))
-            }
+            Pattern::Plain { amplitude } => mul(self.color, 1.0 + 2.0 * amplitude * fbm(u, v, 2.0, 0.5, w, seed)),
             Pattern::Stone { scale, contrast } => {
                 let n = fbm(u, v, scale, 0.004, w, seed);
                 let tint = fbm(u, v, scale * 4.0, scale, w, seed ^ 0x55);
-                let c = mix(self.color, palette(seed.wrapping_mul(31)), 0.25 + tint);
+                let c = mix(self.color, palette(seed.wrapping_mul(31)), (0.08 + 0.4 * tint).clamp(0.0, 0.3));
                 mul(c, (1.0 + contrast * 2.0 * n).max(0.05))
             }
             Pattern::Brick { size: [bl, bh] } => brick(self.color, seed, u, v, bl, bh, w),
@@ -188,7 +189,10 @@ impl Material {
                 let inside = soft_band(joint, size - joint, fu, w) * soft_band(joint, size - joint, fv, w);
                 let h = hash3(i as i64, j as i64, seed);
                 let tone = 0.7 + 0.5 * unit(h);
-                let tile = mul(mix(self.color, palette(h), 0.2), tone * (1.0 + 1.2 * fbm(u, v, size * 0.5, 0.003, w, seed ^ h)));
+                let tile = mul(
+                    mix(self.color, palette(h), 0.2),
+                    tone * (1.0 + 1.2 * fbm(u, v, size * 0.5, 0.003, w, seed ^ h)),
+                );
                 mix(mul(self.color, 0.35), tile, inside)
             }
             Pattern::Poster => poster(self.color, seed, u, v, w),

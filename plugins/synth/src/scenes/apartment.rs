@@ -72,9 +72,10 @@ pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
     b.boxed(Vector3::new(1.2, -1.9, 0.4), 0.0, [1.0, 0.4, 0.4], fabric);
     b.boxed(Vector3::new(1.6, 2.25, 1.0), 0.0, [0.8, 0.2, 1.0], books);
     // Two posters shared by all rooms.
-    for (k, (c, u)) in [(Vector3::new(-1.5, -HY + 0.01, 1.6), Vector3::x()), (Vector3::new(0.2, HY - 0.01, 1.6), -Vector3::x())]
-        .into_iter()
-        .enumerate()
+    for (k, (c, u)) in
+        [(Vector3::new(-1.5, -HY + 0.01, 1.6), Vector3::x()), (Vector3::new(0.2, HY - 0.01, 1.6), -Vector3::x())]
+            .into_iter()
+            .enumerate()
     {
         let m = b.material(Pattern::Poster, [0.5, 0.5, 0.5], tex_seed(opts, 300 + k as u32));
         b.quad(c, u, Vector3::z(), 0.35, 0.5, m);
@@ -113,10 +114,20 @@ pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
             let in_room = ((room + 1) * n).div_ceil(rooms) - first;
             let j = i - first;
             let xc = room as f64 * PITCH;
-            let c = Vector3::new(xc + r.random_range(-1.8..1.8), r.random_range(-1.2..1.2), 1.5 + r.random_range(-0.1..0.1));
+            let c = Vector3::new(
+                xc + r.random_range(-1.8..1.8),
+                r.random_range(-1.2..1.2),
+                1.5 + r.random_range(-0.1..0.1),
+            );
             let yaw = TAU * j as f64 / in_room.max(1) as f64 + r.random_range(-0.2..0.2);
             look_dir(&c, yaw, r.random_range(-0.2..0.05))
         })
         .collect();
-    SceneParts { primitives: b.primitives, materials: b.materials, cams_from_world, symmetries, lighting: Lighting::indoor() }
+    SceneParts {
+        primitives: b.primitives,
+        materials: b.materials,
+        cams_from_world,
+        symmetries,
+        lighting: Lighting::indoor(),
+    }
 }

@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 
 use gluemap_core::scene::Rigid3;
 
-use crate::geometry::{box_faces, Cylinder, Disk, MaterialId, Primitive, Quad, Shape, Sphere};
+use crate::geometry::{Cuboid, Cylinder, Disk, MaterialId, Primitive, Quad, Shape, Sphere};
 use crate::options::{SceneKind, SceneOptions};
 use crate::texture::{Material, Pattern, Rgb};
 
@@ -129,7 +129,15 @@ impl Builder {
         (self.materials.len() - 1) as MaterialId
     }
 
-    pub fn quad(&mut self, center: Vector3<f64>, u: Vector3<f64>, v: Vector3<f64>, half_u: f64, half_v: f64, m: MaterialId) {
+    pub fn quad(
+        &mut self,
+        center: Vector3<f64>,
+        u: Vector3<f64>,
+        v: Vector3<f64>,
+        half_u: f64,
+        half_v: f64,
+        m: MaterialId,
+    ) {
         self.primitives.push(Primitive { shape: Shape::Quad(Quad { center, u, v, half_u, half_v }), material: m });
     }
 
@@ -147,9 +155,7 @@ impl Builder {
     pub fn boxed(&mut self, center: Vector3<f64>, yaw: f64, half: [f64; 3], m: MaterialId) {
         let (c, s) = (yaw.cos(), yaw.sin());
         let axes = [Vector3::new(c, s, 0.0), Vector3::new(-s, c, 0.0), Vector3::z()];
-        for q in box_faces(&center, &axes, &half) {
-            self.primitives.push(Primitive { shape: Shape::Quad(q), material: m });
-        }
+        self.primitives.push(Primitive { shape: Shape::Cuboid(Cuboid { center, axes, half }), material: m });
     }
 
     /// A vertical cylinder standing on `base`.
@@ -160,8 +166,10 @@ impl Builder {
         });
         // A lid, so the cylinder looks solid from above.
         let center = base + Vector3::new(0.0, 0.0, height);
-        self.primitives
-            .push(Primitive { shape: Shape::Disk(Disk { center, u: Vector3::x(), v: Vector3::y(), radius }), material: m });
+        self.primitives.push(Primitive {
+            shape: Shape::Disk(Disk { center, u: Vector3::x(), v: Vector3::y(), radius }),
+            material: m,
+        });
     }
 
     pub fn sphere(&mut self, center: Vector3<f64>, radius: f64, m: MaterialId) {
@@ -179,6 +187,11 @@ impl Builder {
                     v: rotation * q.v,
                     half_u: q.half_u,
                     half_v: q.half_v,
+                }),
+                Shape::Cuboid(b) => Shape::Cuboid(Cuboid {
+                    center: rotation * b.center + t,
+                    axes: [rotation * b.axes[0], rotation * b.axes[1], rotation * b.axes[2]],
+                    half: b.half,
                 }),
                 Shape::Disk(k) => Shape::Disk(Disk {
                     center: rotation * k.center + t,

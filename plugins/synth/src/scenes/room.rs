@@ -55,7 +55,8 @@ pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
     let n = opts.num_images;
     let cams_from_world = (0..n)
         .map(|i| {
-            let c = Vector3::new(r.random_range(-1.5..1.5), r.random_range(-1.0..1.0), 1.5 + r.random_range(-0.15..0.15));
+            let c =
+                Vector3::new(r.random_range(-1.5..1.5), r.random_range(-1.0..1.0), 1.5 + r.random_range(-0.15..0.15));
             let yaw = TAU * i as f64 / n as f64 + r.random_range(-0.1..0.1);
             look_dir(&c, yaw, r.random_range(-0.15..0.1))
         })

@@ -31,7 +31,14 @@ pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
         let cx = x + 0.5 * len;
         b.quad(Vector3::new(cx, 0.0, 0.0), Vector3::x(), Vector3::y(), 0.5 * len, HALF_WIDTH - 2.0, asphalt);
         for s in [-1.0, 1.0] {
-            b.quad(Vector3::new(cx, s * (HALF_WIDTH - 1.0), 0.12), Vector3::x(), Vector3::y(), 0.5 * len, 1.0, sidewalk);
+            b.quad(
+                Vector3::new(cx, s * (HALF_WIDTH - 1.0), 0.12),
+                Vector3::x(),
+                Vector3::y(),
+                0.5 * len,
+                1.0,
+                sidewalk,
+            );
         }
         x += len;
     }
@@ -83,7 +90,11 @@ pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
     let cams_from_world = (0..n)
         .map(|i| {
             let s = i as f64;
-            let c = Vector3::new(s * STEP, 1.5 * (s * 0.02).sin() + r.random_range(-0.15..0.15), 1.6 + r.random_range(-0.05..0.05));
+            let c = Vector3::new(
+                s * STEP,
+                1.5 * (s * 0.02).sin() + r.random_range(-0.15..0.15),
+                1.6 + r.random_range(-0.05..0.05),
+            );
             let yaw = 0.45 * (s * std::f64::consts::TAU / 40.0).sin() + r.random_range(-0.05..0.05);
             look_dir(&c, yaw, 0.08 + r.random_range(-0.03..0.03))
         })
