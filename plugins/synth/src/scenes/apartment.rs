@@ -48,7 +48,7 @@ fn wall_with_door(b: &mut Builder, x: f64, m: u32) {
 pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
     let rooms = num_rooms(opts.num_images);
     let mut b = Builder::default();
-    let wall = b.material(Pattern::Stone { scale: 0.8, contrast: 0.22 }, [0.82, 0.8, 0.74], tex_seed(opts, 31));
+    let wall = b.material(Pattern::Stone { scale: 0.5, contrast: 0.8 }, [0.8, 0.76, 0.68], tex_seed(opts, 31));
     let floor = b.material(Pattern::Wood { width: 0.14 }, [0.6, 0.45, 0.3], tex_seed(opts, 32));
     let ceiling = b.material(Pattern::Plain { amplitude: 0.01 }, [0.92, 0.92, 0.92], tex_seed(opts, 33));
     let wood = b.material(Pattern::Wood { width: 0.08 }, [0.5, 0.35, 0.22], tex_seed(opts, 34));

@@ -121,11 +121,7 @@ pub(crate) struct Builder {
 
 impl Builder {
     pub fn material(&mut self, pattern: Pattern, color: Rgb, seed: u32) -> MaterialId {
-        let m = Material { pattern, color, seed };
-        if let Some(i) = self.materials.iter().position(|x| *x == m) {
-            return i as MaterialId;
-        }
-        self.materials.push(m);
+        self.materials.push(Material { pattern, color, seed });
         (self.materials.len() - 1) as MaterialId
     }
 

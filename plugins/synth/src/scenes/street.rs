@@ -23,7 +23,6 @@ pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
     let mut b = Builder::default();
     let asphalt = b.material(Pattern::Stone { scale: 0.5, contrast: 0.35 }, [0.32, 0.32, 0.33], tex_seed(opts, 41));
     let sidewalk = b.material(Pattern::Tiles { size: 0.4 }, [0.6, 0.58, 0.55], tex_seed(opts, 42));
-    let metal = b.material(Pattern::Stone { scale: 0.2, contrast: 0.3 }, [0.3, 0.32, 0.3], tex_seed(opts, 43));
     // Ground in 50 m pieces (keeps the BVH's boxes small).
     let mut x = x0;
     while x < x1 {
@@ -61,24 +60,26 @@ pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
             k += 1;
         }
     }
-    // Lamp posts and parked cars.
-    let paint: Vec<u32> = (0..6)
-        .map(|k| {
-            let c = [r.random_range(0.1..0.9), r.random_range(0.1..0.9), r.random_range(0.1..0.9)];
-            b.material(Pattern::Stone { scale: 0.3, contrast: 0.25 }, c, tex_seed(opts, 50 + k))
-        })
-        .collect();
+    // Lamp posts and parked cars, each with its own texture seed (no accidental repeats: the
+    // street's challenge is its length, not symmetry).
     let mut x = x0 + 5.0;
+    let mut k = 0u32;
     while x < x1 {
         let side = if r.random_bool(0.5) { -1.0 } else { 1.0 };
+        let metal =
+            b.material(Pattern::Stone { scale: 0.2, contrast: 0.5 }, [0.3, 0.32, 0.3], tex_seed(opts, 1_000_000 + k));
         b.cylinder(Vector3::new(x, side * (HALF_WIDTH - 0.6), 0.12), 0.08, 4.5, metal);
         x += r.random_range(10.0..18.0);
+        k += 1;
     }
     let mut x = x0 + 3.0;
+    let mut k = 0u32;
     while x < x1 {
         if r.random_bool(0.6) {
             let side = if r.random_bool(0.5) { -1.0 } else { 1.0 };
-            let m = paint[r.random_range(0..paint.len())];
+            let c = [r.random_range(0.1..0.9), r.random_range(0.1..0.9), r.random_range(0.1..0.9)];
+            let m = b.material(Pattern::Stone { scale: 0.3, contrast: 0.5 }, c, tex_seed(opts, 2_000_000 + k));
+            k += 1;
             let c = Vector3::new(x, side * (HALF_WIDTH - 3.1), 0.0);
             b.boxed(c + Vector3::new(0.0, 0.0, 0.45), 0.0, [2.1, 0.9, 0.45], m);
             b.boxed(c + Vector3::new(-0.3, 0.0, 1.15), 0.0, [1.1, 0.8, 0.25], m);

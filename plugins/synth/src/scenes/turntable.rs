@@ -31,10 +31,12 @@ pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
     b.boxed(Vector3::new(0.3, -0.3, 0.5), -0.4, [0.12, 0.12, 0.1], poster);
 
     // A ring of background objects beyond the cameras, so every view sees some texture behind.
+    // Each has its own texture seed: identical copies would add symmetries this kind is not about.
     let mut r = rng(opts, 1);
-    let bricks = b.material(Pattern::Brick { size: [0.24, 0.075] }, [0.6, 0.32, 0.25], tex_seed(opts, 7));
-    let stones = b.material(Pattern::Stone { scale: 0.5, contrast: 0.6 }, [0.5, 0.55, 0.5], tex_seed(opts, 8));
     for k in 0..16 {
+        let bricks = b.material(Pattern::Brick { size: [0.24, 0.075] }, [0.6, 0.32, 0.25], tex_seed(opts, 700 + k));
+        let stones =
+            b.material(Pattern::Stone { scale: 0.5, contrast: 0.6 }, [0.5, 0.55, 0.5], tex_seed(opts, 800 + k));
         let a = TAU * (k as f64 + r.random_range(-0.3..0.3)) / 16.0;
         let d = r.random_range(5.0..6.5);
         let c = Vector3::new(d * a.cos(), d * a.sin(), 0.0);
