@@ -3,55 +3,67 @@
 //! with the star poses (gluemap-synth's reprojection check), Doppelganger confusion places a
 //! member at a pose that sees the same image, and the plugin is created by name from a config.
 
-use std::path::Path;
 use std::sync::Arc;
 
 use gluemap_core::pipeline::config::PipelineConfig;
 use gluemap_core::pipeline::stages::Star;
 use gluemap_core::plugin::{LocalReconstructorArgs, PluginKind, PluginRegistry};
-use gluemap_interop::model::{write_model, ModelFormat};
 use gluemap_synth::consistency::{median, reprojection_errors, DepthView};
-use gluemap_synth::npy::write_f32;
-use gluemap_synth::{build_scene, SceneKind, SceneOptions, SynthScene};
-use gluemap_synthetic::{AnalyticSource, FolderSource, Preset, SyntheticBackend, SyntheticBackendOptions};
+use gluemap_synth::{build_scene, writer, SceneKind, SceneOptions, SynthScene};
+use gluemap_synthetic::{
+    AnalyticSource, FolderSource, GroundTruthSource, Preset, SyntheticBackend, SyntheticBackendOptions,
+};
 use nalgebra::{Vector2, Vector3};
 
 fn scene(kind: SceneKind, n: usize, w: u32, h: u32) -> SynthScene {
     build_scene(&SceneOptions { num_images: n, width: w, height: h, seed: 3, ..SceneOptions::new(kind) }).unwrap()
 }
 
-/// Writes `DIR/gt` and `DIR/depth/<name>.npy` (full-resolution analytic depth).
-fn write_folder(scene: &SynthScene, dir: &Path) {
-    write_model(&scene.reconstruction, &dir.join("gt"), ModelFormat::Binary).unwrap();
-    std::fs::create_dir_all(dir.join("depth")).unwrap();
-    let (w, h) = (scene.options.width, scene.options.height);
-    for (&id, im) in &scene.reconstruction.images {
-        let d = scene.render_depth(id, w, h);
-        let mut f = std::fs::File::create(dir.join("depth").join(format!("{}.npy", im.name))).unwrap();
-        write_f32(&mut f, h as usize, w as usize, &d).unwrap();
-    }
-}
-
 #[test]
 fn folder_source_equals_analytic_source() {
     // 48 × 36 images: the 16 × 12 depth-hint grid then samples pixel centres exactly, so even the
     // overlap weights agree bit for bit.
-    let s = scene(SceneKind::Turntable, 8, 48, 36);
+    // The folder is what `gluemap synth` writes (gluemap-synth's writer); the courtyard's
+    // symmetries come back through DIR/scene.json, so Doppelganger draws agree too.
+    let s = scene(SceneKind::Courtyard, 12, 48, 36);
     let dir = tempfile::tempdir().unwrap();
-    write_folder(&s, dir.path());
+    let out = dir.path().join("scene");
+    writer::write_scene(&s, &out, false, &mut |_| {}).unwrap();
+    let folder_source = FolderSource::open(&out).unwrap();
+    assert_eq!(folder_source.symmetries(), &s.symmetries[..]);
     let mut o = SyntheticBackendOptions::from_preset(Preset::Pi3Like, 7);
     o.depth_max_side = 48;
+    o.noise.doppelganger_fraction = 0.5;
     let analytic = SyntheticBackend::new(Arc::new(AnalyticSource { scene: s }), o).unwrap();
-    let folder = SyntheticBackend::new(Arc::new(FolderSource::open(dir.path()).unwrap()), o).unwrap();
+    let folder = SyntheticBackend::new(Arc::new(folder_source), o).unwrap();
     let stars = analytic.stars(5, 0.05);
     assert_eq!(stars, folder.stars(5, 0.05));
     assert!(!stars.is_empty());
+    let mut confused = 0;
     for star in &stars {
-        assert_eq!(analytic.simulate(star).unwrap(), folder.simulate(star).unwrap());
+        let a = analytic.simulate(star).unwrap();
+        let f = folder.simulate(star).unwrap();
+        for (ma, mf) in a.reconstruction.members.iter().zip(&f.reconstruction.members) {
+            assert_eq!(ma.cam_from_star, mf.cam_from_star, "pose of {}", ma.image_id);
+            assert_eq!(ma.focal_length, mf.focal_length);
+            assert_eq!(ma.overlap, mf.overlap, "overlap of {}", ma.image_id);
+            let (da, df) = (ma.depth.as_ref().unwrap(), mf.depth.as_ref().unwrap());
+            let diff = da.depth.iter().zip(&df.depth).filter(|(x, y)| x != y).count();
+            assert_eq!(
+                diff,
+                0,
+                "depth of {}: {diff} pixels differ, e.g. {:?}",
+                ma.image_id,
+                da.depth.iter().zip(&df.depth).find(|(x, y)| x != y)
+            );
+        }
+        assert_eq!(a, f);
+        confused += a.doppelgangers.len();
     }
+    assert!(confused > 0);
     // A missing depth map is an error naming the file.
     let name = &analytic.source().reconstruction().images[&stars[0].members[1]].name;
-    std::fs::remove_file(dir.path().join("depth").join(format!("{name}.npy"))).unwrap();
+    std::fs::remove_file(out.join("depth").join(format!("{name}.npy"))).unwrap();
     let err = folder.simulate(&stars[0]).unwrap_err().to_string();
     assert!(err.contains(name.trim_end_matches(".png")), "{err}");
 }

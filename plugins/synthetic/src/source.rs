@@ -10,6 +10,7 @@ use gluemap_core::scene::{ImageId, Reconstruction, Rigid3};
 
 use crate::SyntheticError;
 use gluemap_synth::npy::read_f32;
+use gluemap_synth::{build_scene, SceneKind, SceneOptions};
 
 /// Ground truth the simulated backend perturbs.
 pub trait GroundTruthSource: Send + Sync {
@@ -29,7 +30,9 @@ pub trait GroundTruthSource: Send + Sync {
 /// Ground truth from a scene folder: `DIR/gt` (COLMAP model, text or binary) and
 /// `DIR/depth/<image name>.npy` (or `<image stem>.npy`), full-resolution z-depth.
 /// Symmetries are read from `DIR/gt/symmetries.txt` when present (one `qw qx qy qz tx ty tz`
-/// line per map, `#` comments), else there are none.
+/// line per map, `#` comments); else, when `DIR/scene.json` (written by `gluemap synth`) is
+/// there, the scene is rebuilt from its `kind`, `num_images`, `width`, `height` and `seed`
+/// (`build_scene`, no rendering) and its symmetries are taken; else there are none.
 #[derive(Debug, Clone)]
 pub struct FolderSource {
     pub dir: PathBuf,
@@ -49,7 +52,14 @@ impl FolderSource {
         let reconstruction = gluemap_interop::model::read_model(&gt)
             .map_err(|e| SyntheticError::BadFile { path: gt.clone(), message: e.to_string() })?;
         let sym_path = gt.join("symmetries.txt");
-        let symmetries = if sym_path.is_file() { read_symmetries(&sym_path)? } else { Vec::new() };
+        let json_path = dir.join("scene.json");
+        let symmetries = if sym_path.is_file() {
+            read_symmetries(&sym_path)?
+        } else if json_path.is_file() {
+            symmetries_from_scene_json(&json_path, &reconstruction)?
+        } else {
+            Vec::new()
+        };
         if !dir.join("depth").is_dir() {
             return Err(SyntheticError::BadFile { path: dir.join("depth"), message: "no depth folder".into() });
         }
@@ -64,6 +74,39 @@ impl FolderSource {
         let stem = Path::new(name).with_extension("npy");
         self.dir.join("depth").join(stem)
     }
+}
+
+/// The symmetries of the scene described by a `gluemap synth` `scene.json`, rebuilt with
+/// `build_scene`; the rebuilt images must match the folder's GT (same count), else an error.
+fn symmetries_from_scene_json(path: &Path, gt: &Reconstruction) -> Result<Vec<Rigid3>, SyntheticError> {
+    let bad = |message: String| SyntheticError::BadFile { path: path.to_path_buf(), message };
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| SyntheticError::Io { path: path.to_path_buf(), message: e.to_string() })?;
+    let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(format!("not JSON: {e}")))?;
+    let uint = |k: &str| v.get(k).and_then(serde_json::Value::as_u64).ok_or_else(|| bad(format!("no integer '{k}'")));
+    let kind: SceneKind = v
+        .get("kind")
+        .and_then(serde_json::Value::as_str)
+        .ok_or_else(|| bad("no string 'kind'".into()))?
+        .parse()
+        .map_err(|e: gluemap_synth::SynthError| bad(e.to_string()))?;
+    let small = |k: &str| uint(k).and_then(|x| u32::try_from(x).map_err(|_| bad(format!("'{k}' is too large"))));
+    let opts = SceneOptions {
+        num_images: uint("num_images")? as usize,
+        width: small("width")?,
+        height: small("height")?,
+        seed: uint("seed")?,
+        ..SceneOptions::new(kind)
+    };
+    let scene = build_scene(&opts).map_err(|e| bad(format!("cannot rebuild the scene: {e}")))?;
+    if scene.reconstruction.images.len() != gt.images.len() {
+        return Err(bad(format!(
+            "describes {} images, the folder's gt model has {}",
+            scene.reconstruction.images.len(),
+            gt.images.len()
+        )));
+    }
+    Ok(scene.symmetries)
 }
 
 fn read_symmetries(path: &Path) -> Result<Vec<Rigid3>, SyntheticError> {

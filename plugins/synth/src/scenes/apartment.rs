@@ -48,7 +48,7 @@ fn wall_with_door(b: &mut Builder, x: f64, m: u32) {
 pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
     let rooms = num_rooms(opts.num_images);
     let mut b = Builder::default();
-    let wall = b.material(Pattern::Stone { scale: 0.8, contrast: 0.22 }, [0.82, 0.8, 0.74], tex_seed(opts, 31));
+    let wall = b.material(Pattern::Stone { scale: 0.5, contrast: 0.8 }, [0.8, 0.76, 0.68], tex_seed(opts, 31));
     let floor = b.material(Pattern::Wood { width: 0.14 }, [0.6, 0.45, 0.3], tex_seed(opts, 32));
     let ceiling = b.material(Pattern::Plain { amplitude: 0.01 }, [0.92, 0.92, 0.92], tex_seed(opts, 33));
     let wood = b.material(Pattern::Wood { width: 0.08 }, [0.5, 0.35, 0.22], tex_seed(opts, 34));
@@ -72,9 +72,10 @@ pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
     b.boxed(Vector3::new(1.2, -1.9, 0.4), 0.0, [1.0, 0.4, 0.4], fabric);
     b.boxed(Vector3::new(1.6, 2.25, 1.0), 0.0, [0.8, 0.2, 1.0], books);
     // Two posters shared by all rooms.
-    for (k, (c, u)) in [(Vector3::new(-1.5, -HY + 0.01, 1.6), Vector3::x()), (Vector3::new(0.2, HY - 0.01, 1.6), -Vector3::x())]
-        .into_iter()
-        .enumerate()
+    for (k, (c, u)) in
+        [(Vector3::new(-1.5, -HY + 0.01, 1.6), Vector3::x()), (Vector3::new(0.2, HY - 0.01, 1.6), -Vector3::x())]
+            .into_iter()
+            .enumerate()
     {
         let m = b.material(Pattern::Poster, [0.5, 0.5, 0.5], tex_seed(opts, 300 + k as u32));
         b.quad(c, u, Vector3::z(), 0.35, 0.5, m);
@@ -113,10 +114,20 @@ pub(crate) fn build(opts: &SceneOptions) -> SceneParts {
             let in_room = ((room + 1) * n).div_ceil(rooms) - first;
             let j = i - first;
             let xc = room as f64 * PITCH;
-            let c = Vector3::new(xc + r.random_range(-1.8..1.8), r.random_range(-1.2..1.2), 1.5 + r.random_range(-0.1..0.1));
+            let c = Vector3::new(
+                xc + r.random_range(-1.8..1.8),
+                r.random_range(-1.2..1.2),
+                1.5 + r.random_range(-0.1..0.1),
+            );
             let yaw = TAU * j as f64 / in_room.max(1) as f64 + r.random_range(-0.2..0.2);
             look_dir(&c, yaw, r.random_range(-0.2..0.05))
         })
         .collect();
-    SceneParts { primitives: b.primitives, materials: b.materials, cams_from_world, symmetries, lighting: Lighting::indoor() }
+    SceneParts {
+        primitives: b.primitives,
+        materials: b.materials,
+        cams_from_world,
+        symmetries,
+        lighting: Lighting::indoor(),
+    }
 }
