@@ -12,5 +12,7 @@ for n in 1000 10000; do
   /usr/bin/time -v "$bin/large_graph" --kind street --images "$n" 2>&1 | tee "$out/large_street_$n.txt" \
     | grep -E "street|scene |peak|largest|rotation|on-demand|Maximum resident|Elapsed"
 done
+for s in 1 2; do "$bin/large_graph" --kind street --images 10000 --seed "$s" | tee "$out/large_street_10000_seed$s.txt"; done
+"$bin/large_graph" --kind street --images 10000 --preset exact | tee "$out/large_street_10000_exact.txt"
 "$bin/large_graph" --kind courtyard --images 2000 | tee "$out/large_courtyard_2000.txt"
 "$bin/large_graph" --kind street --images 1000 --preset exact | tee "$out/large_street_1000_exact.txt"

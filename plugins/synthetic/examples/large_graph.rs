@@ -110,6 +110,15 @@ fn main() {
         stars.len()
     );
     println!("peak RSS {rss:.0} MiB");
+    let st = &merged.stats;
+    let mut reasons: HashMap<&'static str, usize> = HashMap::new();
+    for (_, r) in &merged.dropped_images {
+        *reasons.entry(r.describe()).or_insert(0) += 1;
+    }
+    println!(
+        "merge: {} edges, {} rotation outliers, {} triangulation-gated, {} similarity outliers; dropped: {:?}",
+        st.num_edges, st.rotation_outliers, st.triangulation_gated, st.similarity_outliers, reasons
+    );
 
     // Rotation error of the largest component: relative rotations against GT.
     let gt = source.reconstruction();
