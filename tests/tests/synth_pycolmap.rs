@@ -1,0 +1,53 @@
+//! COLMAP (pycolmap 4.2.1's global mapper) on two synthetic kinds, the anchor's baseline
+//! behaviour that gluemap exists to improve on: it reconstructs `turntable` (unique textures,
+//! good overlap) and fails on `courtyard`, whose four identical facades fold the reconstruction
+//! onto itself (every image registers, but the poses are wrong: low AUC).
+//!
+//! Runs bench/synth/colmap_on_synth.py (rendering with `gluemap synth`, SIFT, exhaustive
+//! matching, `pycolmap.global_mapping`, `gluemap eval --json`) at 24 images of 320×240 per kind
+//! (about a minute on 2 cores). Skipped without pycolmap outside CI.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use gluemap_tests::{repo_root, require_pycolmap};
+
+/// The `gluemap` binary of this profile (built on demand).
+fn gluemap() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf();
+    let bin = profile_dir.join(format!("gluemap{}", std::env::consts::EXE_SUFFIX));
+    let profile = profile_dir.file_name().and_then(|s| s.to_str()).unwrap_or("debug").to_string();
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.current_dir(repo_root()).args(["build", "-q", "-p", "gluemap-cli", "--bin", "gluemap"]);
+    if profile != "debug" {
+        cmd.args(["--profile", &profile]);
+    }
+    assert!(cmd.status().expect("cargo build gluemap-cli").success(), "building the gluemap binary failed");
+    bin
+}
+
+#[test]
+fn colmap_reconstructs_turntable_and_fails_on_courtyard() {
+    let Some(python) = require_pycolmap("colmap_reconstructs_turntable_and_fails_on_courtyard") else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("results.md");
+    let script = repo_root().join("bench/synth/colmap_on_synth.py");
+    let status = Command::new(&python)
+        .arg(&script)
+        .args(["--gluemap", gluemap().to_str().unwrap(), "--kinds", "turntable,courtyard", "--images", "24"])
+        .args(["--size", "320x240", "--work", tmp.path().join("work").to_str().unwrap()])
+        .args(["--out", out.to_str().unwrap()])
+        .status()
+        .expect("run colmap_on_synth.py");
+    assert!(status.success(), "colmap_on_synth.py failed");
+    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap()).unwrap();
+    let row = |kind: &str| rows.as_array().unwrap().iter().find(|r| r["kind"] == kind).unwrap().clone();
+    let (tt, cy) = (row("turntable"), row("courtyard"));
+    eprintln!("turntable: {tt}\ncourtyard: {cy}");
+    let auc5 = |r: &serde_json::Value| r["auc"]["5"].as_f64().unwrap();
+    assert!(tt["registered"].as_u64().unwrap() >= 22, "turntable: {} of 24 registered", tt["registered"]);
+    assert!(auc5(&tt) >= 80.0, "turntable AUC@5 {}", auc5(&tt));
+    assert!(auc5(&cy) <= 50.0, "courtyard AUC@5 {}: COLMAP was not fooled by the symmetric facades", auc5(&cy));
+}
