@@ -42,7 +42,8 @@ fn colmap_reconstructs_turntable_and_fails_on_courtyard() {
         .status()
         .expect("run colmap_on_synth.py");
     assert!(status.success(), "colmap_on_synth.py failed");
-    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap()).unwrap();
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap()).unwrap();
     let row = |kind: &str| rows.as_array().unwrap().iter().find(|r| r["kind"] == kind).unwrap().clone();
     let (tt, cy) = (row("turntable"), row("courtyard"));
     eprintln!("turntable: {tt}\ncourtyard: {cy}");

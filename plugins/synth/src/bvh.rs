@@ -1,5 +1,5 @@
-//! A bounding-volume hierarchy over the scene's primitives (binary, median split on the longest
-//! centroid axis, flattened depth-first), so that a ray tests O(log n) boxes instead of every
+//! A bounding-volume hierarchy over the scene's primitives (binary, binned-SAH splits, flattened
+//! depth-first), so that a ray tests O(log n) boxes instead of every
 //! primitive. Traversal uses a fixed-size stack: no allocation per ray.
 
 use nalgebra::Vector3;
@@ -103,11 +103,27 @@ impl Bvh {
     }
 }
 
+/// Surface area of a box (the SAH's probability that a random ray hitting the parent hits it).
+fn area(b: &Aabb) -> f64 {
+    let e = (b.max - b.min).sup(&Vector3::zeros());
+    2.0 * (e.x * e.y + e.y * e.z + e.z * e.x)
+}
+
+/// Number of centroid bins per axis for the SAH split search.
+const BINS: usize = 16;
+
+/// Builds the subtree of `order[lo..hi]`. The split is the binned surface-area heuristic
+/// (Wald 2007, "On fast construction of SAH-based bounding volume hierarchies"): over 16 centroid
+/// bins on each axis, minimise `A(left)·N(left) + A(right)·N(right)`. It matters for long scenes:
+/// a median split along the street puts primitives of both sides in one leaf, whose box then
+/// spans the corridor every ray runs along. Falls back to the median split on the longest
+/// centroid axis when all centroids coincide in a bin.
 fn build_rec(boxes: &[Aabb], order: &mut [u32], lo: usize, hi: usize, nodes: &mut Vec<Node>, depth: usize) -> usize {
     let bounds = order[lo..hi].iter().fold(Aabb::empty(), |b, &i| b.union(&boxes[i as usize]));
     let me = nodes.len();
     nodes.push(Node { bounds, first: lo as u32, count: (hi - lo) as u32 });
-    if hi - lo <= LEAF_SIZE || depth + 2 >= STACK {
+    let n = hi - lo;
+    if n <= LEAF_SIZE || depth + 2 >= STACK {
         return me;
     }
     let cb = order[lo..hi].iter().fold(Aabb::empty(), |b, &i| {
@@ -115,19 +131,77 @@ fn build_rec(boxes: &[Aabb], order: &mut [u32], lo: usize, hi: usize, nodes: &mu
         b.union(&Aabb { min: c, max: c })
     });
     let ext = cb.max - cb.min;
-    let axis = if ext.x >= ext.y && ext.x >= ext.z {
-        0
-    } else if ext.y >= ext.z {
-        1
-    } else {
-        2
+    // Best (cost, axis, bin boundary) over all axes.
+    let mut best: Option<(f64, usize, usize)> = None;
+    for axis in 0..3 {
+        if ext[axis] <= 0.0 {
+            continue;
+        }
+        let bin_of = |i: u32| -> usize {
+            let c = boxes[i as usize].centroid()[axis];
+            (((c - cb.min[axis]) / ext[axis] * BINS as f64) as usize).min(BINS - 1)
+        };
+        let mut bin_box = [Aabb::empty(); BINS];
+        let mut bin_n = [0usize; BINS];
+        for &i in &order[lo..hi] {
+            let b = bin_of(i);
+            bin_box[b] = bin_box[b].union(&boxes[i as usize]);
+            bin_n[b] += 1;
+        }
+        // Sweep from the right: suffix areas and counts.
+        let mut right_area = [0.0; BINS];
+        let mut right_n = [0usize; BINS];
+        let (mut acc, mut cnt) = (Aabb::empty(), 0usize);
+        for b in (1..BINS).rev() {
+            acc = acc.union(&bin_box[b]);
+            cnt += bin_n[b];
+            right_area[b] = area(&acc);
+            right_n[b] = cnt;
+        }
+        let (mut acc, mut cnt) = (Aabb::empty(), 0usize);
+        for b in 0..BINS - 1 {
+            acc = acc.union(&bin_box[b]);
+            cnt += bin_n[b];
+            if cnt == 0 || right_n[b + 1] == 0 {
+                continue;
+            }
+            let cost = area(&acc) * cnt as f64 + right_area[b + 1] * right_n[b + 1] as f64;
+            if best.is_none_or(|(c, _, _)| cost < c) {
+                best = Some((cost, axis, b + 1));
+            }
+        }
+    }
+    let mid = match best {
+        Some((_, axis, boundary)) => {
+            let bin_of = |i: u32| -> usize {
+                let c = boxes[i as usize].centroid()[axis];
+                (((c - cb.min[axis]) / ext[axis] * BINS as f64) as usize).min(BINS - 1)
+            };
+            // Stable partition (deterministic): left bins first, each side in index order.
+            let (mut left, mut right): (Vec<u32>, Vec<u32>) =
+                order[lo..hi].iter().partition(|&&i| bin_of(i) < boundary);
+            left.sort_unstable();
+            right.sort_unstable();
+            let m = lo + left.len();
+            order[lo..m].copy_from_slice(&left);
+            order[m..hi].copy_from_slice(&right);
+            m
+        }
+        None => {
+            let axis = if ext.x >= ext.y && ext.x >= ext.z {
+                0
+            } else if ext.y >= ext.z {
+                1
+            } else {
+                2
+            };
+            order[lo..hi].sort_by(|&a, &b| {
+                let (ca, cb) = (boxes[a as usize].centroid()[axis], boxes[b as usize].centroid()[axis]);
+                ca.total_cmp(&cb).then(a.cmp(&b))
+            });
+            (lo + hi) / 2
+        }
     };
-    let mid = (lo + hi) / 2;
-    // Deterministic median split (ties broken by primitive index).
-    order[lo..hi].sort_by(|&a, &b| {
-        let (ca, cb) = (boxes[a as usize].centroid()[axis], boxes[b as usize].centroid()[axis]);
-        ca.total_cmp(&cb).then(a.cmp(&b))
-    });
     build_rec(boxes, order, lo, mid, nodes, depth + 1);
     let right = build_rec(boxes, order, mid, hi, nodes, depth + 1);
     nodes[me].first = right as u32;
