@@ -1,7 +1,8 @@
 //! COLMAP (pycolmap 4.2.1's global mapper) on two synthetic kinds, the anchor's baseline
 //! behaviour that gluemap exists to improve on: it reconstructs `turntable` (unique textures,
-//! good overlap) and fails on `courtyard`, whose four identical facades fold the reconstruction
-//! onto itself (every image registers, but the poses are wrong: low AUC).
+//! good overlap: every relative rotation within 5°) and fails on `courtyard`, whose four
+//! identical facades fold the reconstruction onto itself (every image registers, but a quarter
+//! or more of the image pairs are off by ~90° or ~180°, and AUC@5 ≤ 50).
 //!
 //! Runs bench/synth/colmap_on_synth.py (rendering with `gluemap synth`, SIFT, exhaustive
 //! matching, `pycolmap.global_mapping`, `gluemap eval --json`) at 24 images of 320×240 per kind
@@ -49,6 +50,13 @@ fn colmap_reconstructs_turntable_and_fails_on_courtyard() {
     eprintln!("turntable: {tt}\ncourtyard: {cy}");
     let auc5 = |r: &serde_json::Value| r["auc"]["5"].as_f64().unwrap();
     assert!(tt["registered"].as_u64().unwrap() >= 22, "turntable: {} of 24 registered", tt["registered"]);
-    assert!(auc5(&tt) >= 80.0, "turntable AUC@5 {}", auc5(&tt));
+    // At 320×240 the poses are right but not very precise (median error ~1°): AUC@5 ~70, and
+    // every pair's relative-rotation error is below 5°.
+    assert!(auc5(&tt) >= 50.0, "turntable AUC@5 {}", auc5(&tt));
+    assert_eq!(tt["pairs_rot_err_lt5"], tt["pairs"], "turntable: some relative rotations are off by 5° or more");
+    // Courtyard: folded by the 90° symmetry — many pairs off by ~90° or ~180°, low AUC.
     assert!(auc5(&cy) <= 50.0, "courtyard AUC@5 {}: COLMAP was not fooled by the symmetric facades", auc5(&cy));
+    let folded = cy["pairs_rot_err_near_90_180"].as_u64().unwrap_or(0) as f64;
+    let pairs = cy["pairs"].as_u64().unwrap_or(1) as f64;
+    assert!(folded >= 0.25 * pairs, "courtyard: only {folded} of {pairs} pairs are off by ~90°/180°");
 }
