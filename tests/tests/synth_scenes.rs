@@ -190,7 +190,8 @@ fn ray_primitive_intersections_hit_the_aimed_surface_point() {
             }
             1 => {
                 let k = Disk { center: c, u: a, v: b, radius: r };
-                let (ang, rad) = (rng.random_range(0.0f64..6.28), r * rng.random_range(0.0f64..1.0).sqrt());
+                let (ang, rad) =
+                    (rng.random_range(0.0..std::f64::consts::TAU), r * rng.random_range(0.0f64..1.0).sqrt());
                 (Shape::Disk(k), c + (a * ang.cos() + b * ang.sin()) * rad, a.cross(&b))
             }
             2 => {
@@ -211,7 +212,7 @@ fn ray_primitive_intersections_hit_the_aimed_surface_point() {
             _ => {
                 let h = rng.random_range(0.5..4.0);
                 let cyl = Cylinder { base: c, axis: a, ref_dir: b, radius: r, height: h };
-                let ang = rng.random_range(0.0f64..6.28);
+                let ang = rng.random_range(0.0..std::f64::consts::TAU);
                 let radial = b * ang.cos() + a.cross(&b) * ang.sin();
                 (Shape::Cylinder(cyl), c + a * rng.random_range(0.0..h) + radial * r, radial)
             }

@@ -111,7 +111,7 @@ mod tests {
 
     #[test]
     fn sizes_parse_or_fail_clearly() {
-        assert_eq!(parse_size("640x480").ok().map(|s| s), Some((640, 480)));
+        assert_eq!(parse_size("640x480").ok(), Some((640, 480)));
         assert_eq!(parse_size("160X120").ok(), Some((160, 120)));
         for bad in ["640", "x480", "640x", "axb", "-1x5"] {
             let e = parse_size(bad).err().unwrap();

@@ -117,6 +117,13 @@ pub struct SceneOptions {
     pub supersample: u32,
 }
 
+impl Default for SceneOptions {
+    /// `turntable` with its defaults (see [`SceneOptions::new`] for the other kinds).
+    fn default() -> Self {
+        Self::new(SceneKind::Turntable)
+    }
+}
+
 impl SceneOptions {
     /// The defaults for a kind: its default image count, 640×480, seed 0, PINHOLE, no noise.
     pub fn new(kind: SceneKind) -> Self {

@@ -113,7 +113,7 @@ pub fn fbm(u: f64, v: f64, largest: f64, smallest: f64, footprint: f64, seed: u3
         // Rotate each octave's lattice a little (and offset it) so that grid artefacts of
         // successive octaves do not line up.
         let (c, s) = (0.8, 0.6);
-        let (ru, rv) = if o % 2 == 0 { (u, v) } else { (c * u - s * v, s * u + c * v) };
+        let (ru, rv) = if o.is_multiple_of(2) { (u, v) } else { (c * u - s * v, s * u + c * v) };
         sum += w
             * amp
             * (value_noise(ru / lambda + o as f64 * 17.31, rv / lambda - o as f64 * 9.73, seed.wrapping_add(o)) - 0.5);
