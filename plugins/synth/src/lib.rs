@@ -4,7 +4,7 @@
 //! boxes, discs, cylinders, spheres with procedural textures), a ground-truth COLMAP
 //! [`Reconstruction`] (one shared camera, one image per pose, names `000000.png`, …) and the
 //! scene's symmetries. Nothing is rendered until asked: [`SynthScene::cast_ray`] and
-//! [`SynthScene::render_depth`] are exact ray casts, [`render::render_image`] makes the colour
+//! [`SynthScene::render_depth`] are exact ray casts, [`SynthScene::render_view`] makes the colour
 //! images and [`writer::write_scene`] a scene folder (`images/`, `depth/`, `masks/`, `gt/`).
 //!
 //! The six kinds are the hard cases of the GLUEMAP paper (§1, §5): object-centric low
