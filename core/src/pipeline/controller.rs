@@ -9,12 +9,12 @@ use crate::plugin::{PluginError, PluginRegistry};
 
 /// The stages of a run, in order (ARCHITECTURE.md, "What the program does").
 pub const STAGES: &[StageInfo] = &[
-    StageInfo { name: "features", what: "SIFT keypoints and descriptors into the COLMAP database", available: false, tracking: "issue #5" },
-    StageInfo { name: "retrieval", what: "candidate pairs (exhaustive / global descriptor kNN)", available: false, tracking: "issue #5" },
-    StageInfo { name: "pair_scoring", what: "matching, geometric verification, pair scores, view graph", available: false, tracking: "issue #5" },
-    StageInfo { name: "local", what: "star (local) reconstructions", available: false, tracking: "later issues" },
-    StageInfo { name: "motion_averaging", what: "intrinsics, rotation and similarity averaging", available: false, tracking: "issue #4; standalone: gluemap merge-stars" },
-    StageInfo { name: "bundle_adjustment", what: "augmented bundle adjustment", available: false, tracking: "issue #3; plain BA standalone: gluemap bundle-adjust" },
+    StageInfo { name: "features", what: "SIFT keypoints and descriptors into the COLMAP database", available: false, tracking: "not wired into the controller yet; standalone: gluemap features" },
+    StageInfo { name: "retrieval", what: "candidate pairs (exhaustive / global descriptor kNN)", available: false, tracking: "not wired into the controller yet; standalone: gluemap match --pairs" },
+    StageInfo { name: "pair_scoring", what: "matching, geometric verification, pair scores, view graph", available: false, tracking: "not wired into the controller yet; standalone: gluemap match" },
+    StageInfo { name: "local", what: "star (local) reconstructions", available: false, tracking: "not wired into the controller yet; backends: [local] backend = \"synthetic\" (plugins/synthetic)" },
+    StageInfo { name: "motion_averaging", what: "intrinsics, rotation and similarity averaging", available: false, tracking: "not wired into the controller yet; standalone: gluemap merge-stars" },
+    StageInfo { name: "bundle_adjustment", what: "augmented bundle adjustment", available: false, tracking: "not wired into the controller yet; plain BA standalone: gluemap bundle-adjust" },
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq)]
