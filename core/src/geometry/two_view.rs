@@ -153,6 +153,18 @@ where
     Ransac::new(options.clone(), e, l).estimate(x, y)
 }
 
+/// The inlier mask and support of `model` at `max_error` over all correspondences.
+fn epipolar_support(
+    model: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    max_error: f64,
+) -> (Support, Vec<bool>) {
+    let max_residual = max_error * max_error;
+    let residuals: Vec<f64> = x1.iter().zip(x2).map(|(a, b)| squared_sampson_error(model, a, b)).collect();
+    (Support::evaluate(&residuals, max_residual), residuals.iter().map(|&r| r <= max_residual).collect())
+}
+
 /// Refines an epipolar model on its inliers and recomputes the inlier mask; keeps the refined
 /// model unless it keeps fewer than half of the inliers.
 fn sampson_refine_report(
@@ -166,21 +178,19 @@ fn sampson_refine_report(
     let (in1, in2): (Vec<Vector2<f64>>, Vec<Vector2<f64>>) =
         report.inlier_mask.iter().zip(x1.iter().zip(x2)).filter(|(m, _)| **m).map(|(_, (a, b))| (*a, *b)).unzip();
     let Some(refined) = refine_sampson(&model, &in1, &in2, kind, &SampsonRefineOptions::default()) else { return };
-    let max_residual = max_error * max_error;
-    let residuals: Vec<f64> = x1.iter().zip(x2).map(|(a, b)| squared_sampson_error(&refined, a, b)).collect();
-    let support = Support::evaluate(&residuals, max_residual);
+    let (support, mask) = epipolar_support(&refined, x1, x2, max_error);
     // The refined model is kept even when it loses a few borderline inliers (pycolmap 4.2.1 does
     // the same: on real pairs its inlier counts equal our post-refinement counts, and the
     // refined E gives 5-10x smaller pose errors). Only a collapse of the support is refused.
     if 2 * support.num_inliers >= report.support.num_inliers {
         report.support = support;
-        report.inlier_mask = residuals.iter().map(|&r| r <= max_residual).collect();
+        report.inlier_mask = mask;
         report.model = Some(refined);
     }
 }
 
 /// Replaces a successful epipolar model by its [`polish_epipolar`] result and recomputes the inlier
-/// mask and support at `max_error`, as [`sampson_refine_report`] does.
+/// mask and support at `max_error`.
 fn polish_report(
     report: &mut RansacReport<Matrix3<f64>>,
     x1: &[Vector2<f64>],
@@ -191,10 +201,7 @@ fn polish_report(
 ) {
     let Some(model) = report.model.filter(|_| report.success) else { return };
     let Some(polished) = polish_epipolar(&model, x1, x2, max_error, kind, options) else { return };
-    let max_residual = max_error * max_error;
-    let residuals: Vec<f64> = x1.iter().zip(x2).map(|(a, b)| squared_sampson_error(&polished, a, b)).collect();
-    report.support = Support::evaluate(&residuals, max_residual);
-    report.inlier_mask = residuals.iter().map(|&r| r <= max_residual).collect();
+    (report.support, report.inlier_mask) = epipolar_support(&polished, x1, x2, max_error);
     report.model = Some(polished);
 }
 
