@@ -89,7 +89,9 @@ def run_kind(args, kind, work: Path):
     mo = pycolmap.FeatureMatchingOptions()
     mo.num_threads = args.threads
     mo.use_gpu = False
-    pycolmap.match_exhaustive(db, matching_options=mo, device=pycolmap.Device.cpu)
+    vo = pycolmap.TwoViewGeometryOptions()
+    vo.ransac.random_seed = args.seed  # COLMAP's default (-1) draws a fresh seed every run
+    pycolmap.match_exhaustive(db, matching_options=mo, verification_options=vo, device=pycolmap.Device.cpu)
     t_front = time.perf_counter() - t0
     out = scene / "colmap"
     out.mkdir()

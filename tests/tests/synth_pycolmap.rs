@@ -5,8 +5,11 @@
 //! or more of the image pairs are off by ~90° or ~180°, and AUC@5 ≤ 50).
 //!
 //! Runs bench/synth/colmap_on_synth.py (rendering with `gluemap synth`, SIFT, exhaustive
-//! matching, `pycolmap.global_mapping`, `gluemap eval --json`) at 24 images of 320×240 per kind
-//! (about a minute on 2 cores). Skipped without pycolmap outside CI.
+//! matching with a fixed RANSAC seed, `pycolmap.global_mapping` with seed 0, `gluemap eval --json`)
+//! at 24 images of 640×480 per kind (about 30 s on 2 cores). Not smaller: at 320×240 COLMAP's
+//! turntable reconstruction is itself a coin toss (AUC@5 17, 33 and 73 in three runs, median
+//! rotation error up to 70°), while at 640×480 it measured 98.6 (courtyard 20.7, 216 of 276 pairs
+//! folded). Skipped without pycolmap outside CI.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -38,7 +41,7 @@ fn colmap_reconstructs_turntable_and_fails_on_courtyard() {
     let status = Command::new(&python)
         .arg(&script)
         .args(["--gluemap", gluemap().to_str().unwrap(), "--kinds", "turntable,courtyard", "--images", "24"])
-        .args(["--size", "320x240", "--work", tmp.path().join("work").to_str().unwrap()])
+        .args(["--size", "640x480", "--work", tmp.path().join("work").to_str().unwrap()])
         .args(["--out", out.to_str().unwrap()])
         .status()
         .expect("run colmap_on_synth.py");
@@ -50,9 +53,8 @@ fn colmap_reconstructs_turntable_and_fails_on_courtyard() {
     eprintln!("turntable: {tt}\ncourtyard: {cy}");
     let auc5 = |r: &serde_json::Value| r["auc"]["5"].as_f64().unwrap();
     assert!(tt["registered"].as_u64().unwrap() >= 22, "turntable: {} of 24 registered", tt["registered"]);
-    // At 320×240 the poses are right but not very precise (median error ~1°): AUC@5 ~70, and
-    // every pair's relative-rotation error is below 5°.
-    assert!(auc5(&tt) >= 50.0, "turntable AUC@5 {}", auc5(&tt));
+    // Measured 98.6 with every pair's relative-rotation error below 5° (median 0.06°).
+    assert!(auc5(&tt) >= 80.0, "turntable AUC@5 {}", auc5(&tt));
     assert_eq!(tt["pairs_rot_err_lt5"], tt["pairs"], "turntable: some relative rotations are off by 5° or more");
     // Courtyard: folded by the 90° symmetry — many pairs off by ~90° or ~180°, low AUC.
     assert!(auc5(&cy) <= 50.0, "courtyard AUC@5 {}: COLMAP was not fooled by the symmetric facades", auc5(&cy));
