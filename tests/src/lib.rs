@@ -45,11 +45,7 @@ pub fn pycolmap_python() -> Option<PathBuf> {
         Err(_) => vec![repo_root().join(".venv/bin/python")],
     };
     candidates.into_iter().find(|py| {
-        Command::new(py)
-            .args(["-c", "import pycolmap, numpy"])
-            .output()
-            .map(|o| o.status.success())
-            .unwrap_or(false)
+        Command::new(py).args(["-c", "import pycolmap, numpy"]).output().map(|o| o.status.success()).unwrap_or(false)
     })
 }
 
@@ -86,4 +82,34 @@ pub fn run_python(python: &Path, script: &Path, args: &[&str]) -> String {
 /// Path of a committed helper script under `tests/python/`.
 pub fn python_script(name: &str) -> PathBuf {
     repo_root().join("tests").join("python").join(name)
+}
+
+/// The `gluemap` binary of the profile the calling test was built with
+/// (`target/<profile>/gluemap`), built once per test process with `cargo build -p gluemap-cli`:
+/// `cargo test -p gluemap-tests` alone does not build another package's binary.
+pub fn gluemap_binary() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test>-… → target/<profile>/gluemap
+    let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf();
+    let bin = profile_dir.join(format!("gluemap{}", std::env::consts::EXE_SUFFIX));
+    static BUILD: std::sync::Once = std::sync::Once::new();
+    BUILD.call_once(|| {
+        let profile = profile_dir.file_name().and_then(|s| s.to_str()).unwrap_or("debug").to_string();
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.current_dir(repo_root()).args(["build", "-q", "-p", "gluemap-cli", "--bin", "gluemap"]);
+        if profile != "debug" {
+            cmd.args(["--profile", &profile]);
+        }
+        assert!(cmd.status().expect("cargo build gluemap-cli").success(), "building the gluemap binary failed");
+    });
+    assert!(bin.exists(), "{} missing", bin.display());
+    bin
+}
+
+/// Runs the `gluemap` binary with `args`, echoing its exit code and stderr into the test log.
+pub fn run_gluemap(args: &[&str]) -> std::process::Output {
+    let out = Command::new(gluemap_binary()).args(args).output().expect("run gluemap");
+    eprintln!("gluemap {args:?} → {:?}\n{}", out.status.code(), String::from_utf8_lossy(&out.stderr));
+    out
 }

@@ -10,40 +10,10 @@
 //!   registers all four images.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use gluemap_interop::database::{pair_id_from_image_ids, Database};
-use gluemap_tests::{python_script, repo_root, require_pycolmap, run_python, shared_data_dir};
+use gluemap_tests::{python_script, require_pycolmap, run_gluemap, run_python, shared_data_dir};
 use image::{DynamicImage, ImageBuffer, ImageFormat, Luma};
-
-/// The `gluemap` binary of this profile (built on demand when `cargo test -p gluemap-tests` did
-/// not build it).
-fn gluemap() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable path");
-    // target/<profile>/deps/frontend_cli-… → target/<profile>/gluemap
-    let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf();
-    let bin = profile_dir.join(format!("gluemap{}", std::env::consts::EXE_SUFFIX));
-    static BUILD: std::sync::Once = std::sync::Once::new();
-    BUILD.call_once(|| {
-        let profile = profile_dir.file_name().and_then(|s| s.to_str()).unwrap_or("debug").to_string();
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut cmd = Command::new(cargo);
-        cmd.current_dir(repo_root()).args(["build", "-q", "-p", "gluemap-cli", "--bin", "gluemap"]);
-        if profile != "debug" {
-            cmd.args(["--profile", if profile == "release" { "release" } else { &profile }]);
-        }
-        let status = cmd.status().expect("cargo build gluemap-cli");
-        assert!(status.success(), "building the gluemap binary failed");
-    });
-    assert!(bin.exists(), "{} missing", bin.display());
-    bin
-}
-
-fn run(args: &[&str]) -> Output {
-    let out = Command::new(gluemap()).args(args).output().expect("run gluemap");
-    eprintln!("gluemap {args:?} → {:?}\n{}", out.status.code(), String::from_utf8_lossy(&out.stderr));
-    out
-}
 
 fn fountain(name: &str) -> PathBuf {
     shared_data_dir().join("fountain-P11").join("images").join(name)
@@ -93,7 +63,7 @@ fn bad_images_are_skipped_or_stop_the_run() {
     let common = ["--max-image-size", "512", "--threads", "2"];
     let mut args = vec!["features", "--images", img_s, "--database", db_s];
     args.extend(common);
-    let out = run(&args);
+    let out = run_gluemap(&args);
     assert_eq!(out.status.code(), Some(0));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(stderr.matches("skipped 5 bad image(s)").count(), 1, "one summary warning");
@@ -105,7 +75,7 @@ fn bad_images_are_skipped_or_stop_the_run() {
 
     // Rerun: nothing new is written (the good image already has keypoints).
     let before = Database::open_read_only(&db).unwrap().num_keypoints().unwrap();
-    assert_eq!(run(&args).status.code(), Some(0));
+    assert_eq!(run_gluemap(&args).status.code(), Some(0));
     assert_consistent(&db, &["good.jpg"]);
     assert_eq!(Database::open_read_only(&db).unwrap().num_keypoints().unwrap(), before);
 
@@ -115,20 +85,20 @@ fn bad_images_are_skipped_or_stop_the_run() {
     let db2_s = db2.to_str().unwrap();
     let mut args = vec!["features", "--images", img_s, "--database", db2_s, "--on-bad-image", "stop"];
     args.extend(common);
-    let out = run(&args);
+    let out = run_gluemap(&args);
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("empty.jpg"), "{stderr}");
     assert_consistent(&db2, &[]);
 
     // Input errors: a missing image folder, a database that is not a database.
-    let out = run(&["features", "--images", "/nonexistent/images", "--database", db_s]);
+    let out = run_gluemap(&["features", "--images", "/nonexistent/images", "--database", db_s]);
     assert_eq!(out.status.code(), Some(2));
     let not_db = dir.path().join("not.db");
     std::fs::write(&not_db, b"not sqlite").unwrap();
-    let out = run(&["features", "--images", img_s, "--database", not_db.to_str().unwrap()]);
+    let out = run_gluemap(&["features", "--images", img_s, "--database", not_db.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
-    let out = run(&["match", "--database", dir.path().join("missing.db").to_str().unwrap()]);
+    let out = run_gluemap(&["match", "--database", dir.path().join("missing.db").to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
 }
 
@@ -143,10 +113,20 @@ fn features_and_match_feed_pycolmaps_mapper() {
     }
     let db = dir.path().join("db.db");
     let (db_s, img_s) = (db.to_str().unwrap(), images.to_str().unwrap());
-    let out = run(&["features", "--images", img_s, "--database", db_s, "--max-image-size", "768", "--max-num-features", "4096"]);
+    let out = run_gluemap(&[
+        "features",
+        "--images",
+        img_s,
+        "--database",
+        db_s,
+        "--max-image-size",
+        "768",
+        "--max-num-features",
+        "4096",
+    ]);
     assert_eq!(out.status.code(), Some(0));
     assert_consistent(&db, &names);
-    let out = run(&["match", "--database", db_s, "--pairs", "exhaustive", "--seed", "1"]);
+    let out = run_gluemap(&["match", "--database", db_s, "--pairs", "exhaustive", "--seed", "1"]);
     assert_eq!(out.status.code(), Some(0));
     {
         let d = Database::open_read_only(&db).unwrap();
@@ -164,7 +144,7 @@ fn features_and_match_feed_pycolmaps_mapper() {
     }
     // A rerun skips every pair.
     let before = Database::open_read_only(&db).unwrap().num_inlier_matches().unwrap();
-    assert_eq!(run(&["match", "--database", db_s]).status.code(), Some(0));
+    assert_eq!(run_gluemap(&["match", "--database", db_s]).status.code(), Some(0));
     assert_eq!(Database::open_read_only(&db).unwrap().num_inlier_matches().unwrap(), before);
 
     let Some(python) = require_pycolmap("features_and_match_feed_pycolmaps_mapper") else { return };

@@ -11,26 +11,9 @@
 //! rotation error up to 70°), while at 640×480 it measured 98.6 (courtyard 20.7, 216 of 276 pairs
 //! folded). Skipped without pycolmap outside CI.
 
-use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use gluemap_tests::{repo_root, require_pycolmap};
-
-/// The `gluemap` binary of this profile (built on demand).
-fn gluemap() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable path");
-    let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf();
-    let bin = profile_dir.join(format!("gluemap{}", std::env::consts::EXE_SUFFIX));
-    let profile = profile_dir.file_name().and_then(|s| s.to_str()).unwrap_or("debug").to_string();
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut cmd = Command::new(cargo);
-    cmd.current_dir(repo_root()).args(["build", "-q", "-p", "gluemap-cli", "--bin", "gluemap"]);
-    if profile != "debug" {
-        cmd.args(["--profile", &profile]);
-    }
-    assert!(cmd.status().expect("cargo build gluemap-cli").success(), "building the gluemap binary failed");
-    bin
-}
+use gluemap_tests::{gluemap_binary, repo_root, require_pycolmap};
 
 #[test]
 fn colmap_reconstructs_turntable_and_fails_on_courtyard() {
@@ -40,7 +23,7 @@ fn colmap_reconstructs_turntable_and_fails_on_courtyard() {
     let script = repo_root().join("bench/synth/colmap_on_synth.py");
     let status = Command::new(&python)
         .arg(&script)
-        .args(["--gluemap", gluemap().to_str().unwrap(), "--kinds", "turntable,courtyard", "--images", "24"])
+        .args(["--gluemap", gluemap_binary().to_str().unwrap(), "--kinds", "turntable,courtyard", "--images", "24"])
         .args(["--size", "640x480", "--work", tmp.path().join("work").to_str().unwrap()])
         .args(["--out", out.to_str().unwrap()])
         .status()
