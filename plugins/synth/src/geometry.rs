@@ -201,26 +201,39 @@ impl Shape {
     }
 }
 
-/// Plane `n·(x − c) = 0` with `n = u × v`: `t = n·(c − o) / n·d`, then the in-plane coordinates
-/// `a = u·(x − c)`, `b = v·(x − c)` are bounds-checked.
+/// Plane `n·(x − c) = 0` with `n = u × v` through `center`, spanned by the unit axes `u`, `v`:
+/// `t = n·(c − o) / n·d`, the in-plane coordinates `a = u·(x − c)`, `b = v·(x − c)` of the hit,
+/// and the normal facing the ray. The shared first step of [`intersect_quad`] and [`intersect_disk`].
 #[inline]
-fn intersect_quad(q: &Quad, o: &Vector3<f64>, d: &Vector3<f64>, t_max: f64) -> Option<(f64, Vector3<f64>, [f64; 2])> {
-    let n = q.u.cross(&q.v);
+fn intersect_plane(
+    center: &Vector3<f64>,
+    u: &Vector3<f64>,
+    v: &Vector3<f64>,
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    t_max: f64,
+) -> Option<(f64, Vector3<f64>, f64, f64)> {
+    let n = u.cross(v);
     let denom = n.dot(d);
     if denom.abs() < 1e-300 {
         return None;
     }
-    let t = n.dot(&(q.center - o)) / denom;
+    let t = n.dot(&(center - o)) / denom;
     if !(t > T_MIN && t < t_max) {
         return None;
     }
-    let rel = o + d * t - q.center;
-    let a = q.u.dot(&rel);
-    let b = q.v.dot(&rel);
+    let rel = o + d * t - center;
+    let normal = if denom < 0.0 { n } else { -n };
+    Some((t, normal, u.dot(&rel), v.dot(&rel)))
+}
+
+/// The quad's plane ([`intersect_plane`]), then `|a| ≤ half_u`, `|b| ≤ half_v`.
+#[inline]
+fn intersect_quad(q: &Quad, o: &Vector3<f64>, d: &Vector3<f64>, t_max: f64) -> Option<(f64, Vector3<f64>, [f64; 2])> {
+    let (t, normal, a, b) = intersect_plane(&q.center, &q.u, &q.v, o, d, t_max)?;
     if a.abs() > q.half_u || b.abs() > q.half_v {
         return None;
     }
-    let normal = if denom < 0.0 { n } else { -n };
     Some((t, normal, [a + q.half_u, b + q.half_v]))
 }
 
@@ -282,25 +295,13 @@ fn intersect_cuboid(
     Some((t, normal, uv))
 }
 
-/// The plane of the disc as for [`intersect_quad`], then `a² + b² ≤ r²`.
+/// The disc's plane ([`intersect_plane`]), then `a² + b² ≤ r²`.
 #[inline]
 fn intersect_disk(k: &Disk, o: &Vector3<f64>, d: &Vector3<f64>, t_max: f64) -> Option<(f64, Vector3<f64>, [f64; 2])> {
-    let n = k.u.cross(&k.v);
-    let denom = n.dot(d);
-    if denom.abs() < 1e-300 {
-        return None;
-    }
-    let t = n.dot(&(k.center - o)) / denom;
-    if !(t > T_MIN && t < t_max) {
-        return None;
-    }
-    let rel = o + d * t - k.center;
-    let a = k.u.dot(&rel);
-    let b = k.v.dot(&rel);
+    let (t, normal, a, b) = intersect_plane(&k.center, &k.u, &k.v, o, d, t_max)?;
     if a * a + b * b > k.radius * k.radius {
         return None;
     }
-    let normal = if denom < 0.0 { n } else { -n };
     Some((t, normal, [a + k.radius, b + k.radius]))
 }
 
