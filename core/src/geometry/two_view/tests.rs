@@ -216,3 +216,37 @@ fn stationary_matches_are_filtered() {
     let kept = filter_stationary_matches(4.0, &p1, &p2, &[[0, 0], [1, 1], [0, 1]]);
     assert_eq!(kept, vec![[1, 1], [0, 1]]);
 }
+
+/// The polish (`TwoViewGeometryOptions::polish`) changes the stored F, and on matches with
+/// near-miss outliers inside the 4 px threshold it makes the pose from F more accurate than the
+/// LO-RANSAC model that `polish: None` stores (COLMAP's behaviour). Summed over seeded scenes.
+#[test]
+fn polish_of_the_stored_f_is_wired_in_and_improves_the_pose() {
+    let cam = camera(false);
+    let (mut err_plain, mut err_polished) = (0.0, 0.0);
+    for seed in 0..6 {
+        let mut s = scene(200 + seed, 300, 0.2, false, &cam);
+        // 30 % of the true matches pushed 1.5-3.5 px off: still inside the threshold.
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let n = s.points2.len();
+        for k in 0..n {
+            if s.is_inlier[k] && rng.random::<f64>() < 0.3 {
+                let a = rng.random_range(0.0..std::f64::consts::TAU);
+                s.points2[n - 1 - k] += Vector2::new(a.cos(), a.sin()) * rng.random_range(1.5..3.5);
+            }
+        }
+        let plain = TwoViewGeometryOptions { polish: None, ..Default::default() };
+        let mut errs = [0.0; 2];
+        for (e, options) in errs.iter_mut().zip([plain, TwoViewGeometryOptions::default()]) {
+            let g = estimate_two_view_geometry(&cam, &s.points1, &cam, &s.points2, &s.matches, &options);
+            let pose =
+                relative_pose_from_fundamental(&g.f.unwrap(), &cam, &s.points1, &cam, &s.points2, &g.inlier_matches)
+                    .expect("pose from F");
+            *e = (pose.cam2_from_cam1.rotation.inverse() * s.cam2_from_cam1.rotation).angle().to_degrees();
+        }
+        assert_ne!(errs[0], errs[1], "seed {seed}: the polish left the stored F unchanged");
+        err_plain += errs[0];
+        err_polished += errs[1];
+    }
+    assert!(err_polished < err_plain, "polished {err_polished}° vs LO-RANSAC {err_plain}° (sum of rotation errors)");
+}
