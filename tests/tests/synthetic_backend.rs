@@ -140,7 +140,12 @@ fn synthetic_backend_is_created_by_name_from_a_config() {
     let cfg = PipelineConfig::load(&path, &[]).unwrap();
     let reg = PluginRegistry::new();
     assert!(reg.list().iter().any(|p| p.kind == PluginKind::LocalReconstructor && p.name == "synthetic"));
-    let args = LocalReconstructorArgs { options: &cfg.local.options, base_dir: &cfg.base_dir, seed: cfg.run.seed };
+    let args = LocalReconstructorArgs {
+        options: &cfg.local.options,
+        base_dir: &cfg.base_dir,
+        seed: cfg.run.seed,
+        correspondences: None,
+    };
     let backend = reg.create_local_reconstructor(&cfg.local.backend, &args).unwrap();
     assert_eq!(backend.name(), "synthetic");
     let out = backend.reconstruct(&Star { members: vec![1, 2, 3] }).unwrap();

@@ -117,7 +117,7 @@ impl LocalStar {
                         fy: m.focal_length,
                         principal_point: None,
                     }),
-                    triangulation_angle_deg: None,
+                    triangulation_angle_deg: m.triangulation_angle_deg,
                 })
                 .collect(),
             points: Vec::new(),

@@ -110,8 +110,9 @@ pub struct Star {
 }
 
 impl Star {
-    pub fn center(&self) -> ImageId {
-        self.members[0]
+    /// The centre image; None for an empty star.
+    pub fn center(&self) -> Option<ImageId> {
+        self.members.first().copied()
     }
 }
 
@@ -127,6 +128,10 @@ pub struct StarMember {
     pub focal_length: f64,
     /// Overlap weight with the centre, in [0, 1] (covisibility, paper §3.2).
     pub overlap: f64,
+    /// Median triangulation angle (degrees) between this member and the centre over the
+    /// star's points, when the reconstructor knows it (similarity averaging gates and weights
+    /// baselines by it, paper §3.3 / reference-notes.md §11.4).
+    pub triangulation_angle_deg: Option<f64>,
     /// Optional dense depth (row-major, `depth_width × depth_height`, 0 = unknown), with confidence.
     pub depth: Option<DepthMap>,
 }

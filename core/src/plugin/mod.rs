@@ -199,12 +199,15 @@ impl PluginRegistry {
 
 /// What a built-in local reconstructor is created from: the `[local] options` table of the
 /// config (backend-specific keys), the config file's directory (relative paths in the options
-/// are relative to it) and the run's seed (`[run] seed`).
+/// are relative to it), the run's seed (`[run] seed`) and, when the pipeline has run its front
+/// end, the verified correspondences (the classical reconstructor builds its stars from them;
+/// learned backends ignore them).
 #[derive(Debug, Clone, Copy)]
 pub struct LocalReconstructorArgs<'a> {
     pub options: &'a toml::Table,
     pub base_dir: &'a Path,
     pub seed: u64,
+    pub correspondences: Option<&'a std::sync::Arc<crate::scene::CorrespondenceGraph>>,
 }
 
 /// Creates a local reconstructor from its options; refusals are [`PluginError::Create`] /
@@ -303,7 +306,7 @@ mod tests {
             1
         );
         let table = toml::Table::new();
-        let args = LocalReconstructorArgs { options: &table, base_dir: Path::new("."), seed: 0 };
+        let args = LocalReconstructorArgs { options: &table, base_dir: Path::new("."), seed: 0, correspondences: None };
         assert_eq!(reg.create_local_reconstructor("test-fixed", &args).unwrap().name(), "test-fixed");
         let Err(err) = reg.create_local_reconstructor("nope", &args) else { panic!("unknown backend accepted") };
         assert!(matches!(err, PluginError::UnknownName { kind: PluginKind::LocalReconstructor, .. }), "{err}");

@@ -5,6 +5,7 @@
 
 pub mod camera;
 pub mod camera_model;
+pub mod correspondence_graph;
 pub mod image;
 pub mod point3d;
 pub mod projection;
@@ -13,6 +14,7 @@ pub mod rig;
 pub mod rigid3;
 
 pub use camera::{index_from_pixel, pixel_center_from_index, Camera, CameraId};
+pub use correspondence_graph::{CorrespondenceGraph, GraphImage, PairGeometry};
 pub use camera_model::{CameraModelError, CameraModelId, ALL_CAMERA_MODELS};
 pub use projection::{ParamJacobian, UndistortError, MAX_NUM_PARAMS};
 pub use image::{Image, ImageId, Point2D, Point2DIdx};

@@ -166,15 +166,15 @@ impl SyntheticBackend {
         let mut positions = Vec::with_capacity(star.members.len());
         for &id in &star.members {
             if !seen.insert(id) {
-                return Err(self.bad_star(format!("image {id} appears twice in the star of image {}", star.center())));
+                return Err(self.bad_star(format!("image {id} appears twice in the star of image {}", star.members[0])));
             }
             let pos = self.geometry.position(id).ok_or_else(|| {
-                self.bad_star(format!("image {id} of the star of image {} is not a registered GT image", star.center()))
+                self.bad_star(format!("image {id} of the star of image {} is not a registered GT image", star.members[0]))
             })?;
             positions.push(pos);
         }
         let noise = &self.options.noise;
-        let seed = star_seed(self.options.seed, star.center());
+        let seed = star_seed(self.options.seed, star.members[0]);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (lo, hi) = noise.scale_range;
         let scale = (lo.ln() + rng.random::<f64>() * (hi / lo).ln()).exp();
@@ -218,6 +218,7 @@ impl SyntheticBackend {
                 cam_from_star,
                 focal_length,
                 overlap,
+                triangulation_angle_deg: None,
                 depth: None,
             });
         }
@@ -248,10 +249,10 @@ impl SyntheticBackend {
     /// computed alone: for large graphs, where keeping every star's depth is too much memory.
     pub fn member_depth(&self, star: &Star, member: ImageId) -> Result<DepthMap, StageError> {
         if !star.members.contains(&member) {
-            return Err(self.bad_star(format!("image {member} is not in the star of image {}", star.center())));
+            return Err(self.bad_star(format!("image {member} is not in the star of image {}", star.members[0])));
         }
         let sim = self.simulate_with(star, false)?;
-        Ok(self.member_depth_seeded(star_seed(self.options.seed, star.center()), member, sim.scale)?.0)
+        Ok(self.member_depth_seeded(star_seed(self.options.seed, star.members[0]), member, sim.scale)?.0)
     }
 
     fn member_depth_seeded(&self, star_seed: u64, id: ImageId, scale: f64) -> Result<(DepthMap, usize), StageError> {
@@ -402,7 +403,7 @@ pub(crate) mod tests {
         for star in &stars {
             let sim = b.simulate(star).unwrap();
             assert!((0.1..=10.0).contains(&sim.scale));
-            let ci = gt.cam_from_world(star.center()).unwrap();
+            let ci = gt.cam_from_world(star.members[0]).unwrap();
             for m in &sim.reconstruction.members {
                 let cj = gt.cam_from_world(m.image_id).unwrap();
                 let want = cj * ci.inverse();
@@ -504,7 +505,7 @@ pub(crate) mod tests {
         let star = &b.stars(5, 0.05)[0];
         let sim = b.simulate(star).unwrap();
         assert_eq!(sim.doppelgangers.len(), star.members.len() - 1);
-        let ci = gt.cam_from_world(star.center()).unwrap();
+        let ci = gt.cam_from_world(star.members[0]).unwrap();
         for m in &sim.reconstruction.members[1..] {
             let twin = gt.cam_from_world(m.image_id).unwrap() * s.inverse();
             let want = twin * ci.inverse();
