@@ -37,6 +37,10 @@ struct RunArgs {
     /// Override a config key, e.g. `--set local.backend=vggt` (repeatable).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     set: Vec<String>,
+    /// Restart at this stage: it and every later stage are recomputed, earlier ones come from
+    /// the cache (features, matching, view_graph, local, motion_averaging, bundle_adjustment).
+    #[arg(long, value_name = "STAGE", requires = "config")]
+    from: Option<String>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -77,8 +81,19 @@ fn init_logging(verbose: u8, quiet: bool) {
             _ => "trace",
         }
     };
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    let _ =
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+}
+
+/// Built-in plugin crates register their slots here: the core and the pipeline cannot depend on
+/// them, and no stage knows which plugin fills its slot.
+pub fn register_builtin_plugins() {
+    gluemap_sift::register_builtin();
+    gluemap_retrieval::register_builtin();
+    gluemap_pair_scorer::register_builtin();
+    gluemap_synthetic::register_builtin();
 }
 
 fn main() -> ExitCode {
@@ -91,8 +106,7 @@ fn main() -> ExitCode {
         }
     };
     init_logging(cli.verbose, cli.quiet);
-    // Built-in plugin crates register their slots here: the core cannot depend on them.
-    gluemap_synthetic::register_builtin();
+    register_builtin_plugins();
     let result: Result<(), CliError> = match cli.command {
         Some(Command::Model(c)) => commands::model::run(c),
         Some(Command::Db(c)) => commands::db::run(c),
@@ -105,7 +119,7 @@ fn main() -> ExitCode {
         Some(Command::MergeStars(a)) => commands::merge_stars::run(a),
         Some(Command::Synth(a)) => commands::synth::run(a),
         None => match cli.run.config {
-            Some(path) => commands::run::run(&path, &cli.run.set),
+            Some(path) => commands::run::run(&path, &cli.run.set, cli.run.from, cli.quiet),
             None => Err(CliError::usage("nothing to do: pass --config pipeline.toml or a subcommand (see --help)")),
         },
     };

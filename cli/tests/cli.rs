@@ -78,13 +78,31 @@ fn bad_paths_and_options_exit_2_naming_the_problem() {
 fn corrupt_model_exits_2_and_convert_never_touches_the_input() {
     let dir = tempfile::tempdir().unwrap();
     let model = dir.path().join("model");
-    let o = gluemap(&["model", "convert", "--input", &example("colmap-incremental"), "--output", model.to_str().unwrap(), "--format", "bin"]);
+    let o = gluemap(&[
+        "model",
+        "convert",
+        "--input",
+        &example("colmap-incremental"),
+        "--output",
+        model.to_str().unwrap(),
+        "--format",
+        "bin",
+    ]);
     assert_code(&o, 0);
     let points = model.join("points3D.bin");
     let bytes = std::fs::read(&points).unwrap();
     std::fs::write(&points, &bytes[..bytes.len() / 2]).unwrap();
     let out = dir.path().join("out");
-    let o = gluemap(&["model", "convert", "--input", model.to_str().unwrap(), "--output", out.to_str().unwrap(), "--format", "txt"]);
+    let o = gluemap(&[
+        "model",
+        "convert",
+        "--input",
+        model.to_str().unwrap(),
+        "--output",
+        out.to_str().unwrap(),
+        "--format",
+        "txt",
+    ]);
     assert_code(&o, 2);
     assert!(stderr(&o).contains("points3D.bin"), "{}", stderr(&o));
     assert!(!out.exists(), "a failed conversion wrote output");
@@ -96,13 +114,49 @@ fn convert_roundtrip_info_and_ply() {
     let dir = tempfile::tempdir().unwrap();
     let txt = dir.path().join("txt");
     let bin = dir.path().join("bin");
-    assert_code(&gluemap(&["model", "convert", "--input", &example("colmap-incremental"), "--output", txt.to_str().unwrap(), "--format", "txt"]), 0);
+    assert_code(
+        &gluemap(&[
+            "model",
+            "convert",
+            "--input",
+            &example("colmap-incremental"),
+            "--output",
+            txt.to_str().unwrap(),
+            "--format",
+            "txt",
+        ]),
+        0,
+    );
     assert!(txt.join("points3D.txt").exists() && txt.join("frames.txt").exists());
-    assert_code(&gluemap(&["model", "convert", "--input", txt.to_str().unwrap(), "--output", bin.to_str().unwrap(), "--format", "bin"]), 0);
+    assert_code(
+        &gluemap(&[
+            "model",
+            "convert",
+            "--input",
+            txt.to_str().unwrap(),
+            "--output",
+            bin.to_str().unwrap(),
+            "--format",
+            "bin",
+        ]),
+        0,
+    );
     // pycolmap writes images in hash-map order, we write them by id: compare our bin -> bin
     // with our bin -> txt -> bin byte for byte (the text path must lose nothing).
     let direct = dir.path().join("direct");
-    assert_code(&gluemap(&["model", "convert", "--input", &example("colmap-incremental"), "--output", direct.to_str().unwrap(), "--format", "bin"]), 0);
+    assert_code(
+        &gluemap(&[
+            "model",
+            "convert",
+            "--input",
+            &example("colmap-incremental"),
+            "--output",
+            direct.to_str().unwrap(),
+            "--format",
+            "bin",
+        ]),
+        0,
+    );
     for f in ["cameras.bin", "images.bin", "points3D.bin", "rigs.bin", "frames.bin"] {
         let a = std::fs::read(direct.join(f)).unwrap();
         let b = std::fs::read(bin.join(f)).unwrap();
@@ -122,10 +176,11 @@ fn convert_roundtrip_info_and_ply() {
 }
 
 #[test]
-fn config_errors_name_file_and_line_and_missing_stages_fail_plainly() {
+fn config_errors_name_file_and_line_and_empty_input_fails_plainly() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("pipeline.toml");
-    std::fs::write(&cfg, "[run]\nimages = \"imgs\"\noutput = \"out\"\n[local]\nbackend = \"pi3\"\nbackbone = 2\n").unwrap();
+    std::fs::write(&cfg, "[run]\nimages = \"imgs\"\noutput = \"out\"\n[local]\nbackend = \"pi3\"\nbackbone = 2\n")
+        .unwrap();
     let o = gluemap(&["--config", cfg.to_str().unwrap()]);
     assert_code(&o, 2);
     let err = stderr(&o);
@@ -134,8 +189,8 @@ fn config_errors_name_file_and_line_and_missing_stages_fail_plainly() {
     std::fs::create_dir(dir.path().join("imgs")).unwrap();
     std::fs::write(&cfg, "[run]\nimages = \"imgs\"\noutput = \"out\"\n").unwrap();
     let o = gluemap(&["--config", cfg.to_str().unwrap()]);
-    assert_code(&o, 1);
-    assert!(stderr(&o).contains("not available in this build"), "{}", stderr(&o));
+    assert_code(&o, 2);
+    assert!(stderr(&o).contains("no JPEG/PNG/TIFF images found"), "{}", stderr(&o));
     assert!(!dir.path().join("out").exists(), "a run that cannot happen wrote output");
 
     let o = gluemap(&["--config", cfg.to_str().unwrap(), "--set", "bundle_adjustment.loss=nope"]);

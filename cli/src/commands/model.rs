@@ -100,7 +100,11 @@ fn print_info(rec: &Reconstruction) {
         *models.entry(c.model.name()).or_default() += 1;
     }
     let obs = rec.num_observations();
-    println!("cameras: {} ({})", rec.cameras.len(), models.iter().map(|(m, n)| format!("{n} {m}")).collect::<Vec<_>>().join(", "));
+    println!(
+        "cameras: {} ({})",
+        rec.cameras.len(),
+        models.iter().map(|(m, n)| format!("{n} {m}")).collect::<Vec<_>>().join(", ")
+    );
     println!("rigs: {}", rec.rigs.len());
     println!("frames: {} ({} registered)", rec.frames.len(), rec.frames.values().filter(|f| f.is_registered()).count());
     println!("images: {} ({} registered)", rec.images.len(), registered.len());

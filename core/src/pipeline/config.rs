@@ -27,6 +27,7 @@ pub struct RunConfig {
     pub images: PathBuf,
     pub output: PathBuf,
     pub database: PathBuf,
+    pub masks: PathBuf,
     pub seed: u64,
     pub threads: usize,
     pub write_text: bool,
@@ -34,7 +35,7 @@ pub struct RunConfig {
 
 impl Default for RunConfig {
     fn default() -> Self {
-        Self { images: PathBuf::new(), output: PathBuf::new(), database: PathBuf::new(), seed: 0, threads: 0, write_text: false }
+        Self { images: PathBuf::new(), output: PathBuf::new(), database: PathBuf::new(), masks: PathBuf::new(), seed: 0, threads: 0, write_text: false }
     }
 }
 
@@ -51,6 +52,7 @@ pub struct FeaturesConfig {
     pub edge_threshold: f64,
     pub max_num_orientations: u32,
     pub camera_model: String,
+    pub camera_params: String,
     pub intrinsics_mode: String,
 }
 
@@ -66,6 +68,7 @@ impl Default for FeaturesConfig {
             edge_threshold: 10.0,
             max_num_orientations: 2,
             camera_model: "SIMPLE_RADIAL".into(),
+            camera_params: String::new(),
             intrinsics_mode: "shared".into(),
         }
     }
@@ -79,11 +82,12 @@ pub struct MatchingConfig {
     pub max_distance: f64,
     pub cross_check: bool,
     pub min_num_inliers: u32,
+    pub polish: bool,
 }
 
 impl Default for MatchingConfig {
     fn default() -> Self {
-        Self { max_ratio: 0.8, max_distance: 0.7, cross_check: true, min_num_inliers: 15 }
+        Self { max_ratio: 0.8, max_distance: 0.7, cross_check: true, min_num_inliers: 15, polish: true }
     }
 }
 
@@ -191,6 +195,7 @@ pub struct BundleAdjustmentConfig {
     pub refine_focal_length: bool,
     pub refine_principal_point: bool,
     pub refine_extra_params: bool,
+    pub refine_known_intrinsics: bool,
 }
 
 impl Default for BundleAdjustmentConfig {
@@ -206,6 +211,7 @@ impl Default for BundleAdjustmentConfig {
             refine_focal_length: true,
             refine_principal_point: false,
             refine_extra_params: true,
+            refine_known_intrinsics: false,
         }
     }
 }
@@ -243,6 +249,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("run", "images", "Folder of input images (searched recursively; names are paths relative to it)."),
     ("run", "output", "Output folder: database.db, sparse/<k>/, cache/, report.json."),
     ("run", "database", "Existing COLMAP database to import instead of extracting features (empty: extract)."),
+    ("run", "masks", "Folder of masks (COLMAP's convention: <masks>/<image name>.png, same size; keypoints on 0 pixels are dropped). Empty: no masks."),
     ("run", "seed", "Seed of every random choice (RANSAC, sampling, noise)."),
     ("run", "threads", "Worker threads; 0 = all cores."),
     ("run", "write_text", "Also write the final models as COLMAP text files."),
@@ -256,12 +263,14 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("features", "edge_threshold", "Edge-response threshold (ratio of principal curvatures)."),
     ("features", "max_num_orientations", "Orientations per keypoint."),
     ("features", "camera_model", "COLMAP camera model of new cameras (SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, ...)."),
-    ("features", "intrinsics_mode", "How images share cameras: shared | per-folder | per-image."),
+    ("features", "camera_params", "Known intrinsics of new cameras, comma-separated in the model's parameter order (COLMAP's camera_params); they stay fixed unless bundle_adjustment.refine_known_intrinsics. Empty: estimate."),
+    ("features", "intrinsics_mode", "How images share cameras: shared (one camera per image size) | single | per-folder | per-image."),
     ("matching", "", "Descriptor matching and geometric verification (COLMAP's defaults)."),
     ("matching", "max_ratio", "Lowe's ratio test threshold."),
     ("matching", "max_distance", "Maximum descriptor distance (normalized descriptors, angle-like)."),
     ("matching", "cross_check", "Keep only mutual nearest neighbours."),
     ("matching", "min_num_inliers", "Minimum inliers for a verified pair."),
+    ("matching", "polish", "Robust polish of the verified F / E (gluemap's step after LO-RANSAC); false = COLMAP's models exactly."),
     ("retrieval", "", "Candidate image pairs."),
     ("retrieval", "retriever", "Retriever plugin: auto (exhaustive up to exhaustive_max_images, else global-descriptor kNN), exhaustive, sequential, or a plugin name."),
     ("retrieval", "exhaustive_max_images", "auto: match all pairs up to this many images."),
@@ -300,6 +309,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("bundle_adjustment", "refine_focal_length", "Refine focal lengths."),
     ("bundle_adjustment", "refine_principal_point", "Refine principal points."),
     ("bundle_adjustment", "refine_extra_params", "Refine distortion parameters."),
+    ("bundle_adjustment", "refine_known_intrinsics", "Also refine cameras whose intrinsics are known (imported database priors, features.camera_params)."),
     ("plugins", "", "Dynamic plugins."),
     ("plugins", "load", "Plugin libraries (.so) to load; their names can then be used wherever a plugin is chosen."),
 ];

@@ -12,7 +12,8 @@ use std::path::{Path, PathBuf};
 use std::sync::RwLock;
 
 use crate::optim::loss::{BuiltinLoss, LossKind, RobustLoss, ALL_LOSS_KINDS};
-use crate::pipeline::stages::LocalReconstructor;
+use crate::pipeline::config::PipelineConfig;
+use crate::pipeline::stages::{FeatureExtractor, LocalReconstructor, PairScorer, Retriever, Tracker};
 pub use dynamic::{load_plugin, DynamicLoss, LoadedPlugin};
 
 /// The pipeline slots a plugin can fill (ARCHITECTURE.md, "Plugins").
@@ -149,21 +150,65 @@ impl PluginRegistry {
     }
 
     /// A local reconstructor by name: one of the built-ins registered with
-    /// [`register_builtin_local_reconstructor`] (dynamic local-reconstructor plugins are not
-    /// adapted yet: the C ABI has no local-reconstructor entry points).
+    /// [`register_builtin`] (dynamic local-reconstructor plugins are not adapted yet: the C ABI
+    /// has no local-reconstructor entry points).
     pub fn create_local_reconstructor(
         &self,
         name: &str,
         args: &LocalReconstructorArgs<'_>,
     ) -> Result<Box<dyn LocalReconstructor>, PluginError> {
-        let builtins = BUILTIN_LOCAL_RECONSTRUCTORS.read().unwrap_or_else(|e| e.into_inner());
-        if let Some(b) = builtins.iter().find(|b| b.name == name) {
-            return (b.create)(args);
+        match self.find_builtin(PluginKind::LocalReconstructor, name)? {
+            BuiltinFactory::LocalReconstructor(create) => create(args),
+            _ => unreachable!("find_builtin returns the asked kind"),
         }
-        let available: Vec<String> =
-            self.list().into_iter().filter(|i| i.kind == PluginKind::LocalReconstructor).map(|i| i.name).collect();
+    }
+
+    /// A feature extractor by name (built-ins registered with [`register_builtin`]).
+    pub fn create_feature_extractor(&self, name: &str, cfg: &PipelineConfig) -> Result<Box<dyn FeatureExtractor>, PluginError> {
+        match self.find_builtin(PluginKind::FeatureExtractor, name)? {
+            BuiltinFactory::FeatureExtractor(create) => create(cfg),
+            _ => unreachable!("find_builtin returns the asked kind"),
+        }
+    }
+
+    /// A retriever by name (built-ins registered with [`register_builtin`]).
+    pub fn create_retriever(&self, name: &str, cfg: &PipelineConfig) -> Result<Box<dyn Retriever>, PluginError> {
+        match self.find_builtin(PluginKind::Retriever, name)? {
+            BuiltinFactory::Retriever(create) => create(cfg),
+            _ => unreachable!("find_builtin returns the asked kind"),
+        }
+    }
+
+    /// A pair scorer by name (built-ins registered with [`register_builtin`]).
+    pub fn create_pair_scorer(&self, name: &str, cfg: &PipelineConfig) -> Result<Box<dyn PairScorer>, PluginError> {
+        match self.find_builtin(PluginKind::PairScorer, name)? {
+            BuiltinFactory::PairScorer(create) => create(cfg),
+            _ => unreachable!("find_builtin returns the asked kind"),
+        }
+    }
+
+    /// A tracker by name (built-ins registered with [`register_builtin`]); `none` is not a
+    /// plugin but the absence of one, so callers check for it first.
+    pub fn create_tracker(&self, name: &str, cfg: &PipelineConfig) -> Result<Box<dyn Tracker>, PluginError> {
+        match self.find_builtin(PluginKind::Tracker, name)? {
+            BuiltinFactory::Tracker(create) => create(cfg),
+            _ => unreachable!("find_builtin returns the asked kind"),
+        }
+    }
+
+    /// Whether a plugin of this kind and name is known (built-in or loaded).
+    pub fn has(&self, kind: PluginKind, name: &str) -> bool {
+        self.list().iter().any(|i| i.kind == kind && i.name == name)
+    }
+
+    fn find_builtin(&self, kind: PluginKind, name: &str) -> Result<BuiltinFactory, PluginError> {
+        let builtins = BUILTINS.read().unwrap_or_else(|e| e.into_inner());
+        if let Some(b) = builtins.iter().find(|b| b.factory.kind() == kind && b.name == name) {
+            return Ok(b.factory);
+        }
+        let available: Vec<String> = self.list().into_iter().filter(|i| i.kind == kind).map(|i| i.name).collect();
         Err(PluginError::UnknownName {
-            kind: PluginKind::LocalReconstructor,
+            kind,
             name: name.to_string(),
             available: if available.is_empty() { "none registered".into() } else { available.join(", ") },
         })
@@ -215,8 +260,49 @@ pub struct LocalReconstructorArgs<'a> {
 pub type LocalReconstructorFactory =
     fn(&LocalReconstructorArgs<'_>) -> Result<Box<dyn LocalReconstructor>, PluginError>;
 
-/// A local reconstructor compiled into this program. The core cannot depend on plugin crates,
-/// so the program that links them (the CLI) registers them at start-up.
+/// Creates a plugin of a config-driven slot from the whole configuration (each plugin reads the
+/// sections it needs, e.g. SIFT reads `[features]`).
+pub type ConfigFactory<T> = fn(&PipelineConfig) -> Result<Box<T>, PluginError>;
+
+/// How a built-in plugin is created, by slot.
+#[derive(Clone, Copy)]
+pub enum BuiltinFactory {
+    FeatureExtractor(ConfigFactory<dyn FeatureExtractor>),
+    Retriever(ConfigFactory<dyn Retriever>),
+    PairScorer(ConfigFactory<dyn PairScorer>),
+    LocalReconstructor(LocalReconstructorFactory),
+    Tracker(ConfigFactory<dyn Tracker>),
+}
+
+impl BuiltinFactory {
+    pub fn kind(&self) -> PluginKind {
+        match self {
+            Self::FeatureExtractor(_) => PluginKind::FeatureExtractor,
+            Self::Retriever(_) => PluginKind::Retriever,
+            Self::PairScorer(_) => PluginKind::PairScorer,
+            Self::LocalReconstructor(_) => PluginKind::LocalReconstructor,
+            Self::Tracker(_) => PluginKind::Tracker,
+        }
+    }
+}
+
+impl fmt::Debug for BuiltinFactory {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "BuiltinFactory({})", self.kind())
+    }
+}
+
+/// A plugin compiled into this program. The core cannot depend on plugin crates, so the
+/// program that links them (the CLI, a test) registers them at start-up.
+#[derive(Debug, Clone, Copy)]
+pub struct BuiltinPlugin {
+    pub name: &'static str,
+    pub description: &'static str,
+    pub factory: BuiltinFactory,
+}
+
+/// A local reconstructor compiled into this program (kept for the plugin crates' registration
+/// functions; the same list as [`BuiltinPlugin`]).
 #[derive(Debug, Clone, Copy)]
 pub struct BuiltinLocalReconstructor {
     pub name: &'static str,
@@ -224,23 +310,32 @@ pub struct BuiltinLocalReconstructor {
     pub create: LocalReconstructorFactory,
 }
 
-/// The process-wide list of built-in local reconstructors (registration order).
-static BUILTIN_LOCAL_RECONSTRUCTORS: RwLock<Vec<BuiltinLocalReconstructor>> = RwLock::new(Vec::new());
+/// The process-wide list of built-in plugins (registration order).
+static BUILTINS: RwLock<Vec<BuiltinPlugin>> = RwLock::new(Vec::new());
 
-/// Registers a built-in local reconstructor for every [`PluginRegistry`] of this process.
-/// Registering a name again is a no-op (returns false), so start-up code and tests may call
-/// a crate's registration function more than once.
-pub fn register_builtin_local_reconstructor(entry: BuiltinLocalReconstructor) -> bool {
-    let mut list = BUILTIN_LOCAL_RECONSTRUCTORS.write().unwrap_or_else(|e| e.into_inner());
-    if list.iter().any(|b| b.name == entry.name) {
+/// Registers a built-in plugin for every [`PluginRegistry`] of this process. Registering a
+/// (kind, name) again is a no-op (returns false), so start-up code and tests may call a crate's
+/// registration function more than once.
+pub fn register_builtin(entry: BuiltinPlugin) -> bool {
+    let mut list = BUILTINS.write().unwrap_or_else(|e| e.into_inner());
+    if list.iter().any(|b| b.name == entry.name && b.factory.kind() == entry.factory.kind()) {
         return false;
     }
     list.push(entry);
     true
 }
 
-/// The built-in plugins of this build: the robust losses, then the registered local
-/// reconstructors.
+/// Registers a built-in local reconstructor ([`register_builtin`]).
+pub fn register_builtin_local_reconstructor(entry: BuiltinLocalReconstructor) -> bool {
+    register_builtin(BuiltinPlugin {
+        name: entry.name,
+        description: entry.description,
+        factory: BuiltinFactory::LocalReconstructor(entry.create),
+    })
+}
+
+/// The built-in plugins of this build: the robust losses, then the registered plugins in
+/// slot order (feature extractor, retriever, pair scorer, local reconstructor, tracker).
 pub fn builtin_plugins() -> Vec<PluginInfo> {
     let mut out: Vec<PluginInfo> = ALL_LOSS_KINDS
         .iter()
@@ -251,13 +346,15 @@ pub fn builtin_plugins() -> Vec<PluginInfo> {
             path: None,
         })
         .collect();
-    let locals = BUILTIN_LOCAL_RECONSTRUCTORS.read().unwrap_or_else(|e| e.into_inner());
-    out.extend(locals.iter().map(|b| PluginInfo {
-        kind: PluginKind::LocalReconstructor,
-        name: b.name.to_string(),
-        description: b.description.to_string(),
-        path: None,
-    }));
+    let list = BUILTINS.read().unwrap_or_else(|e| e.into_inner());
+    for kind in ALL_PLUGIN_KINDS {
+        out.extend(list.iter().filter(|b| b.factory.kind() == kind).map(|b| PluginInfo {
+            kind,
+            name: b.name.to_string(),
+            description: b.description.to_string(),
+            path: None,
+        }));
+    }
     out
 }
 

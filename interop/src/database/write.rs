@@ -566,6 +566,17 @@ impl Database {
         Ok(self.exec("two_view_geometries", "DELETE FROM two_view_geometries WHERE pair_id = ?1", &[int(pair_id)])? > 0)
     }
 
+    /// Deletes every `matches` and `two_view_geometries` row (COLMAP's `ClearMatches` +
+    /// `ClearTwoViewGeometries`), in one transaction: the features stay.
+    pub fn clear_matches_and_geometries(&self) -> Result<(), DbError> {
+        self.require_writable("matches")?;
+        self.transaction(|db| {
+            db.exec("matches", "DELETE FROM matches", &[])?;
+            db.exec("two_view_geometries", "DELETE FROM two_view_geometries", &[])?;
+            Ok(())
+        })
+    }
+
     /// The trivial rig of a camera (`rig_id` given, the camera as reference sensor), as COLMAP
     /// creates one per camera for databases without rigs.
     pub fn trivial_rig(rig_id: RigId, camera_id: CameraId) -> Rig {

@@ -112,6 +112,28 @@ impl PairScorer for GeometricPairScorer {
     }
 }
 
+/// Registers `geometric` as the built-in pair scorer (idempotent); `min_num_inliers` comes
+/// from `[matching] min_num_inliers`.
+pub fn register_builtin() {
+    gluemap_core::plugin::register_builtin(gluemap_core::plugin::BuiltinPlugin {
+        name: "geometric",
+        description: "geometric score from verified inlier count and ratio (CPU stand-in for Doppelgangers++)",
+        factory: gluemap_core::plugin::BuiltinFactory::PairScorer(create_from_config),
+    });
+}
+
+fn create_from_config(
+    cfg: &gluemap_core::pipeline::config::PipelineConfig,
+) -> Result<Box<dyn PairScorer>, gluemap_core::plugin::PluginError> {
+    let options = GeometricPairScorerOptions {
+        min_num_inliers: cfg.matching.min_num_inliers as usize,
+        ..GeometricPairScorerOptions::default()
+    };
+    GeometricPairScorer::new(options)
+        .map(|s| Box::new(s) as Box<dyn PairScorer>)
+        .map_err(|e| gluemap_core::plugin::PluginError::Create { name: "geometric".into(), message: e.to_string() })
+}
+
 #[cfg(test)]
 mod tests {
     use gluemap_core::pipeline::stages::ImagePair;

@@ -34,3 +34,42 @@ pub(crate) fn canonical(mut pairs: Vec<ImagePair>) -> Vec<ImagePair> {
 pub(crate) fn failed(message: String) -> StageError {
     StageError::Failed { stage: "retrieval", message }
 }
+
+/// Registers the built-in retrievers (idempotent): `auto`, `exhaustive`, `vlad`, `sequential`,
+/// configured from `[retrieval]` (and `[run] seed` for the vocabulary).
+pub fn register_builtin() {
+    use gluemap_core::plugin::{register_builtin, BuiltinFactory, BuiltinPlugin};
+    register_builtin(BuiltinPlugin {
+        name: "auto",
+        description: "exhaustive up to [retrieval] exhaustive_max_images images, VLAD kNN above",
+        factory: BuiltinFactory::Retriever(|cfg| {
+            Ok(Box::new(Auto { max_exhaustive_images: cfg.retrieval.exhaustive_max_images as usize, vlad: vlad_of(cfg) }))
+        }),
+    });
+    register_builtin(BuiltinPlugin {
+        name: "exhaustive",
+        description: "every image pair (COLMAP's exhaustive matching)",
+        factory: BuiltinFactory::Retriever(|_| Ok(Box::new(Exhaustive))),
+    });
+    register_builtin(BuiltinPlugin {
+        name: "vlad",
+        description: "VLAD global descriptor trained on the collection's SIFT, kNN",
+        factory: BuiltinFactory::Retriever(|cfg| Ok(Box::new(vlad_of(cfg)))),
+    });
+    register_builtin(BuiltinPlugin {
+        name: "sequential",
+        description: "a window of [retrieval] sequential_window images in name order (COLMAP's sequential matching)",
+        factory: BuiltinFactory::Retriever(|cfg| {
+            if cfg.retrieval.sequential_window == 0 {
+                return Err(gluemap_core::plugin::PluginError::BadOption(
+                    "[retrieval] sequential_window must be at least 1".into(),
+                ));
+            }
+            Ok(Box::new(Sequential { overlap: cfg.retrieval.sequential_window as usize, ..Sequential::default() }))
+        }),
+    });
+}
+
+fn vlad_of(cfg: &gluemap_core::pipeline::config::PipelineConfig) -> Vlad {
+    Vlad { num_neighbors: cfg.retrieval.num_neighbors.max(1) as usize, seed: cfg.run.seed, ..Vlad::default() }
+}

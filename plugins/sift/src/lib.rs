@@ -139,3 +139,33 @@ impl FeatureExtractor for Sift {
         })
     }
 }
+
+/// Registers `sift` as the built-in feature extractor (idempotent); it reads `[features]`.
+pub fn register_builtin() {
+    gluemap_core::plugin::register_builtin(gluemap_core::plugin::BuiltinPlugin {
+        name: "sift",
+        description: "SIFT with COLMAP's features (Rust, CPU)",
+        factory: gluemap_core::plugin::BuiltinFactory::FeatureExtractor(create_from_config),
+    });
+}
+
+/// SIFT from `[features]`; extraction runs on the caller's rayon pool.
+fn create_from_config(
+    cfg: &gluemap_core::pipeline::config::PipelineConfig,
+) -> Result<Box<dyn FeatureExtractor>, gluemap_core::plugin::PluginError> {
+    let f = &cfg.features;
+    let options = SiftOptions {
+        max_num_features: f.max_num_features as usize,
+        first_octave: f.first_octave,
+        octave_resolution: f.num_octave_levels as usize,
+        peak_threshold: f.peak_threshold,
+        edge_threshold: f.edge_threshold,
+        max_num_orientations: f.max_num_orientations as usize,
+        max_image_size: f.max_image_size as usize,
+        num_threads: 0,
+        ..SiftOptions::default()
+    };
+    Sift::try_new(options)
+        .map(|s| Box::new(s) as Box<dyn FeatureExtractor>)
+        .map_err(|e| gluemap_core::plugin::PluginError::Create { name: "sift".into(), message: e.to_string() })
+}

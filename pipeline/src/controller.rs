@@ -1,0 +1,788 @@
+//! The controller: validates a configuration, resolves every plugin slot through the
+//! [`PluginRegistry`], and runs the stages in order, each cached under `<out>/cache/<stage>/`
+//! ([`crate::cache`]) so a rerun skips what is valid and resumes what was interrupted.
+//!
+//! ```text
+//! features ─► matching ─► view_graph ─► local ─► motion_averaging ─► bundle_adjustment
+//! (SIFT → DB)  (pairs,     (scores,      (stars)   (intrinsics,        (SIFT tracks,
+//!               verified    dynamic                 rotation and        triangulation,
+//!               geometry)   threshold,              similarity          BA rounds)
+//!                           stars)                  averaging)
+//! ```
+//!
+//! Outputs: `<out>/database.db`, `<out>/sparse/<k>/` (one COLMAP model per component, largest
+//! first; `<out>/sparse/coarse/<k>/` the motion-averaging result), `<out>/report.json`.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use gluemap_core::estimators::motion_averaging::{merge_stars, MergeOptions};
+use gluemap_core::estimators::star::{LocalStar, StarImage, StarSet};
+use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
+use gluemap_core::pipeline::config::PipelineConfig;
+use gluemap_core::pipeline::stages::{PairEvidence, Star, StarReconstruction};
+use gluemap_core::plugin::{LocalReconstructorArgs, PluginKind, PluginRegistry};
+use gluemap_core::scene::{CameraId, CameraModelId, CorrespondenceGraph, ImageId, Reconstruction};
+use gluemap_interop::database::{import_database, Database};
+use gluemap_interop::model::{read_model, write_model, ModelFormat};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::cache::{self, CacheState, Hasher, StageCache, StageKey, CACHE_VERSION};
+use crate::correspondences::load_correspondence_graph;
+use crate::error::{PipelineError, ResultExt};
+use crate::features::{
+    extract_features, open_or_create_database, parse_camera_params, CameraMode, FeatureExtractionOptions,
+};
+use crate::image_list::list_images;
+use crate::matching::{candidate_pairs, images_with_features, match_and_verify, MatchingOptions};
+use crate::progress::Progress;
+use crate::refinement::{refine_components, RefinedComponent};
+use crate::report::{LeftOut, RunReport, StageReport};
+use crate::star_io::CachedStar;
+use crate::view_graph::{build_view_graph, ViewGraphOutput};
+
+/// The stages of a run, in order; `--from <name>` restarts at one.
+pub const STAGES: &[StageInfo] = &[
+    StageInfo { name: "features", what: "keypoints and descriptors into the COLMAP database (or a database import)" },
+    StageInfo { name: "matching", what: "candidate pairs (retrieval), descriptor matching, geometric verification" },
+    StageInfo { name: "view_graph", what: "pair scores, dynamic thresholding, stars (paper §3.1–3.2)" },
+    StageInfo { name: "local", what: "star (local) reconstructions by the local-reconstructor backend" },
+    StageInfo { name: "motion_averaging", what: "intrinsics, rotation and similarity averaging (paper §3.3)" },
+    StageInfo { name: "bundle_adjustment", what: "SIFT tracks, triangulation, bundle adjustment rounds (paper §3.4)" },
+];
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StageInfo {
+    pub name: &'static str,
+    pub what: &'static str,
+}
+
+/// How a run is driven (not part of the configuration file).
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Restart at this stage (it and all later stages are recomputed).
+    pub from: Option<String>,
+    pub progress: Progress,
+}
+
+/// The marker of a gluemap output folder: what it was made from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct RunIdentity {
+    format: String,
+    images: String,
+    database: String,
+}
+
+const RUN_MARKER: &str = "run.json";
+
+/// Checks everything that can be checked before any work: paths, every plugin slot's name,
+/// loss names, option values. Returns the registry the run resolves its plugins from.
+pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
+    let images = cfg.resolve(&cfg.run.images);
+    let database = cfg.resolve(&cfg.run.database);
+    if cfg.run.images.as_os_str().is_empty() && cfg.run.database.as_os_str().is_empty() {
+        return Err(PipelineError::bad("[run] images is empty: name the folder of input images (or [run] database)"));
+    }
+    if !cfg.run.images.as_os_str().is_empty() && !images.is_dir() {
+        return Err(PipelineError::bad(format!("[run] images: {} is not a directory", images.display())));
+    }
+    if !cfg.run.database.as_os_str().is_empty() && !database.is_file() {
+        return Err(PipelineError::bad(format!("[run] database: {} does not exist", database.display())));
+    }
+    if !cfg.run.masks.as_os_str().is_empty() && !cfg.resolve(&cfg.run.masks).is_dir() {
+        return Err(PipelineError::bad(format!(
+            "[run] masks: {} is not a directory",
+            cfg.resolve(&cfg.run.masks).display()
+        )));
+    }
+    if cfg.run.output.as_os_str().is_empty() {
+        return Err(PipelineError::bad("[run] output is empty: name an output folder"));
+    }
+    let output: PathBuf = cfg.resolve(&cfg.run.output);
+    if output.exists() && !output.is_dir() {
+        return Err(PipelineError::bad(format!("[run] output: {} exists and is not a directory", output.display())));
+    }
+    let model: CameraModelId =
+        cfg.features.camera_model.parse().map_err(|e| PipelineError::bad(format!("[features] camera_model: {e}")))?;
+    parse_camera_params(&cfg.features.camera_params, model)
+        .map_err(|e| PipelineError::bad(format!("[features] {e}")))?;
+    CameraMode::parse(&cfg.features.intrinsics_mode)
+        .map_err(|e| PipelineError::bad(format!("[features] intrinsics_mode: {e}")))?;
+    let registry = PluginRegistry::with_dynamic(&cfg.plugins.load, &cfg.base_dir)?;
+    // Every slot resolves by name before any work (an unknown name names the known ones).
+    registry.create_feature_extractor(&cfg.features.extractor, cfg)?;
+    registry.create_retriever(&cfg.retrieval.retriever, cfg)?;
+    registry.create_pair_scorer(&cfg.pair_scoring.scorer, cfg)?;
+    if !registry.has(PluginKind::LocalReconstructor, &cfg.local.backend) {
+        let args = LocalReconstructorArgs {
+            options: &cfg.local.options,
+            base_dir: &cfg.base_dir,
+            seed: cfg.run.seed,
+            correspondences: None,
+        };
+        registry.create_local_reconstructor(&cfg.local.backend, &args)?;
+    }
+    if cfg.local.tracker != "none" {
+        registry.create_tracker(&cfg.local.tracker, cfg)?;
+        return Err(PipelineError::bad(format!(
+            "[local] tracker = \"{}\": deep tracks are not used by this pipeline yet; set tracker = \"none\"",
+            cfg.local.tracker
+        )));
+    }
+    let ba = &cfg.bundle_adjustment;
+    registry.create_loss(&ba.loss, ba.loss_scale, &toml::Table::new())?;
+    registry.create_loss(&ba.virtual_loss, ba.virtual_loss_scale, &toml::Table::new())?;
+    let ma = &cfg.motion_averaging;
+    builtin_loss("motion_averaging.rotation_loss", &ma.rotation_loss, ma.rotation_loss_scale)?;
+    builtin_loss("motion_averaging.similarity_loss", &ma.similarity_loss, ma.similarity_loss_scale)?;
+    let ps = &cfg.pair_scoring;
+    if !(ps.threshold_step > 0.0 && ps.min_threshold <= ps.initial_threshold) {
+        return Err(PipelineError::bad(format!(
+            "[pair_scoring]: need threshold_step > 0 and min_threshold <= initial_threshold (got step {}, {} .. {})",
+            ps.threshold_step, ps.min_threshold, ps.initial_threshold
+        )));
+    }
+    if cfg.view_graph.max_neighbors == 0 {
+        return Err(PipelineError::bad("[view_graph] max_neighbors must be at least 1"));
+    }
+    Ok(registry)
+}
+
+fn builtin_loss(key: &str, name: &str, scale: f64) -> Result<BuiltinLoss, PipelineError> {
+    let kind: LossKind = name
+        .parse()
+        .map_err(|e| PipelineError::bad(format!("{key} = \"{name}\": {e} (motion averaging takes built-in losses)")))?;
+    BuiltinLoss::new(kind, scale).map_err(|e| PipelineError::bad(format!("{key}: {e}")))
+}
+
+/// Checks `--from`.
+fn stage_index(name: &str) -> Result<usize, PipelineError> {
+    STAGES.iter().position(|s| s.name == name).ok_or_else(|| {
+        PipelineError::bad(format!(
+            "--from {name}: no such stage (stages: {})",
+            STAGES.iter().map(|s| s.name).collect::<Vec<_>>().join(", ")
+        ))
+    })
+}
+
+/// Refuses an output folder that holds something other than this run's outputs.
+fn prepare_output(out: &Path, identity: &RunIdentity) -> Result<(), PipelineError> {
+    let marker = out.join("cache").join(RUN_MARKER);
+    if out.is_dir() {
+        let non_empty = std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false);
+        if non_empty {
+            let Ok(text) = std::fs::read_to_string(&marker) else {
+                return Err(PipelineError::bad(format!(
+                    "[run] output: {} is not empty and is not a gluemap output folder (no cache/{RUN_MARKER}); refusing to write into it — choose another folder",
+                    out.display()
+                )));
+            };
+            let found: RunIdentity = serde_json::from_str(&text).map_err(|e| {
+                PipelineError::bad(format!(
+                    "[run] output: {}: unreadable run marker ({e}); choose another folder",
+                    marker.display()
+                ))
+            })?;
+            if &found != identity {
+                return Err(PipelineError::bad(format!(
+                    "[run] output: {} holds a different run (images '{}', database '{}'; this run: images '{}', database '{}') — choose another folder or delete it",
+                    out.display(),
+                    found.images,
+                    found.database,
+                    identity.images,
+                    identity.database
+                )));
+            }
+            return Ok(());
+        }
+    }
+    cache::create_dir(&out.join("cache"))?;
+    cache::write_json(&marker, identity)
+}
+
+/// The TOML text of the named config sections (what a stage reads), for its key.
+fn config_hash(cfg: &PipelineConfig, sections: &[&str], extra: &[(&str, String)]) -> String {
+    let table = PipelineConfig::defaults_table();
+    let current = toml::Table::try_from(cfg).unwrap_or(table);
+    let mut h = Hasher::default();
+    for s in sections {
+        h.update_str(s);
+        if let Some(v) = current.get(*s) {
+            h.update_str(&v.to_string());
+        }
+    }
+    for (k, v) in extra {
+        h.update_str(k).update_str(v);
+    }
+    h.hex()
+}
+
+fn key(stage: &str, config_hash: String, inputs: &[&str]) -> StageKey {
+    let mut h = Hasher::default();
+    for i in inputs {
+        h.update_str(i);
+    }
+    StageKey { stage: stage.into(), version: CACHE_VERSION, config_hash, inputs_hash: h.hex() }
+}
+
+/// Runs the pipeline (see the module documentation) on a rayon pool of `[run] threads`.
+pub fn run(cfg: &PipelineConfig, options: &RunOptions) -> Result<RunReport, PipelineError> {
+    let registry = validate(cfg)?;
+    let from = options.from.as_deref().map(stage_index).transpose()?;
+    let threads = if cfg.run.threads == 0 {
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    } else {
+        cfg.run.threads as usize
+    };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().failed_in("run")?;
+    pool.install(|| Run { cfg, registry: &registry, from, progress: options.progress, threads }.execute())
+}
+
+struct Run<'a> {
+    cfg: &'a PipelineConfig,
+    registry: &'a PluginRegistry,
+    from: Option<usize>,
+    progress: Progress,
+    threads: usize,
+}
+
+impl Run<'_> {
+    fn forced(&self, stage: &str) -> bool {
+        let i = STAGES.iter().position(|s| s.name == stage).unwrap_or(0);
+        self.from.is_some_and(|f| i >= f)
+    }
+
+    fn execute(&self) -> Result<RunReport, PipelineError> {
+        let start = Instant::now();
+        let cfg = self.cfg;
+        let out = cfg.resolve(&cfg.run.output);
+        let images_dir = (!cfg.run.images.as_os_str().is_empty()).then(|| cfg.resolve(&cfg.run.images));
+        let source_db = (!cfg.run.database.as_os_str().is_empty()).then(|| cfg.resolve(&cfg.run.database));
+        let canonical = |p: &Option<PathBuf>| {
+            p.as_ref().map(|p| std::fs::canonicalize(p).unwrap_or(p.clone()).display().to_string()).unwrap_or_default()
+        };
+        let identity = RunIdentity {
+            format: "gluemap-run-1".into(),
+            images: canonical(&images_dir),
+            database: canonical(&source_db),
+        };
+        if let (Some(src), true) = (&source_db, out.join("database.db").exists()) {
+            if std::fs::canonicalize(src).ok() == std::fs::canonicalize(out.join("database.db")).ok() {
+                return Err(PipelineError::bad(format!(
+                    "[run] database {} is the output's own database; name the source database, not <out>/database.db",
+                    src.display()
+                )));
+            }
+        }
+        let names = match &images_dir {
+            Some(dir) => {
+                let names = list_images(dir)?;
+                if names.is_empty() {
+                    return Err(PipelineError::bad(format!(
+                        "[run] images: {}: no JPEG/PNG/TIFF images found",
+                        dir.display()
+                    )));
+                }
+                names
+            }
+            None => Vec::new(),
+        };
+        prepare_output(&out, &identity)?;
+        let mut report = RunReport::new(cfg, self.threads);
+
+        // ---- features
+        let t = Instant::now();
+        let mut names_hash = Hasher::default();
+        for n in &names {
+            names_hash.update_str(n);
+        }
+        let features_key = key(
+            "features",
+            config_hash(cfg, &["features"], &[("masks", cfg.run.masks.display().to_string())]),
+            &[&names_hash.hex(), &identity.images, &identity.database],
+        );
+        let features_cache = StageCache::new(&out, "features");
+        let db_path = out.join("database.db");
+        let state = features_cache.state(&features_key, self.forced("features"));
+        let cached = matches!(state, CacheState::Complete(_));
+        let (db, features_hash, known_cameras) = self.features_stage(
+            &features_cache,
+            &features_key,
+            state,
+            &db_path,
+            &images_dir,
+            &source_db,
+            &names,
+            &mut report,
+        )?;
+        report.stage(StageReport::new("features", t, cached));
+
+        // ---- matching
+        let t = Instant::now();
+        let (matching_hash, cached) = self.matching_stage(&out, &db, &features_hash, &mut report)?;
+        report.stage(StageReport::new("matching", t, cached));
+
+        // ---- view graph
+        let t = Instant::now();
+        let mut graph = load_correspondence_graph(&db, cfg.matching.min_num_inliers as usize)?;
+        drop(db);
+        report.counts.images = graph.images.len();
+        report.counts.verified_pairs = graph.pairs.len();
+        self.score_pairs(&mut graph)?;
+        let vg = build_view_graph(&graph, cfg)?;
+        let view_graph_cache = StageCache::new(&out, "view_graph");
+        let vg_hash = vg.hash();
+        let vg_key =
+            key("view_graph", config_hash(cfg, &["pair_scoring", "view_graph", "retrieval"], &[]), &[&matching_hash]);
+        view_graph_cache.begin(&vg_key, true)?;
+        cache::write_json(&view_graph_cache.path("view_graph.json"), &vg.to_json(&graph))?;
+        view_graph_cache.complete(&vg_key, &vg_hash)?;
+        report.counts.stars = vg.stars.len();
+        report.view_graph = vg.summary_json();
+        for (&id, reason) in &vg.left_out {
+            report.left_out.push(LeftOut {
+                name: graph.images[&id].name.clone(),
+                stage: "view_graph",
+                reason: reason.clone(),
+            });
+        }
+        report.stage(StageReport::new("view_graph", t, false));
+        let graph = Arc::new(graph);
+
+        // ---- local
+        let t = Instant::now();
+        let (stars, local_hash, cached) = self.local_stage(&out, &graph, &vg, &vg_hash, &matching_hash, &mut report)?;
+        report.stage(StageReport::new("local", t, cached));
+
+        // ---- motion averaging
+        let t = Instant::now();
+        let (coarse, ma_hash, cached) =
+            self.motion_averaging_stage(&out, &graph, &stars, &local_hash, &known_cameras, &mut report)?;
+        report.stage(StageReport::new("motion_averaging", t, cached));
+
+        // ---- global refinement (bundle adjustment)
+        let t = Instant::now();
+        let ba_cache = StageCache::new(&out, "bundle_adjustment");
+        let ba_key =
+            key("bundle_adjustment", config_hash(cfg, &["bundle_adjustment", "run"], &[]), &[&ma_hash, &matching_hash]);
+        let state = ba_cache.state(&ba_key, self.forced("bundle_adjustment"));
+        let sparse = out.join("sparse");
+        let cached = matches!(state, CacheState::Complete(_)) && sparse.is_dir();
+        let refined: Vec<RefinedComponent> = if cached {
+            read_components(&sparse)?.into_iter().map(RefinedComponent::from_model).collect()
+        } else {
+            ba_cache.begin(&ba_key, true)?;
+            let refined = refine_components(coarse.clone(), &graph, cfg, &known_cameras, self.progress)?;
+            let format = if cfg.run.write_text { Some(ModelFormat::Text) } else { None };
+            cache::replace_dir_atomic(&sparse, |dir| {
+                for (k, c) in refined.iter().enumerate() {
+                    write_model(&c.reconstruction, &dir.join(k.to_string()), ModelFormat::Binary)
+                        .failed_in("output")?;
+                    if let Some(f) = format {
+                        write_model(&c.reconstruction, &dir.join(k.to_string()), f).failed_in("output")?;
+                    }
+                }
+                for (k, c) in coarse.iter().enumerate() {
+                    write_model(c, &dir.join("coarse").join(k.to_string()), ModelFormat::Binary).failed_in("output")?;
+                }
+                Ok(())
+            })?;
+            ba_cache.complete(&ba_key, &hash_models(refined.iter().map(|c| &c.reconstruction)))?;
+            refined
+        };
+        for c in &refined {
+            for (name, reason) in &c.deregistered {
+                report.left_out.push(LeftOut {
+                    name: name.clone(),
+                    stage: "bundle_adjustment",
+                    reason: reason.clone(),
+                });
+            }
+        }
+        report.set_components(&refined);
+        report.stage(StageReport::new("bundle_adjustment", t, cached));
+        report.total_seconds = start.elapsed().as_secs_f64();
+        report.left_out.sort_by(|a, b| a.name.cmp(&b.name));
+        cache::write_json(&out.join("report.json"), &report.to_json())?;
+        Ok(report)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn features_stage(
+        &self,
+        stage_cache: &StageCache,
+        stage_key: &StageKey,
+        state: CacheState,
+        db_path: &Path,
+        images_dir: &Option<PathBuf>,
+        source_db: &Option<PathBuf>,
+        names: &[String],
+        report: &mut RunReport,
+    ) -> Result<(Database, String, BTreeSet<CameraId>), PipelineError> {
+        let cfg = self.cfg;
+        let known_path = stage_cache.path("known_cameras.json");
+        if let CacheState::Complete(hash) = &state {
+            if db_path.is_file() {
+                let db = Database::open(db_path).bad_input()?;
+                let known: BTreeSet<CameraId> = cache::read_json(&known_path)?;
+                return Ok((db, hash.clone(), known));
+            }
+        }
+        let fresh = state != CacheState::Partial || !db_path.exists();
+        if fresh && db_path.exists() {
+            std::fs::remove_file(db_path).map_err(|e| {
+                PipelineError::failed("features", format!("{}: cannot remove stale database: {e}", db_path.display()))
+            })?;
+        }
+        stage_cache.begin(stage_key, fresh)?;
+        // Known intrinsics: the imported database's cameras with a prior focal length, or all
+        // cameras when [features] camera_params is given.
+        let mut known = BTreeSet::new();
+        if let Some(src) = source_db {
+            if !db_path.exists() {
+                let summary =
+                    import_database(src, db_path).map_err(|e| PipelineError::bad(format!("[run] database: {e}")))?;
+                tracing::info!(
+                    "imported {} ({} images, {} keypoint rows, {} two-view geometries)",
+                    src.display(),
+                    summary.images,
+                    summary.keypoints,
+                    summary.two_view_geometries
+                );
+            }
+        }
+        let db = open_or_create_database(db_path)?;
+        if source_db.is_some() {
+            known.extend(
+                db.read_all_cameras()
+                    .bad_input()?
+                    .into_iter()
+                    .filter(|c| c.has_prior_focal_length)
+                    .map(|c| c.camera_id),
+            );
+        }
+        if let Some(dir) = images_dir {
+            let model: CameraModelId = cfg.features.camera_model.parse().bad_input()?;
+            let options = FeatureExtractionOptions {
+                camera_model: model,
+                camera_mode: CameraMode::parse(&cfg.features.intrinsics_mode).map_err(PipelineError::bad)?,
+                camera_params: parse_camera_params(&cfg.features.camera_params, model).map_err(PipelineError::bad)?,
+                masks: (!cfg.run.masks.as_os_str().is_empty()).then(|| cfg.resolve(&cfg.run.masks)),
+                ..FeatureExtractionOptions::default()
+            };
+            let extractor = self.registry.create_feature_extractor(&cfg.features.extractor, cfg)?;
+            let summary = extract_features(&db, dir, names, extractor.as_ref(), &options, &self.progress)?;
+            tracing::info!(
+                "features: {} images: {} extracted ({} keypoints), {} already in the database, {} bad",
+                summary.num_images,
+                summary.extracted,
+                summary.num_keypoints,
+                summary.already_in_database,
+                summary.bad_images.len()
+            );
+            for (name, reason) in &summary.bad_images {
+                tracing::warn!("skipped bad image {name}: {reason}");
+                report.left_out.push(LeftOut { name: name.clone(), stage: "features", reason: reason.clone() });
+            }
+            if options.camera_params.is_some() {
+                known.extend(db.read_all_cameras().bad_input()?.into_iter().map(|c| c.camera_id));
+            }
+        }
+        let rows = images_with_features(&db)?;
+        if rows.len() < 2 {
+            return Err(PipelineError::bad(format!(
+                "{} image(s) with features{}; a reconstruction needs at least 2 (see the skipped images above)",
+                rows.len(),
+                images_dir.as_ref().map(|d| format!(" in {}", d.display())).unwrap_or_default()
+            )));
+        }
+        let mut h = Hasher::default();
+        for r in &rows {
+            h.update_str(&r.name);
+            h.update_str(&db.num_keypoints_for_image(r.image_id).failed_in("features")?.unwrap_or(0).to_string());
+        }
+        for c in db.read_all_cameras().failed_in("features")? {
+            h.update_str(&format!(
+                "{} {} {}x{} {:?} {}",
+                c.camera_id, c.model, c.width, c.height, c.params, c.has_prior_focal_length
+            ));
+        }
+        cache::write_json(&known_path, &known)?;
+        stage_cache.complete(stage_key, &h.hex())?;
+        Ok((db, h.hex(), known))
+    }
+
+    fn matching_stage(
+        &self,
+        out: &Path,
+        db: &Database,
+        features_hash: &str,
+        report: &mut RunReport,
+    ) -> Result<(String, bool), PipelineError> {
+        let cfg = self.cfg;
+        let stage_cache = StageCache::new(out, "matching");
+        let stage_key = key(
+            "matching",
+            config_hash(cfg, &["matching", "retrieval"], &[("seed", cfg.run.seed.to_string())]),
+            &[features_hash],
+        );
+        let state = stage_cache.state(&stage_key, self.forced("matching"));
+        if let CacheState::Complete(hash) = &state {
+            report.counts.candidate_pairs = db.num_matched_image_pairs().failed_in("matching")? as usize;
+            return Ok((hash.clone(), true));
+        }
+        if state == CacheState::Fresh {
+            db.clear_matches_and_geometries().failed_in("matching")?;
+        }
+        stage_cache.begin(&stage_key, state == CacheState::Fresh)?;
+        let retriever = self.registry.create_retriever(&cfg.retrieval.retriever, cfg)?;
+        let sequential = if cfg.retrieval.sequential && cfg.retrieval.retriever != "sequential" {
+            Some(self.registry.create_retriever("sequential", cfg)?)
+        } else {
+            None
+        };
+        let candidates = candidate_pairs(db, retriever.as_ref(), sequential.as_deref())?;
+        let mut options = MatchingOptions { seed: cfg.run.seed, ..MatchingOptions::default() };
+        options.matching.max_ratio = cfg.matching.max_ratio;
+        options.matching.max_distance = cfg.matching.max_distance;
+        options.matching.cross_check = cfg.matching.cross_check;
+        options.geometry.min_num_inliers = cfg.matching.min_num_inliers as usize;
+        if !cfg.matching.polish {
+            options.geometry.polish = None;
+        }
+        let summary = match_and_verify(db, &candidates, &options, &self.progress)?;
+        tracing::info!(
+            "matching: {} candidate pairs, {} processed ({} verified, {} inlier matches), {} already in the database",
+            summary.num_candidates,
+            summary.processed,
+            summary.verified,
+            summary.inlier_matches,
+            summary.already_in_database
+        );
+        report.counts.candidate_pairs = summary.num_candidates;
+        let mut h = Hasher::default();
+        for (pair_id, (n, config)) in db.read_two_view_geometry_stats().failed_in("matching")? {
+            h.update_str(&format!("{pair_id} {n} {}", config.id()));
+        }
+        stage_cache.complete(&stage_key, &h.hex())?;
+        Ok((h.hex(), false))
+    }
+
+    /// Pair scores from the pair-scorer slot, stored in the graph.
+    fn score_pairs(&self, graph: &mut CorrespondenceGraph) -> Result<(), PipelineError> {
+        let scorer = self.registry.create_pair_scorer(&self.cfg.pair_scoring.scorer, self.cfg)?;
+        let evidence: Vec<PairEvidence> = graph
+            .pairs
+            .iter()
+            .map(|(pair, g)| PairEvidence {
+                pair: *pair,
+                num_matches: g.num_matches.max(g.inlier_matches.len()),
+                num_inliers: g.inlier_matches.len(),
+                cam2_from_cam1: g.cam2_from_cam1,
+                fundamental: None,
+            })
+            .collect();
+        let scores = scorer.score(&evidence).failed_in("view_graph")?;
+        if scores.len() != evidence.len() {
+            return Err(PipelineError::failed(
+                "view_graph",
+                format!(
+                    "pair scorer '{}' returned {} scores for {} pairs",
+                    scorer.name(),
+                    scores.len(),
+                    evidence.len()
+                ),
+            ));
+        }
+        for (e, s) in evidence.iter().zip(scores) {
+            if let Some(g) = graph.pairs.get_mut(&e.pair) {
+                g.score = if s.is_finite() { s.clamp(0.0, 1.0) } else { 0.0 };
+            }
+        }
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn local_stage(
+        &self,
+        out: &Path,
+        graph: &Arc<CorrespondenceGraph>,
+        vg: &ViewGraphOutput,
+        vg_hash: &str,
+        matching_hash: &str,
+        report: &mut RunReport,
+    ) -> Result<(Vec<StarReconstruction>, String, bool), PipelineError> {
+        let cfg = self.cfg;
+        let stage_cache = StageCache::new(out, "local");
+        let stage_key = key(
+            "local",
+            config_hash(cfg, &["local"], &[("seed", cfg.run.seed.to_string())]),
+            &[vg_hash, matching_hash],
+        );
+        let state = stage_cache.state(&stage_key, self.forced("local"));
+        let cached = matches!(state, CacheState::Complete(_));
+        if !cached {
+            stage_cache.begin(&stage_key, state == CacheState::Fresh)?;
+        }
+        let stars_dir = stage_cache.path("stars");
+        cache::create_dir(&stars_dir)?;
+        let args = LocalReconstructorArgs {
+            options: &cfg.local.options,
+            base_dir: &cfg.base_dir,
+            seed: cfg.run.seed,
+            correspondences: Some(graph),
+        };
+        let backend = self.registry.create_local_reconstructor(&cfg.local.backend, &args)?;
+        let bar = self.progress.bar("local", vg.stars.len() as u64, "stars");
+        let file_of = |star: &Star| stars_dir.join(format!("{}.json", star.center().unwrap_or(0)));
+        // Chunks bound the memory of results in flight; each star is written as it completes.
+        let results: Vec<Result<StarReconstruction, (ImageId, String)>> = vg
+            .stars
+            .par_iter()
+            .with_max_len(1)
+            .map(|star| {
+                let center = star.center().unwrap_or(0);
+                let path = file_of(star);
+                if let Ok(c) = cache::read_json::<CachedStar>(&path) {
+                    if c.star == star.members {
+                        bar.inc(1);
+                        return Ok(c.to_reconstruction());
+                    }
+                }
+                let rec = backend.reconstruct(star).map_err(|e| (center, e.to_string()))?;
+                cache::write_json(&path, &CachedStar::from_reconstruction(&rec))
+                    .map_err(|e| (center, e.to_string()))?;
+                bar.inc(1);
+                Ok(rec)
+            })
+            .collect();
+        bar.finish();
+        let mut stars = Vec::with_capacity(results.len());
+        let mut failed = Vec::new();
+        for r in results {
+            match r {
+                Ok(s) => stars.push(s),
+                Err((center, message)) => {
+                    tracing::warn!("star of image {center} failed: {message}");
+                    failed.push(serde_json::json!({"center": graph.images.get(&center).map(|i| i.name.clone()), "error": message}));
+                }
+            }
+        }
+        if stars.is_empty() {
+            return Err(PipelineError::failed(
+                "local",
+                format!("every star failed ({} stars); see the warnings", vg.stars.len()),
+            ));
+        }
+        report.failed_stars = failed;
+        let mut h = Hasher::default();
+        for s in &stars {
+            h.update(&serde_json::to_vec(&CachedStar::from_reconstruction(s)).unwrap_or_default());
+        }
+        stage_cache.complete(&stage_key, &h.hex())?;
+        Ok((stars, h.hex(), cached))
+    }
+
+    fn motion_averaging_stage(
+        &self,
+        out: &Path,
+        graph: &CorrespondenceGraph,
+        stars: &[StarReconstruction],
+        local_hash: &str,
+        known_cameras: &BTreeSet<CameraId>,
+        report: &mut RunReport,
+    ) -> Result<(Vec<Reconstruction>, String, bool), PipelineError> {
+        let cfg = self.cfg;
+        let stage_cache = StageCache::new(out, "motion_averaging");
+        let stage_key = key("motion_averaging", config_hash(cfg, &["motion_averaging"], &[]), &[local_hash]);
+        let state = stage_cache.state(&stage_key, self.forced("motion_averaging"));
+        let models_dir = stage_cache.path("models");
+        if let CacheState::Complete(hash) = &state {
+            if let Ok(models) = read_components(&models_dir) {
+                return Ok((models, hash.clone(), true));
+            }
+        }
+        stage_cache.begin(&stage_key, true)?;
+        let mut set = StarSet::default();
+        set.cameras = graph.cameras.clone();
+        for im in graph.images.values() {
+            set.images.insert(
+                im.image_id,
+                StarImage { image_id: im.image_id, name: im.name.clone(), camera_id: im.camera_id },
+            );
+        }
+        set.stars = stars.iter().filter(|s| s.members.len() >= 2).map(LocalStar::from_reconstruction).collect();
+        let ma = &cfg.motion_averaging;
+        let mut options = MergeOptions::default();
+        options.rotation.loss =
+            builtin_loss("motion_averaging.rotation_loss", &ma.rotation_loss, ma.rotation_loss_scale)?;
+        options.rotation.max_rotation_error_deg = ma.max_rotation_error_deg;
+        options.similarity.loss =
+            builtin_loss("motion_averaging.similarity_loss", &ma.similarity_loss, ma.similarity_loss_scale)?;
+        options.min_triangulation_angle_deg = ma.min_triangulation_angle_deg;
+        options.known_cameras = known_cameras.clone();
+        let result = merge_stars(&set, &options).failed_in("motion_averaging")?;
+        for (id, reason) in &result.dropped_images {
+            report.left_out.push(LeftOut {
+                name: set.images[id].name.clone(),
+                stage: "motion_averaging",
+                reason: reason.describe().to_string(),
+            });
+        }
+        let s = &result.stats;
+        report.motion_averaging = serde_json::json!({
+            "stars": s.num_stars, "edges": s.num_edges, "rotation_outliers": s.rotation_outliers,
+            "triangulation_gated": s.triangulation_gated, "similarity_outliers": s.similarity_outliers,
+            "rotation_seconds": s.rotation_seconds, "similarity_seconds": s.similarity_seconds,
+            "components": result.components.iter().map(|c| c.reconstruction.images.len()).collect::<Vec<_>>(),
+        });
+        let models: Vec<Reconstruction> = result.components.into_iter().map(|c| c.reconstruction).collect();
+        cache::replace_dir_atomic(&models_dir, |dir| {
+            for (k, m) in models.iter().enumerate() {
+                write_model(m, &dir.join(k.to_string()), ModelFormat::Binary).failed_in("output")?;
+            }
+            Ok(())
+        })?;
+        // Read back what was written, so a cached rerun continues from exactly the same values.
+        let models = read_components(&models_dir)?;
+        let hash = hash_models(models.iter());
+        stage_cache.complete(&stage_key, &hash)?;
+        Ok((models, hash, false))
+    }
+}
+
+/// Models `dir/0`, `dir/1`, … in index order.
+fn read_components(dir: &Path) -> Result<Vec<Reconstruction>, PipelineError> {
+    let mut out = Vec::new();
+    for k in 0.. {
+        let d = dir.join(k.to_string());
+        if !d.is_dir() {
+            break;
+        }
+        out.push(read_model(&d).failed_in("cache")?);
+    }
+    Ok(out)
+}
+
+/// A hash of models' poses, cameras and points (the next stage's input hash).
+fn hash_models<'a>(models: impl Iterator<Item = &'a Reconstruction>) -> String {
+    let mut h = Hasher::default();
+    for m in models {
+        for c in m.cameras.values() {
+            h.update_str(&format!("{} {:?}", c.camera_id, c.params));
+        }
+        for id in m.registered_image_ids() {
+            if let Some(p) = m.cam_from_world(id) {
+                h.update_str(&format!("{id} {:?} {:?}", p.quat_wxyz(), p.translation_array()));
+            }
+        }
+        h.update_str(&m.points3d.len().to_string());
+        for p in m.points3d.values() {
+            h.update_str(&format!("{:?}", p.xyz.as_slice()));
+        }
+    }
+    h.hex()
+}

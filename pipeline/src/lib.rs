@@ -1,0 +1,24 @@
+//! The gluemap controller: `gluemap --config pipeline.toml` is [`controller::run`]. The stage
+//! functions it runs are the library behind the standalone commands too (`gluemap features`
+//! is [`features::extract_features`], `gluemap match` is [`matching::match_and_verify`]), so
+//! there is one code path (as COLMAP's `exe/` wraps its `controllers/`).
+//!
+//! Plugins are resolved by name through `gluemap_core::plugin::PluginRegistry`; the program
+//! that links the plugin crates registers them first (the CLI does it at start-up), so no
+//! stage knows which plugin fills its slot.
+
+pub mod cache;
+pub mod controller;
+pub mod correspondences;
+pub mod error;
+pub mod features;
+pub mod image_list;
+pub mod matching;
+pub mod progress;
+pub mod refinement;
+pub mod report;
+pub mod star_io;
+pub mod view_graph;
+
+pub use controller::{run, validate, RunOptions, STAGES};
+pub use error::PipelineError;
