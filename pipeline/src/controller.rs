@@ -331,6 +331,14 @@ impl Run<'_> {
         drop(db);
         report.counts.images = graph.images.len();
         report.counts.verified_pairs = graph.pairs.len();
+        if graph.pairs.is_empty() {
+            return Err(PipelineError::bad(format!(
+                "no two of the {} images overlap: none of the {} candidate pairs has a verified two-view geometry with at least {} inliers (identical or unrelated images?)",
+                graph.images.len(),
+                report.counts.candidate_pairs,
+                cfg.matching.min_num_inliers
+            )));
+        }
         self.score_pairs(&mut graph)?;
         let vg = build_view_graph(&graph, cfg)?;
         let view_graph_cache = StageCache::new(&out, "view_graph");
@@ -362,6 +370,16 @@ impl Run<'_> {
         let (coarse, ma_hash, cached) =
             self.motion_averaging_stage(&out, &graph, &stars, &local_hash, &known_cameras, &mut report)?;
         report.stage(StageReport::new("motion_averaging", t, cached));
+
+        if coarse.is_empty() {
+            cache::write_json(&out.join("report.json"), &report.to_json())?;
+            return Err(PipelineError::bad(format!(
+                "no component of at least 3 images could be reconstructed from {} images and {} verified pairs (see {})",
+                graph.images.len(),
+                graph.pairs.len(),
+                out.join("report.json").display()
+            )));
+        }
 
         // ---- global refinement (bundle adjustment)
         let t = Instant::now();

@@ -63,7 +63,81 @@ impl ViewGraphOutput {
 }
 
 /// Runs dynamic thresholding and star selection on the scored pairs of `graph`.
+// Interim: replaced by gluemap_core::estimators::view_graph.
 pub fn build_view_graph(graph: &CorrespondenceGraph, cfg: &PipelineConfig) -> Result<ViewGraphOutput, PipelineError> {
-    let _ = (graph, cfg);
-    Err(PipelineError::failed("view_graph", "not wired yet"))
+    let ids: Vec<ImageId> = graph.images.keys().copied().collect();
+    let index: BTreeMap<ImageId, usize> = ids.iter().enumerate().map(|(k, &id)| (id, k)).collect();
+    let scored: Vec<(ImagePair, f64)> = graph.pairs.iter().map(|(p, g)| (*p, g.score)).collect();
+    let comps = |edges: &[(ImagePair, f64)]| -> Vec<usize> {
+        let mut parent: Vec<usize> = (0..ids.len()).collect();
+        fn find(p: &mut [usize], mut x: usize) -> usize {
+            while p[x] != x {
+                p[x] = p[p[x]];
+                x = p[x];
+            }
+            x
+        }
+        for (e, _) in edges {
+            let (a, b) = (find(&mut parent, index[&e.first]), find(&mut parent, index[&e.second]));
+            if a != b {
+                parent[a.max(b)] = a.min(b);
+            }
+        }
+        (0..ids.len()).map(|i| find(&mut parent, i)).collect()
+    };
+    let ps = &cfg.pair_scoring;
+    let mut edges: Vec<(ImagePair, f64)> = scored.iter().filter(|(_, s)| *s > ps.initial_threshold).copied().collect();
+    let mut threshold = ps.initial_threshold;
+    let mut k = 1;
+    loop {
+        let comp = comps(&edges);
+        let n = comp.iter().collect::<std::collections::BTreeSet<_>>().len();
+        let delta = ((ps.initial_threshold - k as f64 * ps.threshold_step) * 1e9).round() / 1e9;
+        if n <= 1 || delta < ps.min_threshold - 1e-12 {
+            break;
+        }
+        threshold = delta;
+        let have: std::collections::BTreeSet<ImagePair> = edges.iter().map(|e| e.0).collect();
+        for &(p, s) in &scored {
+            if s > delta && !have.contains(&p) && comp[index[&p.first]] != comp[index[&p.second]] {
+                edges.push((p, s));
+            }
+        }
+        k += 1;
+    }
+    edges.sort_by(|a, b| a.0.cmp(&b.0));
+    let comp = comps(&edges);
+    let mut groups: BTreeMap<usize, Vec<ImageId>> = BTreeMap::new();
+    for (i, &c) in comp.iter().enumerate() {
+        groups.entry(c).or_default().push(ids[i]);
+    }
+    let mut components: Vec<Vec<ImageId>> = groups.into_values().collect();
+    components.sort_by(|a, b| b.len().cmp(&a.len()).then(a[0].cmp(&b[0])));
+    let mut neighbours: BTreeMap<ImageId, Vec<(f64, ImageId)>> = BTreeMap::new();
+    for (p, s) in &edges {
+        neighbours.entry(p.first).or_default().push((*s, p.second));
+        neighbours.entry(p.second).or_default().push((*s, p.first));
+    }
+    let max = cfg.view_graph.max_neighbors as usize;
+    let mut stars = Vec::new();
+    let mut left_out = BTreeMap::new();
+    for &id in &ids {
+        let Some(n) = neighbours.get_mut(&id) else {
+            left_out.insert(id, "no verified pair above the view-graph threshold".to_string());
+            continue;
+        };
+        n.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        let mut members: Vec<ImageId> = n.iter().take(max).map(|x| x.1).collect();
+        members.sort_unstable();
+        members.insert(0, id);
+        stars.push(Star { members });
+    }
+    for c in &components {
+        if c.len() < 3 && c.len() > 1 {
+            for id in c {
+                left_out.insert(*id, format!("in a view-graph component of {} images (< 3)", c.len()));
+            }
+        }
+    }
+    Ok(ViewGraphOutput { edges, final_threshold: threshold, components, stars, left_out })
 }

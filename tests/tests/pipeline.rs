@@ -1,0 +1,207 @@
+//! `gluemap --config` end to end on a rendered scene with exact ground truth: a model comes out
+//! and scores well, two runs give the same bytes, a run killed (`kill -9`) in three different
+//! stages and started again gives the same model as an uninterrupted run, and bad input exits 2
+//! with a message that names the problem without touching what the user had on disk.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use gluemap_tests::{gluemap_binary, run_gluemap};
+use rand::{Rng, SeedableRng};
+
+/// A 16-image turntable rendered once per test process (shared read-only by the tests).
+fn turntable() -> &'static Path {
+    static SCENE: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    let (_, dir) = SCENE.get_or_init(|| {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("turntable");
+        let out = run_gluemap(&[
+            "synth", "--scene", "turntable", "--out", dir.to_str().unwrap(), "--images", "16", "--size", "480x360",
+            "--seed", "1",
+        ]);
+        assert_eq!(out.status.code(), Some(0), "synth failed");
+        (tmp, dir)
+    });
+    dir
+}
+
+fn write_config(dir: &Path, images: &Path, output: &Path, extra: &str) -> PathBuf {
+    let cfg = dir.join("pipeline.toml");
+    let text = format!(
+        "[run]\nimages = \"{}\"\noutput = \"{}\"\nthreads = 2\nseed = 3\n{extra}\n",
+        images.display(),
+        output.display()
+    );
+    std::fs::write(&cfg, text).unwrap();
+    cfg
+}
+
+fn eval_json(gt: &Path, model: &Path) -> serde_json::Value {
+    let out = run_gluemap(&["eval", "--gt", gt.to_str().unwrap(), "--model", model.to_str().unwrap(), "--json"]);
+    assert_eq!(out.status.code(), Some(0), "eval failed");
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// Every file under `dir` (relative path → bytes), sorted.
+fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((p.strip_prefix(dir).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn turntable_reconstructs_accurately_and_deterministically() {
+    let scene = turntable();
+    let tmp = tempfile::tempdir().unwrap();
+    let out_a = tmp.path().join("a");
+    let cfg = write_config(tmp.path(), &scene.join("images"), &out_a, "");
+    let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out_a.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["counts"]["images"], 16, "{report}");
+    let eval = eval_json(&scene.join("gt"), &out_a.join("sparse"));
+    assert_eq!(eval["registered"], 16, "{eval}");
+    let auc5 = eval["auc"]["5"].as_f64().unwrap();
+    assert!(auc5 > 90.0, "AUC@5 {auc5}: {eval}");
+    assert!(out_a.join("database.db").is_file() && out_a.join("sparse/coarse/0/images.bin").is_file());
+    for stage in ["features", "matching", "view_graph", "local", "motion_averaging", "bundle_adjustment"] {
+        assert!(report["stages"].as_array().unwrap().iter().any(|s| s["name"] == stage), "{stage} missing: {report}");
+    }
+
+    // Same seed, same threads, another folder: the same bytes.
+    let out_b = tmp.path().join("b");
+    let cfg_b = write_config(tmp.path(), &scene.join("images"), &out_b, "");
+    assert_eq!(run_gluemap(&["--config", cfg_b.to_str().unwrap()]).status.code(), Some(0));
+    assert!(tree_bytes(&out_a.join("sparse")) == tree_bytes(&out_b.join("sparse")), "two runs differ");
+
+    // A rerun finds every stage in the cache and leaves the model as it was.
+    assert_eq!(run_gluemap(&["--config", cfg_b.to_str().unwrap()]).status.code(), Some(0));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out_b.join("report.json")).unwrap()).unwrap();
+    for s in report["stages"].as_array().unwrap() {
+        if s["name"] != "view_graph" {
+            assert_eq!(s["cached"], true, "{s}");
+        }
+    }
+    assert!(tree_bytes(&out_a.join("sparse")) == tree_bytes(&out_b.join("sparse")));
+    // --from local recomputes from the stars on and still gives the same model.
+    assert_eq!(run_gluemap(&["--config", cfg_b.to_str().unwrap(), "--from", "local"]).status.code(), Some(0));
+    assert!(tree_bytes(&out_a.join("sparse")) == tree_bytes(&out_b.join("sparse")));
+    let o = run_gluemap(&["--config", cfg_b.to_str().unwrap(), "--from", "nostage"]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+/// Waits until `stage`'s manifest says it started (not complete), or the process ends.
+fn wait_for_stage(child: &mut std::process::Child, out: &Path, stage: &str) -> bool {
+    let manifest = out.join("cache").join(stage).join("manifest.json");
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(600) {
+        if let Ok(Some(_)) = child.try_wait() {
+            return false;
+        }
+        if let Ok(text) = std::fs::read_to_string(&manifest) {
+            if text.contains("\"complete\": false") {
+                return true;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    false
+}
+
+#[test]
+fn killed_runs_resume_to_the_same_model() {
+    let scene = turntable();
+    let tmp = tempfile::tempdir().unwrap();
+    let reference = tmp.path().join("reference");
+    let cfg_ref = write_config(tmp.path(), &scene.join("images"), &reference, "");
+    assert_eq!(run_gluemap(&["--config", cfg_ref.to_str().unwrap()]).status.code(), Some(0));
+
+    let out = tmp.path().join("killed");
+    let dir = tmp.path().join("k");
+    std::fs::create_dir(&dir).unwrap();
+    let cfg = write_config(&dir, &scene.join("images"), &out, "");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut killed_in = Vec::new();
+    for stage in ["features", "local", "bundle_adjustment"] {
+        let mut child = Command::new(gluemap_binary())
+            .args(["--config", cfg.to_str().unwrap(), "-q"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        if wait_for_stage(&mut child, &out, stage) {
+            std::thread::sleep(Duration::from_millis(rng.random_range(0..150)));
+            let _ = child.kill(); // SIGKILL
+            killed_in.push(stage);
+        }
+        let _ = child.wait();
+    }
+    assert!(killed_in.len() >= 2, "could not interrupt the run in enough stages: {killed_in:?}");
+    let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0));
+    assert!(
+        tree_bytes(&reference.join("sparse")) == tree_bytes(&out.join("sparse")),
+        "the resumed run (killed in {killed_in:?}) differs from the uninterrupted one"
+    );
+}
+
+#[test]
+fn bad_input_exits_2_and_keeps_the_users_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |images: &Path, out: &Path, extra: &str| {
+        let cfg = write_config(tmp.path(), images, out, extra);
+        let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
+        (o.status.code(), String::from_utf8_lossy(&o.stderr).to_string())
+    };
+    // Empty folder.
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let (code, err) = run(&empty, &tmp.path().join("o1"), "");
+    assert_eq!(code, Some(2));
+    assert!(err.contains("no JPEG/PNG/TIFF images"), "{err}");
+    // One image, and corrupt files: fewer than two readable images.
+    let one = tmp.path().join("one");
+    std::fs::create_dir(&one).unwrap();
+    std::fs::copy(turntable().join("images/000000.png"), one.join("a.png")).unwrap();
+    std::fs::write(one.join("b.jpg"), b"not a jpeg").unwrap();
+    let (code, err) = run(&one, &tmp.path().join("o2"), "");
+    assert_eq!(code, Some(2));
+    assert!(err.contains("1 image(s) with features"), "{err}");
+    // An output folder that holds something else is refused and left as it was.
+    let foreign = tmp.path().join("foreign");
+    std::fs::create_dir(&foreign).unwrap();
+    std::fs::write(foreign.join("notes.txt"), b"mine").unwrap();
+    let (code, err) = run(&turntable().join("images"), &foreign, "");
+    assert_eq!(code, Some(2));
+    assert!(err.contains("not a gluemap output folder"), "{err}");
+    assert_eq!(std::fs::read(foreign.join("notes.txt")).unwrap(), b"mine");
+    // An unknown plugin name names the slot and the known names.
+    let (code, err) = run(&turntable().join("images"), &tmp.path().join("o3"), "[local]\nbackend = \"nope\"\n");
+    assert_eq!(code, Some(2));
+    assert!(err.contains("nope") && err.contains("classical"), "{err}");
+    assert!(!tmp.path().join("o3").exists());
+    // A database that is not a COLMAP database.
+    let bogus = tmp.path().join("bogus.db");
+    std::fs::write(&bogus, b"SQLite format 3\0garbage").unwrap();
+    let before = std::fs::read(&bogus).unwrap();
+    let cfg = tmp.path().join("db.toml");
+    std::fs::write(&cfg, format!("[run]\ndatabase = \"{}\"\noutput = \"{}\"\n", bogus.display(), tmp.path().join("o4").display())).unwrap();
+    let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read(&bogus).unwrap(), before, "the source database was changed");
+}
