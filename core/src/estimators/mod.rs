@@ -10,6 +10,7 @@
 //! `c_i` is in world coordinates and `t_i = −R_i c_i`. A relative rotation of the edge `i → j`
 //! is `R_ij = R_j R_iᵀ` (`cam_j_from_cam_i`). Star-local units are `s_l ×` global units.
 
+pub mod global_refinement;
 pub mod graph;
 pub mod intrinsics_averaging;
 #[cfg(test)]
@@ -21,6 +22,7 @@ pub mod similarity_averaging;
 pub mod sparse_spd;
 pub mod star;
 pub mod star_simulation;
+pub mod tracks;
 
 pub use intrinsics_averaging::{average_intrinsics, AveragedIntrinsics, IntrinsicsMode, IntrinsicsSample};
 pub use motion_averaging::{merge_stars, MergeOptions, MergeResult, MergedComponent};
