@@ -1,6 +1,6 @@
 //! Global refinement: from motion-averaged poses to a finished sparse model — what COLMAP /
 //! GLOMAP's `GlobalMapper` does after global positioning (GLOMAP's `IterativeBundleAdjustment`
-//! + `IterativeRetriangulateAndRefine`, COLMAP's `IncrementalMapper::IterativeGlobalRefinement`
+//! and `IterativeRetriangulateAndRefine`, COLMAP's `IncrementalMapper::IterativeGlobalRefinement`
 //! with the `IncrementalTriangulator` and `ObservationManager` filters; reference-notes.md §17.2–§17.4).
 //!
 //! # Input
@@ -388,9 +388,12 @@ pub fn triangulate_robust(
         };
         trial += 1;
         let (a, b) = (&observations[i], &observations[j]);
-        let Some(x) =
-            triangulate_two_view(&a.cam_from_world.matrix3x4(), &b.cam_from_world.matrix3x4(), &a.normalized, &b.normalized)
-        else {
+        let Some(x) = triangulate_two_view(
+            &a.cam_from_world.matrix3x4(),
+            &b.cam_from_world.matrix3x4(),
+            &a.normalized,
+            &b.normalized,
+        ) else {
             continue;
         };
         if triangulation_angle(&a.center, &b.center, &x) < min_angle_rad
@@ -445,14 +448,17 @@ pub fn triangulate_robust(
     if count < 2 {
         return None;
     }
-    let inliers: Vec<&TriangulationInput<'_>> = observations.iter().zip(&mask).filter(|(_, m)| **m).map(|(o, _)| o).collect();
+    let inliers: Vec<&TriangulationInput<'_>> =
+        observations.iter().zip(&mask).filter(|(_, m)| **m).map(|(o, _)| o).collect();
     let centers: Vec<Vector3<f64>> = inliers.iter().map(|o| o.center).collect();
     if max_pairwise_angle(&centers, &x) < min_angle_rad {
         return None;
     }
     if let TriangulationResidual::Pixel { max_px } = kind {
-        let views: Vec<Observation<'_>> =
-            inliers.iter().map(|o| Observation { cam_from_world: o.cam_from_world, camera: o.camera, xy: o.xy }).collect();
+        let views: Vec<Observation<'_>> = inliers
+            .iter()
+            .map(|o| Observation { cam_from_world: o.cam_from_world, camera: o.camera, xy: o.xy })
+            .collect();
         let checks = TriangulationChecks { max_reproj_error_px: max_px, min_tri_angle_deg: min_angle_rad.to_degrees() };
         check_point(&x, &views, &checks).ok()?;
     }
@@ -571,7 +577,8 @@ impl State {
                             inputs.push(i);
                         }
                     }
-                    let mut rng = ChaCha8Rng::seed_from_u64(options.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+                    let mut rng =
+                        ChaCha8Rng::seed_from_u64(options.seed ^ (t as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
                     let (x, mask) = triangulate_robust(
                         &inputs,
                         kind,
@@ -580,7 +587,8 @@ impl State {
                         options.ransac_confidence,
                         &mut rng,
                     )?;
-                    let track: Vec<TrackElement> = elems.into_iter().zip(mask).filter(|(_, m)| *m).map(|(e, _)| e).collect();
+                    let track: Vec<TrackElement> =
+                        elems.into_iter().zip(mask).filter(|(_, m)| *m).map(|(e, _)| e).collect();
                     Some((x, track))
                 })
                 .collect()
@@ -688,9 +696,12 @@ impl State {
             let poses: Vec<_> = inputs.iter().map(|o| o.cam_from_world.matrix3x4()).collect();
             let pts: Vec<_> = inputs.iter().map(|o| o.normalized).collect();
             let Some(x) = triangulate_multi_view(&poses, &pts) else { continue };
-            let views: Vec<Observation<'_>> =
-                inputs.iter().map(|o| Observation { cam_from_world: o.cam_from_world, camera: o.camera, xy: o.xy }).collect();
-            let checks = TriangulationChecks { max_reproj_error_px: max_px, min_tri_angle_deg: min_angle_rad.to_degrees() };
+            let views: Vec<Observation<'_>> = inputs
+                .iter()
+                .map(|o| Observation { cam_from_world: o.cam_from_world, camera: o.camera, xy: o.xy })
+                .collect();
+            let checks =
+                TriangulationChecks { max_reproj_error_px: max_px, min_tri_angle_deg: min_angle_rad.to_degrees() };
             if check_point(&x, &views, &checks).is_err() {
                 continue;
             }
@@ -906,7 +917,8 @@ fn validate(options: &GlobalRefinementOptions) -> Result<(), RefinementError> {
     positive(options.max_reprojection_error_px, "max_reprojection_error_px")?;
     positive(options.create_max_angle_error_deg, "create_max_angle_error_deg")?;
     positive(options.merge_max_reprojection_error_px, "merge_max_reprojection_error_px")?;
-    if !(options.min_triangulation_angle_deg.is_finite() && (0.0..90.0).contains(&options.min_triangulation_angle_deg)) {
+    if !(options.min_triangulation_angle_deg.is_finite() && (0.0..90.0).contains(&options.min_triangulation_angle_deg))
+    {
         return Err(RefinementError::InvalidOptions(format!(
             "min_triangulation_angle_deg must be in [0, 90), got {}",
             options.min_triangulation_angle_deg
@@ -1010,7 +1022,10 @@ fn run(
         loss: options.loss,
         constant_cameras: options.constant_cameras.clone(),
         gauge: Gauge::TwoCamsFromWorld,
-        solver: SolverOptions { max_num_iterations: options.ba_max_iterations, ..SolverOptions::colmap_bundle_adjustment() },
+        solver: SolverOptions {
+            max_num_iterations: options.ba_max_iterations,
+            ..SolverOptions::colmap_bundle_adjustment()
+        },
         num_threads: options.num_threads,
         ..BundleAdjustmentOptions::default()
     };

@@ -47,8 +47,7 @@ fn synthetic_scene(n_images: u32, n_points: usize, wrong_per_pair: usize, isolat
         })
         .collect();
     let total = n_images + isolated_image as u32;
-    let mut graph = CorrespondenceGraph::default();
-    graph.cameras = truth.cameras.clone();
+    let mut graph = CorrespondenceGraph { cameras: truth.cameras.clone(), ..Default::default() };
     let mut keypoint_point = BTreeMap::new();
     // keypoint index of each point per image.
     let mut kp_of: BTreeMap<ImageId, BTreeMap<usize, u32>> = BTreeMap::new();
@@ -169,9 +168,7 @@ fn synthetic_scene(n_images: u32, n_points: usize, wrong_per_pair: usize, isolat
 fn perturbed(truth: &Reconstruction, rot_deg: f64, centre_frac: f64, focal_frac: f64, seed: u64) -> Reconstruction {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut rec = truth.clone();
-    let unit = |rng: &mut ChaCha8Rng| {
-        Vector3::new(gaussian(rng), gaussian(rng), gaussian(rng)).normalize()
-    };
+    let unit = |rng: &mut ChaCha8Rng| Vector3::new(gaussian(rng), gaussian(rng), gaussian(rng)).normalize();
     for f in rec.frames.values_mut() {
         let Some(p) = f.rig_from_world else { continue };
         let c = p.center();
@@ -203,7 +200,8 @@ fn pose_errors(truth: &Reconstruction, est: &Reconstruction) -> (f64, f64, f64) 
             let tj = truth.cam_from_world(j).unwrap();
             let ej = est.cam_from_world(j).unwrap();
             let ei = est.cam_from_world(i).unwrap();
-            rel = rel.max(rotation_angle_deg(&(tj.rotation * t.rotation.inverse()), &(ej.rotation * ei.rotation.inverse())));
+            rel = rel
+                .max(rotation_angle_deg(&(tj.rotation * t.rotation.inverse()), &(ej.rotation * ei.rotation.inverse())));
         }
     }
     (rot, centre, rel)
@@ -268,7 +266,10 @@ fn refinement_recovers_poses_intrinsics_and_tracks() {
     for (id, cam) in &rec.cameras {
         let t = &scene.truth.cameras[id];
         let df = (cam.params[0] - t.params[0]).abs() / t.params[0];
-        eprintln!("camera {id}: f {:.2} (true {:.2}), k {:.5} (true {:.5})", cam.params[0], t.params[0], cam.params[3], t.params[3]);
+        eprintln!(
+            "camera {id}: f {:.2} (true {:.2}), k {:.5} (true {:.5})",
+            cam.params[0], t.params[0], cam.params[3], t.params[3]
+        );
         assert!(df < 0.005, "focal error {df}");
         assert!((cam.params[3] - t.params[3]).abs() < 0.01, "k is weakly determined, but not that weakly");
         assert_eq!(cam.params[1..3], t.params[1..3], "principal point stays fixed");
@@ -334,21 +335,39 @@ fn robust_triangulation_rejects_an_outlier_view() {
         .iter()
         .map(|p| {
             let xy = cam.img_from_world(p, &x).unwrap();
-            TriangulationInput { cam_from_world: p, center: p.center(), camera: cam, xy, normalized: cam.cam_from_img(&xy).unwrap() }
+            TriangulationInput {
+                cam_from_world: p,
+                center: p.center(),
+                camera: cam,
+                xy,
+                normalized: cam.cam_from_img(&xy).unwrap(),
+            }
         })
         .collect();
     inputs[2].xy += Vector2::new(40.0, -25.0);
     inputs[2].normalized = cam.cam_from_img(&inputs[2].xy).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let (p, mask) =
-        triangulate_robust(&inputs, TriangulationResidual::Pixel { max_px: 2.0 }, 1.5f64.to_radians(), 200, 0.999, &mut rng)
-            .unwrap();
+    let (p, mask) = triangulate_robust(
+        &inputs,
+        TriangulationResidual::Pixel { max_px: 2.0 },
+        1.5f64.to_radians(),
+        200,
+        0.999,
+        &mut rng,
+    )
+    .unwrap();
     assert_eq!(mask, vec![true, true, false, true, true, true]);
     assert!((p - x).norm() < 1e-9);
     // Angular residual, sampled (max_trials below the 15 pairs).
-    let (p, mask) =
-        triangulate_robust(&inputs, TriangulationResidual::Angular { max_rad: 0.5f64.to_radians() }, 0.026, 10, 0.999, &mut rng)
-            .unwrap();
+    let (p, mask) = triangulate_robust(
+        &inputs,
+        TriangulationResidual::Angular { max_rad: 0.5f64.to_radians() },
+        0.026,
+        10,
+        0.999,
+        &mut rng,
+    )
+    .unwrap();
     assert!(!mask[2] && mask.iter().filter(|&&m| m).count() == 5);
     assert!((p - x).norm() < 1e-9);
     // Two views with a tiny baseline angle: rejected.
@@ -357,10 +376,17 @@ fn robust_triangulation_rejects_an_outlier_view() {
         .iter()
         .map(|p| {
             let xy = cam.img_from_world(p, &far).unwrap();
-            TriangulationInput { cam_from_world: p, center: p.center(), camera: cam, xy, normalized: cam.cam_from_img(&xy).unwrap() }
+            TriangulationInput {
+                cam_from_world: p,
+                center: p.center(),
+                camera: cam,
+                xy,
+                normalized: cam.cam_from_img(&xy).unwrap(),
+            }
         })
         .collect();
-    assert!(triangulate_robust(&far_inputs, TriangulationResidual::Pixel { max_px: 4.0 }, 0.026, 200, 0.999, &mut rng).is_none());
+    assert!(triangulate_robust(&far_inputs, TriangulationResidual::Pixel { max_px: 4.0 }, 0.026, 200, 0.999, &mut rng)
+        .is_none());
 }
 
 #[test]
@@ -369,7 +395,10 @@ fn invalid_inputs_are_errors() {
     let mut rec = scene.truth.clone();
     let mut graph = scene.graph.clone();
     graph.images.remove(&3);
-    assert_eq!(refine_reconstruction(&mut rec, &graph, &GlobalRefinementOptions::default()), Err(RefinementError::ImageNotInGraph(3)));
+    assert_eq!(
+        refine_reconstruction(&mut rec, &graph, &GlobalRefinementOptions::default()),
+        Err(RefinementError::ImageNotInGraph(3))
+    );
     let bad = GlobalRefinementOptions { max_reprojection_error_px: -1.0, ..Default::default() };
     assert!(matches!(refine_reconstruction(&mut rec, &scene.graph, &bad), Err(RefinementError::InvalidOptions(_))));
 }
@@ -393,4 +422,3 @@ fn bench_50_images_20k_points() {
         scene.num_true_tracks, summary.total_time_s
     );
 }
-

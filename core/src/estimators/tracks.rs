@@ -29,6 +29,7 @@
 //!      [`TrackOptions::duplicate_keypoint_tolerance_px`] apart. Refused edges are kept as
 //!      [`TrackSet::split_links`] (the refinement may merge the two tracks' points later if
 //!      their 3D points agree — COLMAP's `MergeAllTracks`).
+//!
 //!    Keypoints of one image closer than the tolerance are duplicates of one feature (SIFT
 //!    emits one keypoint per dominant orientation at the same position): they are united, and
 //!    only the one with the lowest keypoint index is kept (counted in
@@ -190,7 +191,7 @@ pub fn build_tracks(
             options.min_track_length
         )));
     }
-    if !(options.duplicate_keypoint_tolerance_px >= 0.0) {
+    if options.duplicate_keypoint_tolerance_px.is_nan() || options.duplicate_keypoint_tolerance_px < 0.0 {
         return Err(TrackError::InvalidOptions(format!(
             "duplicate_keypoint_tolerance_px must be ≥ 0, got {}",
             options.duplicate_keypoint_tolerance_px
@@ -509,7 +510,13 @@ mod tests {
         assert!(a < b);
         g.pairs.insert(
             ImagePair::new(a, b),
-            PairGeometry { config, num_matches: matches.len(), inlier_matches: matches, cam2_from_cam1: None, score: 0.0 },
+            PairGeometry {
+                config,
+                num_matches: matches.len(),
+                inlier_matches: matches,
+                cam2_from_cam1: None,
+                score: 0.0,
+            },
         );
     }
 
