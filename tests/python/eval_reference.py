@@ -14,8 +14,12 @@ colmap      all unordered pairs i < j of GT images (sorted by name); relative po
             error = max(rotation angle of R_rel_est R_rel_gt^T, angle between the translation
             directions); a pair with an image missing from the estimate scores 180; a GT
             baseline that is zero (|t_rel| <= 1e-10 max(|t_i|, |t_j|)) scores translation 0,
-            an estimated zero baseline (GT non-zero) 180. AUC@t = (1/t) * integral over [0, t]
-            of the recall step function, in percent.
+            an estimated zero baseline (GT non-zero) 180. AUC@t = COLMAP's benchmark
+            compute_auc (benchmark/reconstruction/evaluation/utils.py, min_error = 0):
+            trapezoidal rule over the points (0, 0), (e_k, (k+1)/n) of the sorted errors up to
+            t, continued flat to t, divided by t, in percent.
+colmap-step the same errors; AUC@t = (1/t) * integral over [0, t] of the recall step
+            function, in percent.
 vggt        VGGT's evaluation/test_co3d.py: pairs i1 < i2 of images registered in both;
             relative pose T_i1 T_i2^-1; rotation via quaternions with the 1e-15 clamp;
             translation angle with (|t| + 1e-15) normalisation, squared dot product and
@@ -117,6 +121,21 @@ def colmap_errors(gt, est):
                 tr = dir_angle_deg(tg, te)
             out.append((rot, tr))
     return out
+
+
+def auc_colmap(errors, t):
+    """COLMAP's compute_auc (min_error = 0) for one threshold, in percent."""
+    e = np.sort(np.asarray(errors, dtype=float))
+    n = len(e)
+    if n == 0:
+        return 0.0
+    recalls = np.r_[0.0, (np.arange(n) + 1) / n]
+    e = np.r_[0.0, e]
+    last = np.searchsorted(e, t, side="right")
+    r = np.r_[recalls[:last], recalls[last - 1]]
+    x = np.r_[e[:last], t]
+    # np.trapezoid (numpy >= 2) written out, so older numpy (np.trapz only) works too.
+    return 100.0 * float(np.sum((x[1:] - x[:-1]) * (r[1:] + r[:-1]) / 2.0)) / t
 
 
 def auc_exact(errors, t):
@@ -320,7 +339,8 @@ def main():
     thresholds = [(s, float(s)) for s in args.thresholds.split(",")]
     gt, est = read_poses(args.gt), read_poses(args.est)
     out = {
-        "colmap": summary(colmap_errors(gt, est), lambda r, t, m, th: auc_exact(m, th), thresholds, gt, est),
+        "colmap": summary(colmap_errors(gt, est), lambda r, t, m, th: auc_colmap(m, th), thresholds, gt, est),
+        "colmap-step": summary(colmap_errors(gt, est), lambda r, t, m, th: auc_exact(m, th), thresholds, gt, est),
         "vggt": summary(vggt_errors(gt, est), lambda r, t, m, th: calculate_auc_np(r, t, int(th)), thresholds, gt, est),
         "gluemap-ref": summary(gluemap_ref_errors(gt, est), lambda r, t, m, th: auc_trapezoid(m, th), thresholds, gt, est),
         "ate": ate(gt, est),

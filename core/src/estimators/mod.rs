@@ -21,6 +21,7 @@ pub mod similarity_averaging;
 pub mod sparse_spd;
 pub mod star;
 pub mod star_simulation;
+pub mod view_graph;
 
 pub use intrinsics_averaging::{average_intrinsics, AveragedIntrinsics, IntrinsicsMode, IntrinsicsSample};
 pub use motion_averaging::{merge_stars, MergeOptions, MergeResult, MergedComponent};

@@ -3,10 +3,59 @@
 //! Every function takes the per-pair pose errors (degrees, `max(rotation, translation)`) and a
 //! threshold `t`, and returns the AUC in **percent** (0 … 100). No errors → 0.
 
-/// Exact integral of the recall curve (colmap protocol).
+/// COLMAP's own benchmark AUC (colmap protocol): `compute_auc` of
+/// `benchmark/reconstruction/evaluation/utils.py` in the COLMAP repository, with its default
+/// `min_error = 0`:
+///
+/// ```text
+/// errors = np.sort(errors)
+/// recalls = (np.arange(num_elems) + 1) / num_elems
+/// recalls = np.r_[0, recalls]
+/// errors = np.r_[0, errors]
+/// last_index = np.searchsorted(errors, t, side="right")
+/// r = np.r_[recalls[:last_index], recalls[last_index - 1]]
+/// e = np.r_[errors[:last_index], t]
+/// auc = np.trapezoid(r, x=e) / t * 100
+/// ```
+///
+/// i.e. with the sorted errors `e_0 ≤ … ≤ e_{n−1}` the recall curve is the polyline through
+/// `(0, 0), (e_0, 1/n), …, (e_k, (k+1)/n), …`, cut at the last error `≤ t` and continued
+/// flat to `t`, integrated by the trapezoidal rule and divided by `t`. Between two errors it
+/// rises linearly where the empirical recall is a step, so with `m` errors `≤ t`, the largest
+/// being `e_{m−1}`, the trapezoids telescope to
+/// `AUC@t = auc_exact@t + 100 · e_{m−1} / (2 n t)`: never lower than the step integral, by up
+/// to `100 / (2n)` points. COLMAP's `process_scenes` passes `min_error = position_accuracy_gt`
+/// (a per-dataset length in metres, applied to errors in degrees); that branch is not
+/// reproduced here — the colmap protocol uses `min_error = 0`.
+pub fn auc_colmap(errors: &[f64], t: f64) -> f64 {
+    if errors.is_empty() {
+        return 0.0;
+    }
+    let mut sorted: Vec<f64> = errors.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len() as f64;
+    // Points (e_k, (k+1)/n) after the leading (0, 0), up to the last error ≤ t (`searchsorted`
+    // right), then (t, recall of the last point).
+    let mut area = 0.0;
+    let (mut prev_x, mut prev_y) = (0.0, 0.0);
+    for (k, &e) in sorted.iter().enumerate() {
+        if e.partial_cmp(&t).map_or(true, |o| o == std::cmp::Ordering::Greater) {
+            break;
+        }
+        let y = (k + 1) as f64 / n;
+        area += (e - prev_x) * (y + prev_y) / 2.0;
+        (prev_x, prev_y) = (e, y);
+    }
+    area += (t - prev_x) * prev_y;
+    100.0 * area / t
+}
+
+/// Exact integral of the recall step function (`colmap-step` protocol).
 ///
 /// `recall(e) = |{k : e_k ≤ e}| / n` is a step function, so
-/// `AUC@t = (1/t) ∫₀ᵗ recall(e) de = Σ_{e_k < t} (t − e_k) / (t · n)`.
+/// `AUC@t = (1/t) ∫₀ᵗ recall(e) de = Σ_{e_k < t} (t − e_k) / (t · n)`. It is the AUC the
+/// colmap protocol reported before it followed COLMAP's [`auc_colmap`], which is higher by
+/// `100 · max{e_k ≤ t} / (2 n t)`.
 pub fn auc_exact(errors: &[f64], t: f64) -> f64 {
     if errors.is_empty() {
         return 0.0;
@@ -58,7 +107,9 @@ pub fn auc_vggt_histogram(errors: &[f64], max_threshold: u32) -> f64 {
 /// fraction of *all* errors `≤ x` (right-sided search), and the AUC is the trapezoidal integral
 /// over those points divided by `t`. This integrates a piecewise-linear interpolation of the
 /// empirical CDF, which rises linearly between consecutive errors where the true recall is a
-/// step, so it is slightly higher than [`auc_exact`].
+/// step, so it is slightly higher than [`auc_exact`]. Unlike [`auc_colmap`] its ordinate at an
+/// error is the recall *including* all ties at that error, and the polyline starts at
+/// `(0, recall(0))`.
 pub fn auc_trapezoid(errors: &[f64], t: f64) -> f64 {
     if errors.is_empty() {
         return 0.0;
@@ -89,8 +140,48 @@ mod tests {
         (a - b).abs() < 1e-12
     }
 
+    /// COLMAP's `compute_auc` transcribed verbatim (min_error = 0) and run with numpy 2.x:
+    /// `compute_auc(np.array([0.5, 2, 10]), np.array([1, 3, 5]))` → `[25.0, 50.0, 56.666…]`.
+    /// By hand: the polyline (0,0) (0.5,⅓) (2,⅔) (10,1); at t = 1 it is cut after 0.5 and
+    /// continued at ⅓: area = 0.5·⅙ + 0.5·⅓ = ¼ → 25 %; at t = 3: 0.5·⅙ + 1.5·½ + 1·⅔ = 1.5 → 50 %;
+    ///; at t = 5: 1.5 + 2·⅔ = 17/6 → 56.67 %.
     #[test]
-    fn exact_auc_integrates_the_step_function() {
+    fn colmap_auc_matches_colmaps_compute_auc() {
+        let e = [0.5, 2.0, 10.0];
+        assert!(close(auc_colmap(&e, 1.0), 25.0));
+        assert!(close(auc_colmap(&e, 3.0), 50.0));
+        assert!(close(auc_colmap(&e, 5.0), 100.0 * 17.0 / 30.0));
+        // Order does not matter; an error beyond every threshold only adds to n.
+        assert!(close(auc_colmap(&[10.0, 2.0, 0.5], 3.0), 50.0));
+        // Ties: (0,0) (0,¼) (0,½) (2,¾) (10,1) at t = 4 → 2·(½+¾)/2 + 2·¾ = 2.75 → 68.75 %
+        // (the same value as gluemap-ref's trapezoid here, which starts at (0, ½)).
+        assert!(close(auc_colmap(&[10.0, 0.0, 2.0, 0.0], 4.0), 68.75));
+        // One error at t/2: (0,0) (2.5,1) (5,1) → 1.25 + 2.5 = 3.75 → 75 %.
+        assert!(close(auc_colmap(&[2.5], 5.0), 75.0));
+        // An error exactly at t is included (searchsorted right): (0,0) (3,1) → 50 %.
+        assert!(close(auc_colmap(&[3.0], 3.0), 50.0));
+        assert!(close(auc_colmap(&[0.0; 5], 1.0), 100.0));
+        assert!(close(auc_colmap(&[180.0; 5], 30.0), 0.0));
+        // Printed by the same numpy transcription.
+        let e = [0.3, 0.7, 1.9, 2.2, 4.5, 7.0, 180.0];
+        assert!((auc_colmap(&e, 1.0) - 19.285714285714285).abs() < 1e-12);
+        assert!((auc_colmap(&e, 5.0) - 50.42857142857142).abs() < 1e-12);
+        assert!((auc_colmap(&e, 30.0) - 79.47619047619047).abs() < 1e-12);
+        assert_eq!(auc_colmap(&[], 3.0), 0.0);
+    }
+
+    #[test]
+    fn colmap_auc_exceeds_the_step_integral_by_the_largest_error_below_t() {
+        let e = [0.3, 0.7, 1.9, 2.2, 4.5, 7.0, 180.0];
+        let n = e.len() as f64;
+        for (t, largest) in [(1.0, 0.7), (2.0, 1.9), (5.0, 4.5), (30.0, 7.0), (0.1, 0.0)] {
+            let expected = auc_exact(&e, t) + 100.0 * largest / (2.0 * n * t);
+            assert!(close(auc_colmap(&e, t), expected), "t = {t}");
+        }
+    }
+
+    #[test]
+    fn step_auc_integrates_the_step_function() {
         // Errors 0, 1, 2, 10 at t = 4: area = (4 + 3 + 2 + 0) / 4 pairs = 9/4 → 9/16.
         assert!(close(auc_exact(&[0.0, 1.0, 2.0, 10.0], 4.0), 100.0 * 9.0 / 16.0));
         // All perfect → 100; all at 180 → 0; an error exactly at t contributes nothing.

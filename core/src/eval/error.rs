@@ -34,6 +34,6 @@ pub enum EvalError {
     /// VGGT's `calculate_auc_np` takes an integer `max_threshold` (its bins are 1° wide).
     #[error("threshold #{index} ({value}°) is not a whole number of degrees, which the vggt protocol requires (1° histogram bins)")]
     NonIntegerThreshold { index: usize, value: f64 },
-    #[error("unknown evaluation protocol '{0}' (expected one of: colmap, vggt, gluemap-ref)")]
+    #[error("unknown evaluation protocol '{0}' (expected one of: colmap, colmap-step, vggt, gluemap-ref)")]
     UnknownProtocol(String),
 }

@@ -9,9 +9,14 @@ use super::error::EvalError;
 /// See the [module documentation](super) for the exact definitions.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum Protocol {
-    /// All unordered pairs of GT images, unregistered ones penalised with 180°, exact AUC.
+    /// All unordered pairs of GT images, unregistered ones penalised with 180°, COLMAP's
+    /// benchmark AUC (trapezoidal, [`super::auc::auc_colmap`]).
     #[default]
     Colmap,
+    /// The colmap protocol's pairs and errors with the exact integral of the recall step
+    /// function ([`super::auc::auc_exact`]; what `colmap` reported before it followed
+    /// COLMAP's `compute_auc`).
+    ColmapStep,
     /// VGGT's evaluation: pairs of registered images, sign-invariant translation angle,
     /// 1°-histogram AUC.
     Vggt,
@@ -20,12 +25,14 @@ pub enum Protocol {
 }
 
 impl Protocol {
-    pub const ALL: [Protocol; 3] = [Protocol::Colmap, Protocol::Vggt, Protocol::GluemapRef];
+    pub const ALL: [Protocol; 4] = [Protocol::Colmap, Protocol::ColmapStep, Protocol::Vggt, Protocol::GluemapRef];
 
-    /// The protocol's name as accepted by [`FromStr`]: `colmap`, `vggt`, `gluemap-ref`.
+    /// The protocol's name as accepted by [`FromStr`]: `colmap`, `colmap-step`, `vggt`,
+    /// `gluemap-ref`.
     pub fn name(self) -> &'static str {
         match self {
             Protocol::Colmap => "colmap",
+            Protocol::ColmapStep => "colmap-step",
             Protocol::Vggt => "vggt",
             Protocol::GluemapRef => "gluemap-ref",
         }
@@ -63,5 +70,6 @@ mod tests {
     fn unknown_name_is_an_error() {
         assert_eq!("Colmap".parse::<Protocol>(), Err(EvalError::UnknownProtocol("Colmap".into())));
         assert!("gluemap_ref".parse::<Protocol>().is_err());
+        assert!("colmap_step".parse::<Protocol>().is_err());
     }
 }

@@ -27,6 +27,10 @@ pub struct EvalReport {
     pub ate: Option<AteReport>,
     /// Why [`Self::ate`] is None (fewer than 3 common images, collinear centres, …).
     pub ate_error: Option<UmeyamaError>,
+    /// Number of estimated components (sub-models) scored together; 1 for a plain model.
+    pub components: usize,
+    /// Images with a pose in the largest component (all names, GT or not).
+    pub largest_component: usize,
 }
 
 /// A threshold as a JSON key: `1` → `"1"`, `2.5` → `"2.5"` (Rust's shortest round-trip
@@ -84,7 +88,8 @@ impl EvalReport {
 
     /// The report's fields as `(key, value)` in their canonical order: `registered`, `total`,
     /// `auc` (threshold keys as [`threshold_key`]), `protocol`, then the extra keys
-    /// `n_pairs`, `median_rotation_error_deg`, `median_translation_error_deg`, `ate`, `ate_error`.
+    /// `n_pairs`, `median_rotation_error_deg`, `median_translation_error_deg`, `ate`, `ate_error`,
+    /// `components`, `largest_component`.
     fn fields(&self) -> Vec<(&'static str, Value)> {
         vec![
             ("registered", json!(self.registered)),
@@ -96,6 +101,8 @@ impl EvalReport {
             ("median_translation_error_deg", opt(self.median_translation_error_deg)),
             ("ate", self.ate_json()),
             ("ate_error", self.ate_error.as_ref().map(|e| json!(e.to_string())).unwrap_or(Value::Null)),
+            ("components", json!(self.components)),
+            ("largest_component", json!(self.largest_component)),
         ]
     }
 
@@ -137,8 +144,14 @@ impl fmt::Display for EvalReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
-            "protocol {}: {}/{} images registered, {} pairs",
-            self.protocol, self.registered, self.total, self.n_pairs
+            "protocol {}: {}/{} images registered, {} pairs, {} component{} (largest {} images)",
+            self.protocol,
+            self.registered,
+            self.total,
+            self.n_pairs,
+            self.components,
+            if self.components == 1 { "" } else { "s" },
+            self.largest_component
         )?;
         let aucs: Vec<String> = self.auc.iter().map(|&(t, a)| format!("AUC@{}° {:.2}", threshold_key(t), a)).collect();
         writeln!(f, "  {}", if aucs.is_empty() { "no thresholds".to_string() } else { aucs.join("  ") })?;
@@ -173,6 +186,8 @@ mod tests {
             median_translation_error_deg: Some(1.5),
             ate: None,
             ate_error: Some(UmeyamaError::TooFewPoints(2)),
+            components: 2,
+            largest_component: 7,
         }
     }
 
@@ -194,6 +209,8 @@ mod tests {
         assert_eq!(v["n_pairs"], json!(55));
         assert_eq!(v["ate"], Value::Null);
         assert!(v["ate_error"].as_str().unwrap().contains("2 point"));
+        assert_eq!(v["components"], json!(2));
+        assert_eq!(v["largest_component"], json!(7));
     }
 
     #[test]
@@ -212,11 +229,14 @@ mod tests {
         let text = report().to_string();
         assert!(text.contains("9/11 images registered"), "{text}");
         assert!(text.contains("AUC@2.5° 33.00"), "{text}");
+        assert!(text.contains("2 components (largest 7 images)"), "{text}");
         assert!(text.contains("ATE not available"), "{text}");
         let mut empty = report();
         empty.registered = 0;
         empty.median_rotation_error_deg = None;
         empty.median_translation_error_deg = None;
         assert!(empty.to_string().contains("0/11 images registered"));
+        empty.components = 1;
+        assert!(empty.to_string().contains(", 1 component (largest 7 images)"));
     }
 }

@@ -46,6 +46,7 @@ fn gt_against_itself_is_perfect_for_every_protocol() {
         assert!(ate.position_rmse < 1e-12 && ate.rotation_rmse_deg < 1e-6, "{ate:?}");
     }
     assert_eq!(evaluate(&gt, &gt, Protocol::Colmap, &[1.0]).unwrap().n_pairs, 21);
+    assert_eq!(evaluate(&gt, &gt, Protocol::ColmapStep, &[1.0]).unwrap().n_pairs, 21);
     assert_eq!(evaluate(&gt, &gt, Protocol::Vggt, &[1.0]).unwrap().n_pairs, 21);
     assert_eq!(evaluate(&gt, &gt, Protocol::GluemapRef, &[1.0]).unwrap().n_pairs, 49);
 }
@@ -122,10 +123,23 @@ fn one_rotated_camera_gives_the_expected_aucs() {
     let r0 = d * p0.rotation;
     poses[0].1 = Some(Rigid3::new(r0, -(r0 * p0.center())));
     let est = model(&poses, 1);
-    let r = evaluate(&gt, &est, Protocol::Colmap, &[1.0, 3.0, 5.0]).unwrap();
-    let expect = |t: f64| 100.0 * (6.0 * t + 4.0 * (t - 2.5).max(0.0)) / (10.0 * t);
+    // colmap-step: the step function, 6/10 on [0, 2.5) and 1 after.
+    let r = evaluate(&gt, &est, Protocol::ColmapStep, &[1.0, 3.0, 5.0]).unwrap();
+    let step = |t: f64| 100.0 * (6.0 * t + 4.0 * (t - 2.5).max(0.0)) / (10.0 * t);
     for (t, a) in r.auc {
-        assert!((a - expect(t)).abs() < 1e-6, "AUC@{t} = {a}, expected {}", expect(t));
+        assert!((a - step(t)).abs() < 1e-6, "step AUC@{t} = {a}, expected {}", step(t));
+    }
+    // colmap (COLMAP's compute_auc): the polyline (0,0) (0,…) (0,0.6) (2.5,0.7) … (2.5,1.0)
+    // (t,1.0): below 2.5 it is 0.6 (t = 1 → 60 %); at t ≥ 2.5 the rise from 0.6 to 1.0 is
+    // one vertical jump at 2.5 except for the first step, a trapezoid from (0, 0.6) to
+    // (2.5, 0.7): area = 2.5 · 0.65 + (t − 2.5) → t = 3: 2.125 / 3, t = 5: 4.125 / 5 — the step
+    // value plus 100 · 2.5 / (2 · 10 · t).
+    let r = evaluate(&gt, &est, Protocol::Colmap, &[1.0, 3.0, 5.0]).unwrap();
+    let colmap = [(1.0, 60.0), (3.0, 100.0 * 2.125 / 3.0), (5.0, 100.0 * 4.125 / 5.0)];
+    for ((t, a), (t_expected, expected)) in r.auc.iter().zip(colmap) {
+        assert_eq!(*t, t_expected);
+        assert!((a - expected).abs() < 1e-6, "AUC@{t} = {a}, expected {expected}");
+        assert!((a - step(*t) - if *t >= 2.5 { 100.0 * 2.5 / (20.0 * t) } else { 0.0 }).abs() < 1e-6);
     }
     assert!((r.median_rotation_error_deg.unwrap() - 0.0).abs() < 1e-9);
     // vggt: the 4 pairs at 2.5° fall in bin [2, 3): cumsum [0.6, 0.6, 1.0].
@@ -206,4 +220,94 @@ fn two_common_images_give_no_ate_but_an_auc() {
     assert_eq!(json["total"], 4);
     assert_eq!(json["protocol"], "vggt");
     assert!(json["ate"].is_null());
+}
+
+/// `spiral(n)` split by image index into components, each moved by its own similarity (own
+/// gauge), keeping only the images listed for it.
+fn components_of(n: usize, groups: &[&[usize]]) -> Vec<Reconstruction> {
+    let poses = spiral(n);
+    groups
+        .iter()
+        .enumerate()
+        .map(|(g, members)| {
+            let s = Sim3 {
+                scale: 0.5 + g as f64,
+                rotation: UnitQuaternion::from_euler_angles(0.3 * g as f64, 1.0 + g as f64, -0.2),
+                translation: Vector3::new(10.0 * g as f64, 3.0, -1.0),
+            };
+            let sub: Vec<_> = members
+                .iter()
+                .map(|&k| (poses[k].0.clone(), poses[k].1.map(|p| s.transform_cam_from_world(&p))))
+                .collect();
+            model(&sub, 1 + 100 * g as u32)
+        })
+        .collect()
+}
+
+#[test]
+fn one_component_is_the_single_model_evaluation() {
+    let gt = model(&spiral(6), 1);
+    let comps = components_of(6, &[&[0, 1, 2, 4]]);
+    for p in Protocol::ALL {
+        let single = evaluate(&gt, &comps[0], p, &thresholds()).unwrap();
+        let multi = evaluate_components(&gt, &comps, p, &thresholds()).unwrap();
+        assert_eq!(single, multi, "{p}");
+        assert_eq!((multi.components, multi.largest_component), (1, 4));
+    }
+}
+
+#[test]
+fn pairs_across_components_score_180() {
+    // 6 images in two perfect components {0, 1, 2} and {3, 4}; image 5 unregistered.
+    // 15 pairs: 3 + 1 within components at 0°, the other 11 at 180°.
+    let gt = model(&spiral(6), 1);
+    let comps = components_of(6, &[&[0, 1, 2], &[3, 4]]);
+    let r = evaluate_components(&gt, &comps, Protocol::Colmap, &thresholds()).unwrap();
+    assert_eq!((r.registered, r.total, r.n_pairs), (5, 6, 15));
+    assert_eq!((r.components, r.largest_component), (2, 3));
+    for &(t, a) in &r.auc {
+        assert!((a - 100.0 * 4.0 / 15.0).abs() < 1e-9, "AUC@{t} = {a}");
+    }
+    // Merged naively into one model (one gauge) the cross pairs would not all be 180°; a
+    // single model of only the first component gives 3 good pairs.
+    let first = evaluate(&gt, &comps[0], Protocol::Colmap, &thresholds()).unwrap();
+    assert!((first.auc[0].1 - 100.0 * 3.0 / 15.0).abs() < 1e-9);
+    // vggt / gluemap-ref and the ATE use the component with the most GT images: {0, 1, 2}.
+    let v = evaluate_components(&gt, &comps, Protocol::Vggt, &[1.0]).unwrap();
+    assert_eq!((v.registered, v.n_pairs), (5, 3));
+    assert_eq!(v.ate.as_ref().map(|a| a.n_images), Some(3));
+    let g = evaluate_components(&gt, &comps, Protocol::GluemapRef, &[1.0]).unwrap();
+    assert_eq!(g.n_pairs, 9);
+    let json = r.to_json();
+    assert_eq!(json["components"], 2);
+    assert_eq!(json["largest_component"], 3);
+    assert!(r.to_string().contains("2 components (largest 3 images)"), "{r}");
+}
+
+#[test]
+fn an_image_in_two_components_counts_once_per_shared_component() {
+    // Image 2 is in both {0, 1, 2} and {2, 3}; a pair gets one entry per component holding
+    // both its images. Pairs: (0,1) (0,2) (1,2) in A, (2,3) in B: 4 good
+    // entries; (0,3) (1,3) across: 2 × 180°. n = 6, registered 4 (union of names).
+    let gt = model(&spiral(4), 1);
+    let comps = components_of(4, &[&[0, 1, 2], &[2, 3]]);
+    let r = evaluate_components(&gt, &comps, Protocol::Colmap, &[1.0]).unwrap();
+    assert_eq!((r.registered, r.n_pairs), (4, 6));
+    assert!((r.auc[0].1 - 100.0 * 4.0 / 6.0).abs() < 1e-9);
+    // The same pair in two components gives two entries.
+    let twice = components_of(4, &[&[0, 1, 2, 3], &[0, 1]]);
+    let r = evaluate_components(&gt, &twice, Protocol::Colmap, &[1.0]).unwrap();
+    assert_eq!((r.registered, r.n_pairs, r.components, r.largest_component), (4, 7, 2, 4));
+    assert!((r.auc[0].1 - 100.0).abs() < 1e-9);
+}
+
+#[test]
+fn no_components_register_nothing() {
+    let gt = model(&spiral(4), 1);
+    let r = evaluate_components(&gt, &[], Protocol::Colmap, &[1.0, 5.0]).unwrap();
+    assert_eq!((r.registered, r.total, r.n_pairs, r.components, r.largest_component), (0, 4, 6, 0, 0));
+    assert!(r.auc.iter().all(|&(_, a)| a == 0.0));
+    assert!(r.ate.is_none());
+    let v = evaluate_components(&gt, &[], Protocol::Vggt, &[1.0]).unwrap();
+    assert_eq!((v.registered, v.n_pairs), (0, 0));
 }
