@@ -75,7 +75,8 @@ fn main() {
                 dir = dir.max(m.cam_from_star.center().angle(&truth.center()).to_degrees());
                 scales.push(m.cam_from_star.center().norm() / truth.center().norm());
             }
-            let spread = scales.iter().copied().fold(f64::MIN, f64::max) / scales.iter().copied().fold(f64::MAX, f64::min);
+            let spread =
+                scales.iter().copied().fold(f64::MIN, f64::max) / scales.iter().copied().fold(f64::MAX, f64::min);
             println!("{:>30} max rotation error {rot:.4}°, direction {dir:.4}°, scale spread {spread:.5}", "");
         }
     }

@@ -91,7 +91,12 @@ pub(crate) struct Incremental<'a, 'g> {
 }
 
 impl<'a, 'g> Incremental<'a, 'g> {
-    pub fn new(options: &'a ClassicalOptions, centre: &'a Centre<'g>, members: Vec<Member<'g>>, tracks: StarTracks) -> Self {
+    pub fn new(
+        options: &'a ClassicalOptions,
+        centre: &'a Centre<'g>,
+        members: Vec<Member<'g>>,
+        tracks: StarTracks,
+    ) -> Self {
         let n = members.len();
         Self {
             options,
@@ -281,7 +286,10 @@ impl<'a, 'g> Incremental<'a, 'g> {
             let range = tracks.entries_of(ci);
             let Some(own) = range.clone().find(|&e| tracks.entries[e].member as usize == mi) else { continue };
             if let Some(x) = tracks.xyz[ci] {
-                let ok = m.camera.img_from_world(pose, &x).is_some_and(|q| (q - m.keypoints[mt[1] as usize]).norm_squared() <= max_sq);
+                let ok = m
+                    .camera
+                    .img_from_world(pose, &x)
+                    .is_some_and(|q| (q - m.keypoints[mt[1] as usize]).norm_squared() <= max_sq);
                 tracks.entries[own].active = ok;
                 continue;
             }
@@ -301,7 +309,11 @@ impl<'a, 'g> Incremental<'a, 'g> {
                 let other = &members[entry.member as usize];
                 let Some(p) = other.pose.as_ref() else { continue };
                 let Ok(ray) = other.camera.cam_from_img(&other.keypoints[entry.keypoint as usize]) else { continue };
-                views.push(Observation { cam_from_world: p, camera: &other.camera, xy: other.keypoints[entry.keypoint as usize] });
+                views.push(Observation {
+                    cam_from_world: p,
+                    camera: &other.camera,
+                    xy: other.keypoints[entry.keypoint as usize],
+                });
                 view_entries.push(e);
                 mats.push(p.matrix3x4());
                 rays.push(ray);
@@ -321,7 +333,8 @@ impl<'a, 'g> Incremental<'a, 'g> {
             let Some(x) = point else { continue };
             tracks.xyz[ci] = Some(x);
             for (v, &e) in views[1..].iter().zip(&view_entries) {
-                let ok = v.camera.img_from_world(v.cam_from_world, &x).is_some_and(|q| (q - v.xy).norm_squared() <= max_sq);
+                let ok =
+                    v.camera.img_from_world(v.cam_from_world, &x).is_some_and(|q| (q - v.xy).norm_squared() <= max_sq);
                 tracks.entries[e].active = ok;
             }
             for e in range {

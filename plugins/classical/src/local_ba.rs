@@ -7,9 +7,11 @@
 //! keypoint index as id. Loss: Huber of scale `ba_huber_px`; intrinsics constant unless
 //! `refine_intrinsics`.
 //!
-//! At most about `ba_max_points` points enter the problem: every `k`-th point
-//! (`k = ⌈n / ba_max_points⌉`, in centre-keypoint order) plus every point of a member with
-//! fewer than `4 · min_inliers` observations. After each pass the other points are
+//! At most about `ba_max_points` points enter the problem: every `k`-th point seen by at
+//! least two members (track length ≥ 3; `k = ⌈n₃ / ba_max_points⌉`, in centre-keypoint order)
+//! plus every point of a member with fewer than `4 · min_inliers` observations in such points.
+//! Two-view points (centre + one member) are left out otherwise: a wrong match that happens to
+//! lie within the threshold of its epipolar line fits any pose there, and would bias the poses. After each pass the other points are
 //! re-triangulated from their active observations with the adjusted poses, and every
 //! observation reprojecting above `max_reproj_error_px` is deactivated (a point whose centre
 //! observation fails is removed).
@@ -28,8 +30,10 @@ use crate::incremental::Incremental;
 const CENTRE_LOCAL_ID: u32 = 1;
 
 /// What the local BA did (summed over passes).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct LocalBaReport {
+    /// The last pass's termination and message (`BaSummary::line`).
+    pub last_summary: String,
     pub passes: usize,
     pub iterations: usize,
     pub num_points: usize,
@@ -70,6 +74,7 @@ pub(crate) fn adjust_and_filter(inc: &mut Incremental<'_, '_>) -> Result<LocalBa
             report.initial_rms_px = summary.initial_rms_px;
         }
         report.final_rms_px = summary.final_rms_px;
+        report.last_summary = format!("{} {}", summary.line(), summary.message);
         report.passes += 1;
         report.iterations += summary.iterations;
         report.num_points = summary.num_points;
@@ -88,36 +93,39 @@ pub(crate) fn adjust_and_filter(inc: &mut Incremental<'_, '_>) -> Result<LocalBa
 fn select_points(inc: &Incremental<'_, '_>) -> Vec<bool> {
     let t = &inc.tracks;
     let n = t.num_centre_keypoints();
-    let mut obs_per_member = vec![0usize; inc.members.len()];
-    let mut num_points = 0usize;
+    let active_members = |i: usize| t.entries[t.entries_of(i)].iter().filter(|e| e.active).count();
+    // Observations per member in multi-member points (track length ≥ 3).
+    let mut multi_obs = vec![0usize; inc.members.len()];
+    let mut num_multi = 0usize;
     for i in 0..n {
-        if t.xyz[i].is_none() {
+        if t.xyz[i].is_none() || active_members(i) < 2 {
             continue;
         }
-        let mut any = false;
-        for e in &t.entries[t.entries_of(i)] {
-            if e.active {
-                obs_per_member[e.member as usize] += 1;
-                any = true;
-            }
+        num_multi += 1;
+        for e in t.entries[t.entries_of(i)].iter().filter(|e| e.active) {
+            multi_obs[e.member as usize] += 1;
         }
-        num_points += usize::from(any);
     }
     let sparse_limit = 4 * inc.options.min_inliers;
-    let stride = num_points.div_ceil(inc.options.ba_max_points).max(1);
+    let stride = num_multi.div_ceil(inc.options.ba_max_points).max(1);
     let mut selected = vec![false; n];
     let mut rank = 0usize;
     for i in 0..n {
         if t.xyz[i].is_none() {
             continue;
         }
-        let entries = &t.entries[t.entries_of(i)];
-        if !entries.iter().any(|e| e.active) {
+        let num_active = active_members(i);
+        if num_active == 0 {
             continue;
         }
-        let sparse = entries.iter().any(|e| e.active && obs_per_member[e.member as usize] < sparse_limit);
-        selected[i] = rank % stride == 0 || sparse;
-        rank += 1;
+        let entries = &t.entries[t.entries_of(i)];
+        let sparse = entries.iter().any(|e| e.active && multi_obs[e.member as usize] < sparse_limit);
+        if num_active >= 2 {
+            selected[i] = rank % stride == 0 || sparse;
+            rank += 1;
+        } else {
+            selected[i] = sparse;
+        }
     }
     selected
 }
@@ -173,7 +181,13 @@ fn build_problem(inc: &Incremental<'_, '_>, selected: &[bool]) -> (Reconstructio
         let m = &inc.members[mi];
         rec.cameras.entry(m.camera.camera_id).or_insert_with(|| m.camera.clone());
         rec.add_image_with_trivial_frame(
-            Image { image_id: local, name: String::new(), camera_id: m.camera.camera_id, frame_id: local, points2d: list },
+            Image {
+                image_id: local,
+                name: String::new(),
+                camera_id: m.camera.camera_id,
+                frame_id: local,
+                points2d: list,
+            },
             Some(pose),
         );
     }
@@ -240,7 +254,9 @@ fn filter(inc: &mut Incremental<'_, '_>, in_ba: &[bool]) -> (usize, usize) {
                 }
             }
         }
-        let centre_ok = centre_camera.img_from_world(&identity, &x).is_some_and(|q| (q - centre.keypoints[i]).norm_squared() <= max_sq);
+        let centre_ok = centre_camera
+            .img_from_world(&identity, &x)
+            .is_some_and(|q| (q - centre.keypoints[i]).norm_squared() <= max_sq);
         let mut num_active = 0usize;
         let mut removed_here = 0usize;
         for e in &mut tracks.entries[range] {
@@ -250,7 +266,9 @@ fn filter(inc: &mut Incremental<'_, '_>, in_ba: &[bool]) -> (usize, usize) {
             let m = &members[e.member as usize];
             let ok = centre_ok
                 && m.pose.as_ref().is_some_and(|p| {
-                    m.camera.img_from_world(p, &x).is_some_and(|q| (q - m.keypoints[e.keypoint as usize]).norm_squared() <= max_sq)
+                    m.camera
+                        .img_from_world(p, &x)
+                        .is_some_and(|q| (q - m.keypoints[e.keypoint as usize]).norm_squared() <= max_sq)
                 });
             if ok {
                 num_active += 1;

@@ -228,7 +228,8 @@ mod tests {
 
     #[test]
     fn bad_values_are_refused() {
-        for src in ["min_inliers = -1", "min_inliers = 3", "ba_huber_px = 0", "local_ba = 1", "pnp_min_inlier_ratio = 2.0"]
+        for src in
+            ["min_inliers = -1", "min_inliers = 3", "ba_huber_px = 0", "local_ba = 1", "pnp_min_inlier_ratio = 2.0"]
         {
             let t: toml::Table = toml::from_str(src).unwrap();
             let e = ClassicalOptions::from_toml(&t).unwrap_err();

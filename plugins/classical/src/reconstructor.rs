@@ -114,7 +114,8 @@ impl ClassicalReconstructor {
                 if shared[mi] < self.options.min_inliers {
                     continue;
                 }
-                let overlap = if num_points > 0 { (shared[mi] as f64 / num_points as f64).clamp(0.0, 1.0) } else { 0.0 };
+                let overlap =
+                    if num_points > 0 { (shared[mi] as f64 / num_points as f64).clamp(0.0, 1.0) } else { 0.0 };
                 out.push(StarMember {
                     image_id: m.image_id,
                     camera_id: m.camera.camera_id,

@@ -87,9 +87,7 @@ fn random_rotation(rng: &mut ChaCha8Rng, angle_deg: f64) -> UnitQuaternion<f64> 
 pub fn build_synthetic_scene(options: &SyntheticSceneOptions) -> SyntheticScene {
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
     let points: Vec<Vector3<f64>> = (0..options.num_points)
-        .map(|_| {
-            Vector3::new(rng.random_range(-8.0..8.0), rng.random_range(-3.0..3.0), rng.random_range(-1.5..1.5))
-        })
+        .map(|_| Vector3::new(rng.random_range(-8.0..8.0), rng.random_range(-3.0..3.0), rng.random_range(-1.5..1.5)))
         .collect();
     let mut camera = Camera::new(1, options.model, options.focal_length, options.width, options.height);
     if options.model == CameraModelId::SimpleRadial {
@@ -145,8 +143,7 @@ pub fn build_synthetic_scene(options: &SyntheticSceneOptions) -> SyntheticScene 
     for (ai, &a) in ids.iter().enumerate() {
         for &b in &ids[ai + 1..] {
             let (ka, kb) = (&keypoint_of[&a], &keypoint_of[&b]);
-            let mut matches: Vec<[u32; 2]> =
-                ka.iter().zip(kb).filter_map(|(x, y)| Some([(*x)?, (*y)?])).collect();
+            let mut matches: Vec<[u32; 2]> = ka.iter().zip(kb).filter_map(|(x, y)| Some([(*x)?, (*y)?])).collect();
             if matches.is_empty() {
                 continue;
             }

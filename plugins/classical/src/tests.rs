@@ -2,8 +2,8 @@
 
 use std::sync::Arc;
 
-use gluemap_core::pipeline::stages::{LocalReconstructor, StageError, Star, StarReconstruction};
 use gluemap_core::pipeline::stages::ImagePair;
+use gluemap_core::pipeline::stages::{LocalReconstructor, StageError, Star, StarReconstruction};
 use gluemap_core::scene::{CameraModelId, ImageId};
 
 use crate::synthetic::{build_synthetic_scene, SyntheticScene, SyntheticSceneOptions};
@@ -179,22 +179,4 @@ fn without_local_ba_the_poses_are_still_close() {
     assert_eq!(ids(&rec), members);
     let (rot, dir, spread) = errors(&scene, &rec);
     assert!(rot < 0.5 && dir < 2.0 && spread < 1.05, "{rot} {dir} {spread}");
-}
-
-#[test]
-#[ignore]
-fn debug_print() {
-    for (outl, model) in [(0.05, CameraModelId::SimplePinhole), (0.0, CameraModelId::SimplePinhole), (0.05, CameraModelId::SimpleRadial)] {
-        let scene = build_synthetic_scene(&SyntheticSceneOptions { model, outlier_fraction: outl, seed: 7, ..Default::default() });
-        let members: Vec<ImageId> = (1..=10).collect();
-        let (rec, stats) = run(&scene, &members, ClassicalOptions::default());
-        println!("{outl} {model:?} {stats:?}");
-        for m in &rec.members[1..] {
-            let truth = scene.true_relative_pose(1, m.image_id).unwrap();
-            println!("  {} rot {:.4} dir {:.4} scale {:.5} overlap {:.3} angle {:?}", m.image_id,
-                (m.cam_from_star.rotation * truth.rotation.inverse()).angle().to_degrees(),
-                m.cam_from_star.center().angle(&truth.center()).to_degrees(),
-                m.cam_from_star.center().norm() / truth.center().norm(), m.overlap, m.triangulation_angle_deg);
-        }
-    }
 }

@@ -87,11 +87,13 @@ pub(crate) fn build_star<'g>(
     members: &[ImageId],
 ) -> Result<(Centre<'g>, Vec<Member<'g>>, StarTracks), StarError> {
     let centre_id = *members.first().ok_or(StarError::Empty)?;
-    let centre_image = graph.images.get(&centre_id).ok_or(StarError::UnknownImage { centre: centre_id, image: centre_id })?;
-    let centre_camera = graph
-        .cameras
-        .get(&centre_image.camera_id)
-        .ok_or(StarError::UnknownCamera { centre: centre_id, image: centre_id, camera: centre_image.camera_id })?;
+    let centre_image =
+        graph.images.get(&centre_id).ok_or(StarError::UnknownImage { centre: centre_id, image: centre_id })?;
+    let centre_camera = graph.cameras.get(&centre_image.camera_id).ok_or(StarError::UnknownCamera {
+        centre: centre_id,
+        image: centre_id,
+        camera: centre_image.camera_id,
+    })?;
     let num_centre_kp = centre_image.keypoints.len();
 
     let mut out: Vec<Member<'g>> = Vec::with_capacity(members.len().saturating_sub(1));
@@ -100,10 +102,11 @@ pub(crate) fn build_star<'g>(
             continue;
         }
         let image = graph.images.get(&id).ok_or(StarError::UnknownImage { centre: centre_id, image: id })?;
-        let camera = graph
-            .cameras
-            .get(&image.camera_id)
-            .ok_or(StarError::UnknownCamera { centre: centre_id, image: id, camera: image.camera_id })?;
+        let camera = graph.cameras.get(&image.camera_id).ok_or(StarError::UnknownCamera {
+            centre: centre_id,
+            image: id,
+            camera: image.camera_id,
+        })?;
         let num_member_kp = image.keypoints.len();
         let mut matches: Vec<[u32; 2]> = Vec::new();
         let mut relative_pose = None;
@@ -162,7 +165,8 @@ pub(crate) fn build_star<'g>(
             }
         })
         .collect();
-    let centre = Centre { image_id: centre_id, camera: centre_camera.clone(), keypoints: &centre_image.keypoints, normalized };
+    let centre =
+        Centre { image_id: centre_id, camera: centre_camera.clone(), keypoints: &centre_image.keypoints, normalized };
     let tracks = StarTracks { start, entries, xyz: vec![None; num_centre_kp] };
     Ok((centre, out, tracks))
 }
