@@ -93,6 +93,7 @@ pub fn register_builtin_plugins() {
     gluemap_sift::register_builtin();
     gluemap_retrieval::register_builtin();
     gluemap_pair_scorer::register_builtin();
+    gluemap_classical::register();
     gluemap_synthetic::register_builtin();
 }
 

@@ -389,16 +389,19 @@ impl Run<'_> {
         let state = ba_cache.state(&ba_key, self.forced("bundle_adjustment"));
         let sparse = out.join("sparse");
         let cached = matches!(state, CacheState::Complete(_)) && sparse.is_dir();
-        let refined: Vec<RefinedComponent> = if cached {
-            read_components(&sparse)?.into_iter().map(RefinedComponent::from_model).collect()
+        let left_out_path = ba_cache.path("left_out.json");
+        let (refined, deregistered): (Vec<RefinedComponent>, Vec<(String, String)>) = if cached {
+            let models = read_components(&sparse)?.into_iter().map(RefinedComponent::from_model).collect();
+            (models, cache::read_json(&left_out_path)?)
         } else {
             ba_cache.begin(&ba_key, true)?;
-            let refined = refine_components(coarse.clone(), &graph, cfg, &known_cameras, self.progress)?;
+            let mut refined = refine_components(coarse.clone(), &graph, cfg, &known_cameras, self.progress)?;
+            let deregistered: Vec<(String, String)> = refined.iter().flat_map(|c| c.deregistered.clone()).collect();
+            refined.retain(|c| c.reconstruction.registered_image_ids().len() >= 3);
             let format = if cfg.run.write_text { Some(ModelFormat::Text) } else { None };
             cache::replace_dir_atomic(&sparse, |dir| {
                 for (k, c) in refined.iter().enumerate() {
-                    write_model(&c.reconstruction, &dir.join(k.to_string()), ModelFormat::Binary)
-                        .failed_in("output")?;
+                    write_model(&c.reconstruction, &dir.join(k.to_string()), ModelFormat::Binary).failed_in("output")?;
                     if let Some(f) = format {
                         write_model(&c.reconstruction, &dir.join(k.to_string()), f).failed_in("output")?;
                     }
@@ -408,17 +411,12 @@ impl Run<'_> {
                 }
                 Ok(())
             })?;
+            cache::write_json(&left_out_path, &deregistered)?;
             ba_cache.complete(&ba_key, &hash_models(refined.iter().map(|c| &c.reconstruction)))?;
-            refined
+            (refined, deregistered)
         };
-        for c in &refined {
-            for (name, reason) in &c.deregistered {
-                report.left_out.push(LeftOut {
-                    name: name.clone(),
-                    stage: "bundle_adjustment",
-                    reason: reason.clone(),
-                });
-            }
+        for (name, reason) in &deregistered {
+            report.left_out.push(LeftOut { name: name.clone(), stage: "bundle_adjustment", reason: reason.clone() });
         }
         report.set_components(&refined);
         report.stage(StageReport::new("bundle_adjustment", t, cached));

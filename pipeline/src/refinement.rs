@@ -6,7 +6,11 @@ use std::collections::BTreeSet;
 
 use gluemap_core::pipeline::config::PipelineConfig;
 use gluemap_core::scene::{CameraId, CorrespondenceGraph, Reconstruction};
-use serde_json::Value;
+use gluemap_core::estimators::global_refinement::{
+    refine_reconstruction, DeregistrationReason, GlobalRefinementOptions,
+};
+use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
+use serde_json::{json, Value};
 
 use crate::error::PipelineError;
 use crate::progress::Progress;
@@ -35,6 +39,67 @@ pub fn refine_components(
     known_cameras: &BTreeSet<CameraId>,
     progress: Progress,
 ) -> Result<Vec<RefinedComponent>, PipelineError> {
-    let _ = (graph, cfg, known_cameras, progress);
-    Ok(coarse.into_iter().map(RefinedComponent::from_model).collect())
+    let ba = &cfg.bundle_adjustment;
+    let kind: LossKind = ba
+        .loss
+        .parse()
+        .map_err(|e| PipelineError::bad(format!("[bundle_adjustment] loss = \"{}\": {e} (the refinement takes a built-in loss)", ba.loss)))?;
+    let loss = BuiltinLoss::new(kind, ba.loss_scale).map_err(|e| PipelineError::bad(format!("[bundle_adjustment] loss_scale: {e}")))?;
+    let options = GlobalRefinementOptions {
+        loss,
+        ba_max_iterations: ba.max_iterations as usize,
+        refine_focal_length: ba.refine_focal_length,
+        refine_principal_point: ba.refine_principal_point,
+        refine_extra_params: ba.refine_extra_params,
+        constant_cameras: if ba.refine_known_intrinsics { BTreeSet::new() } else { known_cameras.clone() },
+        seed: cfg.run.seed,
+        ..GlobalRefinementOptions::default()
+    };
+    let bar = progress.bar("bundle_adjustment", coarse.len() as u64, "models");
+    let mut out = Vec::with_capacity(coarse.len());
+    for mut rec in coarse {
+        let summary = refine_reconstruction(&mut rec, graph, &options).map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
+        for line in summary.lines() {
+            tracing::debug!("refinement: {line}");
+        }
+        let deregistered = summary
+            .deregistered_images
+            .iter()
+            .map(|d| {
+                let reason = match &d.reason {
+                    DeregistrationReason::TooFewObservations { num_observations, min_required } => format!(
+                        "de-registered by the refinement: {num_observations} observations survived (< {min_required})"
+                    ),
+                };
+                (d.name.clone(), reason)
+            })
+            .collect();
+        let json = json!({
+            "registered": summary.num_registered_images,
+            "points": summary.num_points,
+            "observations": summary.num_observations,
+            "mean_track_length": summary.mean_track_length,
+            "mean_reprojection_error_px": summary.mean_reprojection_error_px,
+            "fraction_tracks_triangulated": summary.fraction_tracks_triangulated,
+            "converged": summary.converged,
+            "rounds": summary.rounds.len(),
+            "seconds": summary.total_time_s,
+        });
+        bar.inc(1);
+        if rec.registered_image_ids().len() >= 3 {
+            out.push(RefinedComponent { reconstruction: rec, deregistered, summary: json });
+        } else {
+            let names: Vec<(String, String)> = rec
+                .images
+                .values()
+                .map(|im| (im.name.clone(), "its model kept fewer than 3 images after the refinement".to_string()))
+                .collect();
+            tracing::warn!("a component fell below 3 images in the refinement and is not written");
+            out.push(RefinedComponent { reconstruction: Reconstruction::new(), deregistered: names, summary: json });
+        }
+    }
+    bar.finish();
+    out.retain(|c| !c.reconstruction.images.is_empty() || !c.deregistered.is_empty());
+    out.sort_by_key(|c| std::cmp::Reverse(c.reconstruction.registered_image_ids().len()));
+    Ok(out)
 }

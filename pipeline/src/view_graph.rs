@@ -9,6 +9,8 @@ use gluemap_core::pipeline::stages::{ImagePair, Star};
 use gluemap_core::scene::{CorrespondenceGraph, ImageId};
 use serde_json::{json, Value};
 
+use gluemap_core::estimators::view_graph::{build_stars, dynamic_threshold, DynamicThresholdOptions, ScoredPair, StarOptions};
+
 use crate::cache::Hasher;
 use crate::error::PipelineError;
 
@@ -62,82 +64,47 @@ impl ViewGraphOutput {
     }
 }
 
-/// Runs dynamic thresholding and star selection on the scored pairs of `graph`.
-// Interim: replaced by gluemap_core::estimators::view_graph.
+/// Runs dynamic thresholding and star selection on the scored pairs of `graph`. With
+/// `[retrieval] sequential`, edges between images at most `sequential_window` apart in name
+/// order are the sequential edges of the star policy.
 pub fn build_view_graph(graph: &CorrespondenceGraph, cfg: &PipelineConfig) -> Result<ViewGraphOutput, PipelineError> {
     let ids: Vec<ImageId> = graph.images.keys().copied().collect();
-    let index: BTreeMap<ImageId, usize> = ids.iter().enumerate().map(|(k, &id)| (id, k)).collect();
-    let scored: Vec<(ImagePair, f64)> = graph.pairs.iter().map(|(p, g)| (*p, g.score)).collect();
-    let comps = |edges: &[(ImagePair, f64)]| -> Vec<usize> {
-        let mut parent: Vec<usize> = (0..ids.len()).collect();
-        fn find(p: &mut [usize], mut x: usize) -> usize {
-            while p[x] != x {
-                p[x] = p[p[x]];
-                x = p[x];
-            }
-            x
-        }
-        for (e, _) in edges {
-            let (a, b) = (find(&mut parent, index[&e.first]), find(&mut parent, index[&e.second]));
-            if a != b {
-                parent[a.max(b)] = a.min(b);
-            }
-        }
-        (0..ids.len()).map(|i| find(&mut parent, i)).collect()
-    };
+    let scored: Vec<ScoredPair> = graph.pairs.iter().map(|(p, g)| ScoredPair { pair: *p, score: g.score }).collect();
     let ps = &cfg.pair_scoring;
-    let mut edges: Vec<(ImagePair, f64)> = scored.iter().filter(|(_, s)| *s > ps.initial_threshold).copied().collect();
-    let mut threshold = ps.initial_threshold;
-    let mut k = 1;
-    loop {
-        let comp = comps(&edges);
-        let n = comp.iter().collect::<std::collections::BTreeSet<_>>().len();
-        let delta = ((ps.initial_threshold - k as f64 * ps.threshold_step) * 1e9).round() / 1e9;
-        if n <= 1 || delta < ps.min_threshold - 1e-12 {
-            break;
-        }
-        threshold = delta;
-        let have: std::collections::BTreeSet<ImagePair> = edges.iter().map(|e| e.0).collect();
-        for &(p, s) in &scored {
-            if s > delta && !have.contains(&p) && comp[index[&p.first]] != comp[index[&p.second]] {
-                edges.push((p, s));
-            }
-        }
-        k += 1;
-    }
-    edges.sort_by(|a, b| a.0.cmp(&b.0));
-    let comp = comps(&edges);
-    let mut groups: BTreeMap<usize, Vec<ImageId>> = BTreeMap::new();
-    for (i, &c) in comp.iter().enumerate() {
-        groups.entry(c).or_default().push(ids[i]);
-    }
-    let mut components: Vec<Vec<ImageId>> = groups.into_values().collect();
-    components.sort_by(|a, b| b.len().cmp(&a.len()).then(a[0].cmp(&b[0])));
-    let mut neighbours: BTreeMap<ImageId, Vec<(f64, ImageId)>> = BTreeMap::new();
-    for (p, s) in &edges {
-        neighbours.entry(p.first).or_default().push((*s, p.second));
-        neighbours.entry(p.second).or_default().push((*s, p.first));
-    }
-    let max = cfg.view_graph.max_neighbors as usize;
-    let mut stars = Vec::new();
+    let options = DynamicThresholdOptions {
+        initial_threshold: ps.initial_threshold,
+        min_threshold: ps.min_threshold,
+        step: ps.threshold_step,
+    };
+    let vg = dynamic_threshold(&ids, &scored, &options).map_err(|e| PipelineError::bad(format!("[pair_scoring]: {e}")))?;
+    let sequential_edges: Vec<ImagePair> = if cfg.retrieval.sequential {
+        let mut by_name: Vec<(&str, ImageId)> = graph.images.values().map(|i| (i.name.as_str(), i.image_id)).collect();
+        by_name.sort();
+        let rank: BTreeMap<ImageId, usize> = by_name.iter().enumerate().map(|(k, (_, id))| (*id, k)).collect();
+        let window = cfg.retrieval.sequential_window as usize;
+        vg.edges.iter().map(|e| e.pair).filter(|p| rank[&p.first].abs_diff(rank[&p.second]) <= window).collect()
+    } else {
+        Vec::new()
+    };
+    let star_options = StarOptions { max_neighbors: cfg.view_graph.max_neighbors as usize, ..StarOptions::default() };
+    let stars = build_stars(&vg.edges, &sequential_edges, &star_options)
+        .map_err(|e| PipelineError::bad(format!("[view_graph]: {e}")))?;
     let mut left_out = BTreeMap::new();
-    for &id in &ids {
-        let Some(n) = neighbours.get_mut(&id) else {
-            left_out.insert(id, "no verified pair above the view-graph threshold".to_string());
-            continue;
-        };
-        n.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        let mut members: Vec<ImageId> = n.iter().take(max).map(|x| x.1).collect();
-        members.sort_unstable();
-        members.insert(0, id);
-        stars.push(Star { members });
+    for id in &vg.isolated {
+        left_out.insert(*id, format!("no verified pair scoring above the lowest view-graph threshold ({})", ps.min_threshold));
     }
-    for c in &components {
-        if c.len() < 3 && c.len() > 1 {
+    for c in &vg.components {
+        if c.len() == 2 {
             for id in c {
-                left_out.insert(*id, format!("in a view-graph component of {} images (< 3)", c.len()));
+                left_out.insert(*id, "in a view-graph component of 2 images (a model needs 3)".to_string());
             }
         }
     }
-    Ok(ViewGraphOutput { edges, final_threshold: threshold, components, stars, left_out })
+    Ok(ViewGraphOutput {
+        edges: vg.edges.iter().map(|e| (e.pair, e.score)).collect(),
+        final_threshold: vg.final_threshold,
+        components: vg.components.into_iter().filter(|c| c.len() > 1).collect(),
+        stars,
+        left_out,
+    })
 }
