@@ -2,13 +2,14 @@
 //! (`gluemap_core::estimators::global_refinement`): SIFT tracks, triangulation at the global
 //! poses, bundle-adjustment rounds with re-triangulation and filtering.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 
 use gluemap_core::pipeline::config::PipelineConfig;
 use gluemap_core::scene::{CameraId, CorrespondenceGraph, Reconstruction};
 use gluemap_core::estimators::global_refinement::{
     refine_reconstruction, DeregistrationReason, GlobalRefinementOptions,
 };
+use gluemap_core::optim::bundle_adjustment::IntrinsicsRefinement;
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
 use serde_json::{json, Value};
 
@@ -28,6 +29,63 @@ impl RefinedComponent {
     /// A component read back from `<out>/sparse/<k>` (a cached run).
     pub fn from_model(reconstruction: Reconstruction) -> Self {
         Self { reconstruction, deregistered: Vec::new(), summary: Value::Null }
+    }
+}
+
+/// The principal point is refined where it is well constrained: on every camera with
+/// `refine_principal_point`, else on cameras with at least `principal_point_min_images`
+/// registered images. A refined principal point that ends more than 10% of the image size from
+/// the centre means the problem did not constrain it: the component is refined again with that
+/// camera's principal point fixed (COLMAP's default).
+fn refine_with_principal_points(
+    coarse: Reconstruction,
+    graph: &CorrespondenceGraph,
+    base: &GlobalRefinementOptions,
+    cfg: &PipelineConfig,
+) -> Result<(Reconstruction, gluemap_core::estimators::global_refinement::RefinementSummary), PipelineError> {
+    let ba = &cfg.bundle_adjustment;
+    let mut images_per_camera: BTreeMap<CameraId, usize> = BTreeMap::new();
+    for id in coarse.registered_image_ids() {
+        if let Some(im) = coarse.images.get(&id) {
+            *images_per_camera.entry(im.camera_id).or_default() += 1;
+        }
+    }
+    let mut eligible: BTreeSet<CameraId> = images_per_camera
+        .iter()
+        .filter(|(id, &n)| {
+            !base.constant_cameras.contains(id)
+                && (ba.refine_principal_point || (ba.principal_point_min_images > 0 && n >= ba.principal_point_min_images as usize))
+        })
+        .map(|(&id, _)| id)
+        .collect();
+    loop {
+        let mut options = base.clone();
+        options.camera_refinement = eligible
+            .iter()
+            .map(|&id| {
+                (id, IntrinsicsRefinement { focal_length: ba.refine_focal_length, principal_point: true, extra_params: ba.refine_extra_params })
+            })
+            .collect();
+        let mut rec = coarse.clone();
+        let summary = refine_reconstruction(&mut rec, graph, &options).map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
+        let drifted: Vec<CameraId> = eligible
+            .iter()
+            .copied()
+            .filter(|id| {
+                rec.cameras.get(id).is_some_and(|c| {
+                    let [cx, cy] = c.principal_point();
+                    let limit = 0.1 * c.width.max(c.height) as f64;
+                    !((cx - 0.5 * c.width as f64).abs() <= limit && (cy - 0.5 * c.height as f64).abs() <= limit)
+                })
+            })
+            .collect();
+        if drifted.is_empty() || ba.refine_principal_point {
+            return Ok((rec, summary));
+        }
+        tracing::warn!("principal point of camera(s) {drifted:?} left the central 10% when refined; refining again with it fixed");
+        for id in drifted {
+            eligible.remove(&id);
+        }
     }
 }
 
@@ -57,12 +115,12 @@ pub fn refine_components(
     };
     let bar = progress.bar("bundle_adjustment", coarse.len() as u64, "models");
     let mut out = Vec::with_capacity(coarse.len());
-    for mut rec in coarse {
-        let summary = refine_reconstruction(&mut rec, graph, &options).map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
+    for coarse_rec in coarse {
+        let (rec, summary) = refine_with_principal_points(coarse_rec, graph, &options, cfg)?;
         for line in summary.lines() {
             tracing::debug!("refinement: {line}");
         }
-        let deregistered = summary
+        let deregistered: Vec<(String, String)> = summary
             .deregistered_images
             .iter()
             .map(|d| {

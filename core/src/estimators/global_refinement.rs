@@ -70,7 +70,7 @@ use super::tracks::{build_tracks, TrackError, TrackOptions, TrackSet, TrackStats
 use crate::geometry::triangulation::{
     check_point, triangulate_multi_view, triangulate_two_view, triangulation_angle, Observation, TriangulationChecks,
 };
-use crate::optim::bundle_adjustment::{bundle_adjust, BaError, BundleAdjustmentOptions, Gauge};
+use crate::optim::bundle_adjustment::{bundle_adjust, BaError, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement};
 use crate::optim::lm::SolverOptions;
 use crate::optim::loss::{BuiltinLoss, LossKind};
 use crate::scene::{
@@ -118,6 +118,9 @@ pub struct GlobalRefinementOptions {
     pub refine_principal_point: bool,
     /// Cameras whose intrinsics are known and stay fixed.
     pub constant_cameras: BTreeSet<CameraId>,
+    /// Per-camera override of the three `refine_*` flags (e.g. the principal point of a camera
+    /// shared by many images), passed to the bundle adjuster.
+    pub camera_refinement: BTreeMap<CameraId, IntrinsicsRefinement>,
     /// A frame all of whose images end with fewer observations is de-registered (10).
     pub min_num_observations_per_image: usize,
     /// Worker threads (None: rayon's global pool).
@@ -145,6 +148,7 @@ impl Default for GlobalRefinementOptions {
             refine_extra_params: true,
             refine_principal_point: false,
             constant_cameras: BTreeSet::new(),
+            camera_refinement: BTreeMap::new(),
             min_num_observations_per_image: 10,
             num_threads: None,
             seed: 0,
@@ -1021,9 +1025,16 @@ fn run(
         refine_extra_params: options.refine_extra_params,
         loss: options.loss,
         constant_cameras: options.constant_cameras.clone(),
+        camera_refinement: options.camera_refinement.clone(),
         gauge: Gauge::TwoCamsFromWorld,
+        // Stock Ceres tolerances, as GLUEMAP's augmented BA (reference-notes.md §17.4): COLMAP's
+        // mapper options (function tolerance 0, gradient 1e-4) run every solve to the
+        // iteration cap, ~10× the time for no measurable gain in pose accuracy.
         solver: SolverOptions {
             max_num_iterations: options.ba_max_iterations,
+            function_tolerance: 1e-6,
+            gradient_tolerance: 1e-10,
+            parameter_tolerance: 1e-8,
             ..SolverOptions::colmap_bundle_adjustment()
         },
         num_threads: options.num_threads,
