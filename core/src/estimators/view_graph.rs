@@ -373,7 +373,7 @@ fn select_neighbors(
     if sequential.is_empty() {
         return top_by_score(all, options.max_neighbors).into_iter().collect();
     }
-    let (seq, non_seq): (Vec<(ImageId, f64)>, Vec<(ImageId, f64)>) =
+    let (seq, non_seq): (Vec<_>, Vec<_>) =
         all.into_iter().partition(|(id, _)| sequential.contains(&ImagePair::new(center, *id)));
     // `neighbors` is a BTreeMap, so `seq` is in ascending id.
     let seq_ids: Vec<ImageId> = seq.iter().map(|(id, _)| *id).collect();
@@ -587,7 +587,10 @@ mod tests {
             dynamic_threshold(&[1, 2], &[sp(1, 3, 0.9)], &d),
             Err(ViewGraphError::UnknownImage { pair: ImagePair::new(1, 3), image: 3 })
         );
-        assert!(matches!(build_stars(&[sp(1, 2, f64::INFINITY)], &[], &StarOptions::default()), Err(_)));
+        assert!(matches!(
+            build_stars(&[sp(1, 2, f64::INFINITY)], &[], &StarOptions::default()),
+            Err(ViewGraphError::NonFiniteScore { .. })
+        ));
         let zero = StarOptions { max_neighbors: 0, ..StarOptions::default() };
         assert_eq!(build_stars(&[], &[], &zero), Err(ViewGraphError::ZeroMaxNeighbors));
     }

@@ -39,7 +39,7 @@ pub fn auc_colmap(errors: &[f64], t: f64) -> f64 {
     let mut area = 0.0;
     let (mut prev_x, mut prev_y) = (0.0, 0.0);
     for (k, &e) in sorted.iter().enumerate() {
-        if e.partial_cmp(&t).map_or(true, |o| o == std::cmp::Ordering::Greater) {
+        if e.partial_cmp(&t).is_none_or(|o| o == std::cmp::Ordering::Greater) {
             break;
         }
         let y = (k + 1) as f64 / n;
