@@ -110,6 +110,12 @@ pub struct GlobalRefinementOptions {
     /// Bundle-adjustment iterations per solve (GLOMAP's and GLUEMAP's 200 is for one long solve;
     /// with several rounds 100, COLMAP's default).
     pub ba_max_iterations: usize,
+    /// Solver options of every bundle adjustment (`max_num_iterations` is overridden by
+    /// [`Self::ba_max_iterations`]). Default: Ceres' stock `Solver::Options()` (function
+    /// tolerance 1e-6, gradient 1e-10, parameter 1e-8), what GLUEMAP's BA solve uses
+    /// (reference-notes.md §17.4); COLMAP's [`SolverOptions::colmap_bundle_adjustment`]
+    /// (function tolerance 0) reaches the same optimum on the tests with 3–10× more iterations.
+    pub ba_solver: SolverOptions,
     /// Robust loss of the bundle adjustment (GLUEMAP / GLOMAP: Huber with scale 1 px).
     pub loss: BuiltinLoss,
     /// Intrinsics refinement (COLMAP defaults: focal and extra parameters yes, principal point no).
@@ -140,6 +146,7 @@ impl Default for GlobalRefinementOptions {
             num_rounds: 5,
             max_refinement_change: 0.0005,
             ba_max_iterations: 100,
+            ba_solver: SolverOptions::default(),
             loss: BuiltinLoss { kind: LossKind::Huber, scale: 1.0 },
             refine_focal_length: true,
             refine_extra_params: true,
@@ -178,6 +185,9 @@ pub struct RoundSummary {
     pub ba_iterations: usize,
     pub ba_initial_rms_px: f64,
     pub ba_final_rms_px: f64,
+    /// Time in the bundle adjustment (seconds; the rest of `wall_time_s` is triangulation,
+    /// filtering, completion and merging).
+    pub ba_time_s: f64,
     pub wall_time_s: f64,
 }
 
@@ -223,11 +233,11 @@ impl RefinementSummary {
             .iter()
             .map(|r| {
                 format!(
-                    "round={} tau_px={:.2} created={} completed={} merged={} filtered_obs={} small_angle={} points={} obs={} track_len={:.2} mean_err_px={:.3} ba_iter={} ba_rms={:.3}->{:.3} time_s={:.2}",
+                    "round={} tau_px={:.2} created={} completed={} merged={} filtered_obs={} small_angle={} points={} obs={} track_len={:.2} mean_err_px={:.3} ba_iter={} ba_rms={:.3}->{:.3} ba_time_s={:.2} time_s={:.2}",
                     r.round, r.reprojection_threshold_px, r.num_created_points, r.num_completed_observations,
                     r.num_merged_points, r.num_filtered_observations, r.num_filtered_small_angle_points, r.num_points,
                     r.num_observations, r.mean_track_length, r.mean_reprojection_error_px, r.ba_iterations,
-                    r.ba_initial_rms_px, r.ba_final_rms_px, r.wall_time_s
+                    r.ba_initial_rms_px, r.ba_final_rms_px, r.ba_time_s, r.wall_time_s
                 )
             })
             .collect();
@@ -1070,6 +1080,7 @@ fn run(
             ba_iterations: ba.iterations,
             ba_initial_rms_px: ba.initial_rms_px,
             ba_final_rms_px: ba.final_rms_px,
+            ba_time_s: ba.time_s,
             wall_time_s: t_round.elapsed().as_secs_f64(),
         });
         grow = GrowCounts {
@@ -1121,6 +1132,7 @@ fn run(
         ba_iterations: ba.iterations,
         ba_initial_rms_px: ba.initial_rms_px,
         ba_final_rms_px: ba.final_rms_px,
+        ba_time_s: ba.time_s,
         wall_time_s: t_final.elapsed().as_secs_f64(),
     });
     rec.check_consistency().map_err(|errs| {
