@@ -53,8 +53,10 @@
 //!
 //! Ordered maps everywhere; per-track work runs in parallel (rayon) but each result depends
 //! only on its track (RANSAC seeded by the track index) and is applied sequentially in track
-//! order; point ids are assigned in creation order. Same input → bit-identical output, given a
-//! deterministic bundle adjuster.
+//! order; point ids are assigned in creation order. Same input and the same number of threads
+//! → bit-identical output. The bundle adjuster's parallel reductions depend on the number of
+//! threads, so runs with different `num_threads` agree only to rounding (measured: they differ
+//! in the last bits).
 
 #![allow(clippy::neg_cmp_op_on_partial_ord)] // `!(x > 0)` also rejects NaN
 
@@ -96,10 +98,10 @@ pub struct GlobalRefinementOptions {
     /// A merged point must reproject within this in every view (pixels; COLMAP's
     /// `merge_max_reproj_error`, 4 px).
     pub merge_max_reprojection_error_px: f64,
-    /// RANSAC trials cap for long tracks (pairs are enumerated exhaustively up to this many).
-    /// The adaptive stop uses confidence [`Self::ransac_confidence`] (COLMAP's 0.999? we use 0.999).
+    /// RANSAC trials cap (observation pairs are enumerated exhaustively when there are at most
+    /// this many, i.e. tracks of up to 20 observations; longer tracks are sampled).
     pub ransac_max_trials: usize,
-    /// Confidence of the adaptive RANSAC stop `N = log(1 − p) / log(1 − w²)`.
+    /// Confidence `p` of the adaptive RANSAC stop `N = log(1 − p) / log(1 − w²)` (0.999).
     pub ransac_confidence: f64,
     /// Refinement rounds (BA + filter + re-triangulate/complete/merge), COLMAP's
     /// `ba_global_max_refinements = 5`.
@@ -674,8 +676,11 @@ impl State {
         n
     }
 
-    /// Merges the points of tracks a refused match linked when they share no image and the
-    /// merged point reprojects within `max_px` everywhere (COLMAP's `MergeAllTracks`).
+    /// Merges the points of tracks that a refused (conflicting) match linked when the merged
+    /// point reprojects within `max_px` in every view and has a triangulation angle of at least
+    /// `min_angle_rad` (COLMAP's `IncrementalTriangulator::MergeAllTracks` /
+    /// `merge_max_reproj_error`). In an image both points observe, the observation closer to
+    /// the merged point is kept and the other one unlinked (one observation per image).
     fn merge(&mut self, rec: &mut Reconstruction, max_px: f64, min_angle_rad: f64) -> usize {
         let mut merged = 0;
         let links = self.tracks.split_links.clone();
@@ -687,26 +692,43 @@ impl State {
                 continue;
             }
             let (Some(p1), Some(p2)) = (rec.points3d.get(&pa), rec.points3d.get(&pb)) else { continue };
-            let images: BTreeSet<ImageId> = p1.track.iter().map(|e| e.image_id).collect();
-            if p2.track.iter().any(|e| images.contains(&e.image_id)) {
-                continue;
-            }
-            let mut track = p1.track.clone();
-            track.extend_from_slice(&p2.track);
-            track.sort_unstable();
-            let mut inputs = Vec::with_capacity(track.len());
-            for e in &track {
+            let mut all = p1.track.clone();
+            all.extend_from_slice(&p2.track);
+            all.sort_unstable();
+            let mut inputs = Vec::with_capacity(all.len());
+            for e in &all {
                 let Some(&view) = self.view_of_image.get(&e.image_id) else { break };
                 let Some(i) = self.input(rec, e, view) else { break };
                 inputs.push(i);
             }
-            if inputs.len() != track.len() {
+            if inputs.len() != all.len() {
                 continue;
             }
+            // Triangulate from everything, then keep per image the observation closest to the
+            // point (a shared image holds two keypoints of one physical point, e.g. a feature
+            // detected twice a few pixels apart — the reason the tracks were split).
             let poses: Vec<_> = inputs.iter().map(|o| o.cam_from_world.matrix3x4()).collect();
             let pts: Vec<_> = inputs.iter().map(|o| o.normalized).collect();
+            let Some(x0) = triangulate_multi_view(&poses, &pts) else { continue };
+            let err =
+                |k: usize| residual(&inputs[k], &x0, TriangulationResidual::Pixel { max_px }).unwrap_or(f64::INFINITY);
+            let mut keep: Vec<usize> = Vec::with_capacity(all.len());
+            for k in 0..all.len() {
+                match keep.last_mut() {
+                    Some(prev) if all[*prev].image_id == all[k].image_id => {
+                        if err(k) < err(*prev) {
+                            *prev = k;
+                        }
+                    }
+                    _ => keep.push(k),
+                }
+            }
+            let track: Vec<TrackElement> = keep.iter().map(|&k| all[k]).collect();
+            let kept_inputs: Vec<&TriangulationInput<'_>> = keep.iter().map(|&k| &inputs[k]).collect();
+            let poses: Vec<_> = kept_inputs.iter().map(|o| o.cam_from_world.matrix3x4()).collect();
+            let pts: Vec<_> = kept_inputs.iter().map(|o| o.normalized).collect();
             let Some(x) = triangulate_multi_view(&poses, &pts) else { continue };
-            let views: Vec<Observation<'_>> = inputs
+            let views: Vec<Observation<'_>> = kept_inputs
                 .iter()
                 .map(|o| Observation { cam_from_world: o.cam_from_world, camera: o.camera, xy: o.xy })
                 .collect();
@@ -715,8 +737,12 @@ impl State {
             if check_point(&x, &views, &checks).is_err() {
                 continue;
             }
+            let dropped: Vec<TrackElement> = all.iter().filter(|e| !track.contains(e)).copied().collect();
             // Merge pb into pa.
             rec.points3d.remove(&pb);
+            for e in &dropped {
+                Self::link(rec, e, None);
+            }
             for e in &track {
                 Self::link(rec, e, Some(pa));
             }

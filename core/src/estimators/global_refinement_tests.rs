@@ -422,3 +422,49 @@ fn bench_50_images_20k_points() {
         scene.num_true_tracks, summary.total_time_s
     );
 }
+
+#[test]
+fn split_tracks_of_one_point_are_merged() {
+    let mut scene = synthetic_scene(6, 300, 0, false, 9);
+    let kp_of = |scene: &Scene, image: ImageId, point: usize| {
+        scene.keypoint_point.get(&image)?.iter().position(|&o| o == Some(point)).map(|k| k as u32)
+    };
+    let p = (0..300).find(|&k| (1..=5).all(|i| kp_of(&scene, i, k).is_some())).expect("a point seen by images 1..=5");
+    let kp: Vec<u32> = (0..=6).map(|i| kp_of(&scene, i, p).unwrap_or(u32::MAX)).collect();
+    // A second keypoint of the point in image 3, 3 px away (beyond the 2 px duplicate tolerance).
+    let dup = scene.graph.images[&3].keypoints.len() as u32;
+    let shifted = scene.graph.images[&3].keypoints[kp[3] as usize] + Vector2::new(3.0, 0.0);
+    scene.graph.images.get_mut(&3).unwrap().keypoints.push(shifted);
+    scene.keypoint_point.get_mut(&3).unwrap().push(Some(p));
+    // Remove the point's matches, then match it as two tracks {1, 2, 3} and {3', 4, 5} joined by
+    // one bridge 2 ↔ 3' (which the conflict split refuses).
+    for (pair, g) in scene.graph.pairs.iter_mut() {
+        let (a, b) = (pair.first as usize, pair.second as usize);
+        g.inlier_matches.retain(|m| !(m[0] == kp[a] && m[1] == kp[b]));
+    }
+    let wanted: [((u32, u32), [u32; 2]); 7] = [
+        ((1, 2), [kp[1], kp[2]]),
+        ((1, 3), [kp[1], kp[3]]),
+        ((2, 3), [kp[2], kp[3]]),
+        ((3, 4), [dup, kp[4]]),
+        ((3, 5), [dup, kp[5]]),
+        ((4, 5), [kp[4], kp[5]]),
+        ((2, 3), [kp[2], dup]),
+    ];
+    for ((a, b), m) in wanted {
+        scene.graph.pairs.get_mut(&ImagePair::new(a, b)).expect("verified pair").inlier_matches.push(m);
+    }
+    let mut rec = perturbed(&scene.truth, 0.5, 0.01, 0.0, 4);
+    let summary = refine_reconstruction(&mut rec, &scene.graph, &GlobalRefinementOptions::default()).unwrap();
+    assert!(summary.track_stats.num_refused_matches >= 1);
+    let merged: usize = summary.rounds.iter().map(|r| r.num_merged_points).sum();
+    assert!(merged >= 1, "nothing merged");
+    let pid = rec.images[&1].points2d[kp[1] as usize].point3d_id.expect("point triangulated");
+    for i in [2, 4, 5] {
+        assert_eq!(rec.images[&i].points2d[kp[i as usize] as usize].point3d_id, Some(pid), "image {i}");
+    }
+    // One observation in image 3: the true keypoint, not the shifted one.
+    assert_eq!(rec.images[&3].points2d[kp[3] as usize].point3d_id, Some(pid));
+    assert_eq!(rec.images[&3].points2d[dup as usize].point3d_id, None);
+    rec.check_consistency().unwrap();
+}
