@@ -41,9 +41,12 @@
 //!    `min_num_observations_per_image` observations is de-registered, its observations removed
 //!    (repeated until stable, since removals can starve other images); every such image is listed
 //!    in [`RefinementSummary::deregistered_images`] with the reason.
-//! 5. **Final** re-triangulation/completion at `max_reprojection_error_px`, final bundle
-//!    adjustment, final filter at `max_reprojection_error_px` and the triangulation angle, a last
-//!    de-registration check. Each point's `error` is its mean reprojection error (pixels) and its
+//! 5. **Final** re-triangulation/completion/merge at `max_reprojection_error_px`, then bundle
+//!    adjustment + filter (at `max_reprojection_error_px` and the triangulation angle) +
+//!    de-registration check, repeated while the filter removes observations (at most
+//!    [`MAX_FINAL_BA`] solves): an outlier inside the last solve pulls the solution even under
+//!    the robust loss (measured on a noise-free scene: 0.008° relative-rotation error with one
+//!    5 px outlier in the last solve). Each point's `error` is its mean reprojection error (pixels) and its
 //!    `color` is `[128, 128, 128]` (the graph has no image colours; the caller may recolour).
 //!
 //! The model stays in the gauge of the input (the bundle adjustment fixes the first frame and
@@ -78,6 +81,10 @@ use crate::optim::loss::{BuiltinLoss, LossKind};
 use crate::scene::{
     Camera, CameraId, CorrespondenceGraph, ImageId, Point2D, Point3D, Point3DId, Reconstruction, Rigid3, TrackElement,
 };
+
+/// Most bundle adjustments of the final stage (each followed by the filter; the next runs only
+/// when the filter removed observations).
+pub const MAX_FINAL_BA: usize = 3;
 
 /// Options of [`refine_reconstruction`].
 #[derive(Debug, Clone)]
@@ -510,7 +517,7 @@ struct GrowCounts {
 }
 
 /// Counts of one filter pass.
-#[derive(Debug, Default)]
+#[derive(Debug, Default, Clone, Copy)]
 struct FilterCounts {
     observations: usize,
     small_angle_points: usize,
@@ -679,8 +686,10 @@ impl State {
     /// Merges the points of tracks that a refused (conflicting) match linked when the merged
     /// point reprojects within `max_px` in every view and has a triangulation angle of at least
     /// `min_angle_rad` (COLMAP's `IncrementalTriangulator::MergeAllTracks` /
-    /// `merge_max_reproj_error`). In an image both points observe, the observation closer to
-    /// the merged point is kept and the other one unlinked (one observation per image).
+    /// `merge_max_reproj_error`): every observation of both points, those of a shared image
+    /// included, must reproject within `max_px`. In an image both points observe, the
+    /// observation closer to the merged point is kept and the other one unlinked (one
+    /// observation per image).
     fn merge(&mut self, rec: &mut Reconstruction, max_px: f64, min_angle_rad: f64) -> usize {
         let mut merged = 0;
         let links = self.tracks.split_links.clone();
@@ -704,12 +713,16 @@ impl State {
             if inputs.len() != all.len() {
                 continue;
             }
-            // Triangulate from everything, then keep per image the observation closest to the
-            // point (a shared image holds two keypoints of one physical point, e.g. a feature
-            // detected twice a few pixels apart — the reason the tracks were split).
+            // Triangulate from everything; every observation, both of a shared image included,
+            // must reproject within `max_px` (a shared image then holds two keypoints of one
+            // physical point within `2 max_px`, e.g. a feature detected twice a few pixels apart
+            // — the reason the tracks were split). Then keep per image the closer observation.
             let poses: Vec<_> = inputs.iter().map(|o| o.cam_from_world.matrix3x4()).collect();
             let pts: Vec<_> = inputs.iter().map(|o| o.normalized).collect();
             let Some(x0) = triangulate_multi_view(&poses, &pts) else { continue };
+            if !inputs.iter().all(|o| is_inlier(o, &x0, TriangulationResidual::Pixel { max_px })) {
+                continue;
+            }
             let err =
                 |k: usize| residual(&inputs[k], &x0, TriangulationResidual::Pixel { max_px }).unwrap_or(f64::INFINITY);
             let mut keep: Vec<usize> = Vec::with_capacity(all.len());
@@ -1136,10 +1149,29 @@ fn run(
     if rec.points3d.is_empty() {
         return Err(RefinementError::NothingTriangulated { num_tracks });
     }
-    let ba = bundle_adjust(rec, &ba_options)?;
+    // Final BA and filter, repeated while the filter removes something (an outlier pulls the
+    // solution even under the robust loss, so the model is re-adjusted without it), at most
+    // `MAX_FINAL_BA` solves.
+    let mut ba = bundle_adjust(rec, &ba_options)?;
+    let (mut ba_iterations, mut ba_time_s, ba_initial_rms_px) = (ba.iterations, ba.time_s, ba.initial_rms_px);
     state.refresh_views(rec);
-    let filtered = state.filter(rec, tau, min_angle);
+    let mut filtered = state.filter(rec, tau, min_angle);
+    let mut num_filtered_total = filtered;
+    for _ in 1..MAX_FINAL_BA {
+        summary.deregistered_images.extend(state.deregister_weak(rec, options.min_num_observations_per_image));
+        if filtered.observations == 0 || rec.points3d.is_empty() {
+            break;
+        }
+        ba = bundle_adjust(rec, &ba_options)?;
+        ba_iterations += ba.iterations;
+        ba_time_s += ba.time_s;
+        state.refresh_views(rec);
+        filtered = state.filter(rec, tau, min_angle);
+        num_filtered_total.observations += filtered.observations;
+        num_filtered_total.small_angle_points += filtered.small_angle_points;
+    }
     summary.deregistered_images.extend(state.deregister_weak(rec, options.min_num_observations_per_image));
+    let filtered = num_filtered_total;
     let mean_err = update_point_errors(rec);
     let num_obs = rec.num_observations();
     summary.rounds.push(RoundSummary {
@@ -1155,10 +1187,10 @@ fn run(
         num_observations: num_obs,
         mean_track_length: rec.mean_track_length(),
         mean_reprojection_error_px: mean_err,
-        ba_iterations: ba.iterations,
-        ba_initial_rms_px: ba.initial_rms_px,
+        ba_iterations,
+        ba_initial_rms_px,
         ba_final_rms_px: ba.final_rms_px,
-        ba_time_s: ba.time_s,
+        ba_time_s,
         wall_time_s: t_final.elapsed().as_secs_f64(),
     });
     rec.check_consistency().map_err(|errs| {

@@ -32,6 +32,18 @@ fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
 /// `wrong_per_pair` wrong matches; one extra DEGENERATE pair of wrong matches. Image
 /// `n_images + 1` (when `isolated_image`) has a pose and keypoints but no pairs.
 fn synthetic_scene(n_images: u32, n_points: usize, wrong_per_pair: usize, isolated_image: bool, seed: u64) -> Scene {
+    synthetic_scene_with_noise(n_images, n_points, wrong_per_pair, isolated_image, 0.5, seed)
+}
+
+/// [`synthetic_scene`] with keypoint noise `noise_px` (standard deviation per coordinate).
+fn synthetic_scene_with_noise(
+    n_images: u32,
+    n_points: usize,
+    wrong_per_pair: usize,
+    isolated_image: bool,
+    noise_px: f64,
+    seed: u64,
+) -> Scene {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut truth = Reconstruction::new();
     for (c, f) in [(1u32, 500.0), (2, 550.0)] {
@@ -74,7 +86,7 @@ fn synthetic_scene(n_images: u32, n_points: usize, wrong_per_pair: usize, isolat
                 continue;
             }
             kps.insert(k, keypoints.len() as u32);
-            keypoints.push(q + Vector2::new(0.5 * gaussian(&mut rng), 0.5 * gaussian(&mut rng)));
+            keypoints.push(q + Vector2::new(noise_px * gaussian(&mut rng), noise_px * gaussian(&mut rng)));
             owners.push(Some(k));
         }
         for _ in 0..50 {
@@ -298,6 +310,10 @@ fn refinement_recovers_poses_intrinsics_and_tracks() {
         assert!(pa.is_none() || pa != pb, "wrong match ({a},{ka})-({b},{kb}) survived in point {pa:?}");
     }
     assert!(summary.track_stats.num_pairs_invalid_config == 1);
+    // The scene has no duplicate features: the refused (wrong) matches link different points,
+    // which must not be merged (a merge that drops one point's observations is a deletion).
+    assert!(summary.track_stats.num_refused_matches > 0);
+    assert_eq!(summary.rounds.iter().map(|r| r.num_merged_points).sum::<usize>(), 0);
 }
 
 #[test]
@@ -467,4 +483,24 @@ fn split_tracks_of_one_point_are_merged() {
     assert_eq!(rec.images[&3].points2d[kp[3] as usize].point3d_id, Some(pid));
     assert_eq!(rec.images[&3].points2d[dup as usize].point3d_id, None);
     rec.check_consistency().unwrap();
+}
+
+#[test]
+fn noise_free_scene_is_recovered_exactly() {
+    // Without keypoint noise the optimum is the truth: whatever error remains is the method's.
+    let scene = synthetic_scene_with_noise(10, 1000, 3, false, 0.0, 21);
+    let mut rec = perturbed(&scene.truth, 1.0, 0.02, 0.03, 22);
+    let summary = refine_reconstruction(&mut rec, &scene.graph, &GlobalRefinementOptions::default()).unwrap();
+    let (rot, centre, rel) = pose_errors(&scene.truth, &rec);
+    eprintln!(
+        "noise-free: rotation {rot:.2e}° centre {centre:.2e} relative {rel:.2e}° mean error {:.2e} px",
+        summary.mean_reprojection_error_px
+    );
+    assert!(rel < 1e-6 && rot < 1e-6 && centre < 1e-8, "{rot} {centre} {rel}");
+    assert!(summary.mean_reprojection_error_px < 1e-6);
+    for (id, cam) in &rec.cameras {
+        let t = &scene.truth.cameras[id];
+        assert!((cam.params[0] - t.params[0]).abs() < 1e-6 * t.params[0] && (cam.params[3] - t.params[3]).abs() < 1e-6);
+    }
+    assert_eq!(purity(&scene, &rec).0, 0);
 }
