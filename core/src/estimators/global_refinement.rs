@@ -41,9 +41,12 @@
 //!    `min_num_observations_per_image` observations is de-registered, its observations removed
 //!    (repeated until stable, since removals can starve other images); every such image is listed
 //!    in [`RefinementSummary::deregistered_images`] with the reason.
-//! 5. **Final** re-triangulation/completion at `max_reprojection_error_px`, final bundle
-//!    adjustment, final filter at `max_reprojection_error_px` and the triangulation angle, a last
-//!    de-registration check. Each point's `error` is its mean reprojection error (pixels) and its
+//! 5. **Final** re-triangulation/completion/merge at `max_reprojection_error_px`, then bundle
+//!    adjustment + filter (at `max_reprojection_error_px` and the triangulation angle) +
+//!    de-registration check, repeated while the filter removes observations (at most
+//!    [`MAX_FINAL_BA`] solves): an outlier inside the last solve pulls the solution even under
+//!    the robust loss (measured on a noise-free scene: 0.008° relative-rotation error with one
+//!    5 px outlier in the last solve). Each point's `error` is its mean reprojection error (pixels) and its
 //!    `color` is `[128, 128, 128]` (the graph has no image colours; the caller may recolour).
 //!
 //! The model stays in the gauge of the input (the bundle adjustment fixes the first frame and
@@ -53,8 +56,10 @@
 //!
 //! Ordered maps everywhere; per-track work runs in parallel (rayon) but each result depends
 //! only on its track (RANSAC seeded by the track index) and is applied sequentially in track
-//! order; point ids are assigned in creation order. Same input → bit-identical output, given a
-//! deterministic bundle adjuster.
+//! order; point ids are assigned in creation order. Same input and the same number of threads
+//! → bit-identical output. The bundle adjuster's parallel reductions depend on the number of
+//! threads, so runs with different `num_threads` agree only to rounding (measured: they differ
+//! in the last bits).
 
 #![allow(clippy::neg_cmp_op_on_partial_ord)] // `!(x > 0)` also rejects NaN
 
@@ -77,6 +82,10 @@ use crate::scene::{
     Camera, CameraId, CorrespondenceGraph, ImageId, Point2D, Point3D, Point3DId, Reconstruction, Rigid3, TrackElement,
 };
 
+/// Most bundle adjustments of the final stage (each followed by the filter; the next runs only
+/// when the filter removed observations).
+pub const MAX_FINAL_BA: usize = 3;
+
 /// Options of [`refine_reconstruction`].
 #[derive(Debug, Clone)]
 pub struct GlobalRefinementOptions {
@@ -96,10 +105,10 @@ pub struct GlobalRefinementOptions {
     /// A merged point must reproject within this in every view (pixels; COLMAP's
     /// `merge_max_reproj_error`, 4 px).
     pub merge_max_reprojection_error_px: f64,
-    /// RANSAC trials cap for long tracks (pairs are enumerated exhaustively up to this many).
-    /// The adaptive stop uses confidence [`Self::ransac_confidence`] (COLMAP's 0.999? we use 0.999).
+    /// RANSAC trials cap (observation pairs are enumerated exhaustively when there are at most
+    /// this many, i.e. tracks of up to 20 observations; longer tracks are sampled).
     pub ransac_max_trials: usize,
-    /// Confidence of the adaptive RANSAC stop `N = log(1 − p) / log(1 − w²)`.
+    /// Confidence `p` of the adaptive RANSAC stop `N = log(1 − p) / log(1 − w²)` (0.999).
     pub ransac_confidence: f64,
     /// Refinement rounds (BA + filter + re-triangulate/complete/merge), COLMAP's
     /// `ba_global_max_refinements = 5`.
@@ -110,6 +119,12 @@ pub struct GlobalRefinementOptions {
     /// Bundle-adjustment iterations per solve (GLOMAP's and GLUEMAP's 200 is for one long solve;
     /// with several rounds 100, COLMAP's default).
     pub ba_max_iterations: usize,
+    /// Solver options of every bundle adjustment (`max_num_iterations` is overridden by
+    /// [`Self::ba_max_iterations`]). Default: Ceres' stock `Solver::Options()` (function
+    /// tolerance 1e-6, gradient 1e-10, parameter 1e-8), what GLUEMAP's BA solve uses
+    /// (reference-notes.md §17.4); COLMAP's [`SolverOptions::colmap_bundle_adjustment`]
+    /// (function tolerance 0) reaches the same optimum on the tests with 3–10× more iterations.
+    pub ba_solver: SolverOptions,
     /// Robust loss of the bundle adjustment (GLUEMAP / GLOMAP: Huber with scale 1 px).
     pub loss: BuiltinLoss,
     /// Intrinsics refinement (COLMAP defaults: focal and extra parameters yes, principal point no).
@@ -143,6 +158,7 @@ impl Default for GlobalRefinementOptions {
             num_rounds: 5,
             max_refinement_change: 0.0005,
             ba_max_iterations: 100,
+            ba_solver: SolverOptions::default(),
             loss: BuiltinLoss { kind: LossKind::Huber, scale: 1.0 },
             refine_focal_length: true,
             refine_extra_params: true,
@@ -182,6 +198,9 @@ pub struct RoundSummary {
     pub ba_iterations: usize,
     pub ba_initial_rms_px: f64,
     pub ba_final_rms_px: f64,
+    /// Time in the bundle adjustment (seconds; the rest of `wall_time_s` is triangulation,
+    /// filtering, completion and merging).
+    pub ba_time_s: f64,
     pub wall_time_s: f64,
 }
 
@@ -227,11 +246,11 @@ impl RefinementSummary {
             .iter()
             .map(|r| {
                 format!(
-                    "round={} tau_px={:.2} created={} completed={} merged={} filtered_obs={} small_angle={} points={} obs={} track_len={:.2} mean_err_px={:.3} ba_iter={} ba_rms={:.3}->{:.3} time_s={:.2}",
+                    "round={} tau_px={:.2} created={} completed={} merged={} filtered_obs={} small_angle={} points={} obs={} track_len={:.2} mean_err_px={:.3} ba_iter={} ba_rms={:.3}->{:.3} ba_time_s={:.2} time_s={:.2}",
                     r.round, r.reprojection_threshold_px, r.num_created_points, r.num_completed_observations,
                     r.num_merged_points, r.num_filtered_observations, r.num_filtered_small_angle_points, r.num_points,
                     r.num_observations, r.mean_track_length, r.mean_reprojection_error_px, r.ba_iterations,
-                    r.ba_initial_rms_px, r.ba_final_rms_px, r.wall_time_s
+                    r.ba_initial_rms_px, r.ba_final_rms_px, r.ba_time_s, r.wall_time_s
                 )
             })
             .collect();
@@ -502,7 +521,7 @@ struct GrowCounts {
 }
 
 /// Counts of one filter pass.
-#[derive(Debug, Default)]
+#[derive(Debug, Default, Clone, Copy)]
 struct FilterCounts {
     observations: usize,
     small_angle_points: usize,
@@ -668,8 +687,13 @@ impl State {
         n
     }
 
-    /// Merges the points of tracks a refused match linked when they share no image and the
-    /// merged point reprojects within `max_px` everywhere (COLMAP's `MergeAllTracks`).
+    /// Merges the points of tracks that a refused (conflicting) match linked when the merged
+    /// point reprojects within `max_px` in every view and has a triangulation angle of at least
+    /// `min_angle_rad` (COLMAP's `IncrementalTriangulator::MergeAllTracks` /
+    /// `merge_max_reproj_error`): every observation of both points, those of a shared image
+    /// included, must reproject within `max_px`. In an image both points observe, the
+    /// observation closer to the merged point is kept and the other one unlinked (one
+    /// observation per image).
     fn merge(&mut self, rec: &mut Reconstruction, max_px: f64, min_angle_rad: f64) -> usize {
         let mut merged = 0;
         let links = self.tracks.split_links.clone();
@@ -681,26 +705,47 @@ impl State {
                 continue;
             }
             let (Some(p1), Some(p2)) = (rec.points3d.get(&pa), rec.points3d.get(&pb)) else { continue };
-            let images: BTreeSet<ImageId> = p1.track.iter().map(|e| e.image_id).collect();
-            if p2.track.iter().any(|e| images.contains(&e.image_id)) {
-                continue;
-            }
-            let mut track = p1.track.clone();
-            track.extend_from_slice(&p2.track);
-            track.sort_unstable();
-            let mut inputs = Vec::with_capacity(track.len());
-            for e in &track {
+            let mut all = p1.track.clone();
+            all.extend_from_slice(&p2.track);
+            all.sort_unstable();
+            let mut inputs = Vec::with_capacity(all.len());
+            for e in &all {
                 let Some(&view) = self.view_of_image.get(&e.image_id) else { break };
                 let Some(i) = self.input(rec, e, view) else { break };
                 inputs.push(i);
             }
-            if inputs.len() != track.len() {
+            if inputs.len() != all.len() {
                 continue;
             }
+            // Triangulate from everything; every observation, both of a shared image included,
+            // must reproject within `max_px` (a shared image then holds two keypoints of one
+            // physical point within `2 max_px`, e.g. a feature detected twice a few pixels apart
+            // — the reason the tracks were split). Then keep per image the closer observation.
             let poses: Vec<_> = inputs.iter().map(|o| o.cam_from_world.matrix3x4()).collect();
             let pts: Vec<_> = inputs.iter().map(|o| o.normalized).collect();
+            let Some(x0) = triangulate_multi_view(&poses, &pts) else { continue };
+            if !inputs.iter().all(|o| is_inlier(o, &x0, TriangulationResidual::Pixel { max_px })) {
+                continue;
+            }
+            let err =
+                |k: usize| residual(&inputs[k], &x0, TriangulationResidual::Pixel { max_px }).unwrap_or(f64::INFINITY);
+            let mut keep: Vec<usize> = Vec::with_capacity(all.len());
+            for k in 0..all.len() {
+                match keep.last_mut() {
+                    Some(prev) if all[*prev].image_id == all[k].image_id => {
+                        if err(k) < err(*prev) {
+                            *prev = k;
+                        }
+                    }
+                    _ => keep.push(k),
+                }
+            }
+            let track: Vec<TrackElement> = keep.iter().map(|&k| all[k]).collect();
+            let kept_inputs: Vec<&TriangulationInput<'_>> = keep.iter().map(|&k| &inputs[k]).collect();
+            let poses: Vec<_> = kept_inputs.iter().map(|o| o.cam_from_world.matrix3x4()).collect();
+            let pts: Vec<_> = kept_inputs.iter().map(|o| o.normalized).collect();
             let Some(x) = triangulate_multi_view(&poses, &pts) else { continue };
-            let views: Vec<Observation<'_>> = inputs
+            let views: Vec<Observation<'_>> = kept_inputs
                 .iter()
                 .map(|o| Observation { cam_from_world: o.cam_from_world, camera: o.camera, xy: o.xy })
                 .collect();
@@ -709,8 +754,12 @@ impl State {
             if check_point(&x, &views, &checks).is_err() {
                 continue;
             }
+            let dropped: Vec<TrackElement> = all.iter().filter(|e| !track.contains(e)).copied().collect();
             // Merge pb into pa.
             rec.points3d.remove(&pb);
+            for e in &dropped {
+                Self::link(rec, e, None);
+            }
             for e in &track {
                 Self::link(rec, e, Some(pa));
             }
@@ -1081,6 +1130,7 @@ fn run(
             ba_iterations: ba.iterations,
             ba_initial_rms_px: ba.initial_rms_px,
             ba_final_rms_px: ba.final_rms_px,
+            ba_time_s: ba.time_s,
             wall_time_s: t_round.elapsed().as_secs_f64(),
         });
         grow = GrowCounts {
@@ -1110,10 +1160,29 @@ fn run(
     if rec.points3d.is_empty() {
         return Err(RefinementError::NothingTriangulated { num_tracks });
     }
-    let ba = bundle_adjust(rec, &ba_options)?;
+    // Final BA and filter, repeated while the filter removes something (an outlier pulls the
+    // solution even under the robust loss, so the model is re-adjusted without it), at most
+    // `MAX_FINAL_BA` solves.
+    let mut ba = bundle_adjust(rec, &ba_options)?;
+    let (mut ba_iterations, mut ba_time_s, ba_initial_rms_px) = (ba.iterations, ba.time_s, ba.initial_rms_px);
     state.refresh_views(rec);
-    let filtered = state.filter(rec, tau, min_angle);
+    let mut filtered = state.filter(rec, tau, min_angle);
+    let mut num_filtered_total = filtered;
+    for _ in 1..MAX_FINAL_BA {
+        summary.deregistered_images.extend(state.deregister_weak(rec, options.min_num_observations_per_image));
+        if filtered.observations == 0 || rec.points3d.is_empty() {
+            break;
+        }
+        ba = bundle_adjust(rec, &ba_options)?;
+        ba_iterations += ba.iterations;
+        ba_time_s += ba.time_s;
+        state.refresh_views(rec);
+        filtered = state.filter(rec, tau, min_angle);
+        num_filtered_total.observations += filtered.observations;
+        num_filtered_total.small_angle_points += filtered.small_angle_points;
+    }
     summary.deregistered_images.extend(state.deregister_weak(rec, options.min_num_observations_per_image));
+    let filtered = num_filtered_total;
     let mean_err = update_point_errors(rec);
     let num_obs = rec.num_observations();
     summary.rounds.push(RoundSummary {
@@ -1129,9 +1198,10 @@ fn run(
         num_observations: num_obs,
         mean_track_length: rec.mean_track_length(),
         mean_reprojection_error_px: mean_err,
-        ba_iterations: ba.iterations,
-        ba_initial_rms_px: ba.initial_rms_px,
+        ba_iterations,
+        ba_initial_rms_px,
         ba_final_rms_px: ba.final_rms_px,
+        ba_time_s,
         wall_time_s: t_final.elapsed().as_secs_f64(),
     });
     rec.check_consistency().map_err(|errs| {

@@ -32,6 +32,18 @@ fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
 /// `wrong_per_pair` wrong matches; one extra DEGENERATE pair of wrong matches. Image
 /// `n_images + 1` (when `isolated_image`) has a pose and keypoints but no pairs.
 fn synthetic_scene(n_images: u32, n_points: usize, wrong_per_pair: usize, isolated_image: bool, seed: u64) -> Scene {
+    synthetic_scene_with_noise(n_images, n_points, wrong_per_pair, isolated_image, 0.5, seed)
+}
+
+/// [`synthetic_scene`] with keypoint noise `noise_px` (standard deviation per coordinate).
+fn synthetic_scene_with_noise(
+    n_images: u32,
+    n_points: usize,
+    wrong_per_pair: usize,
+    isolated_image: bool,
+    noise_px: f64,
+    seed: u64,
+) -> Scene {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut truth = Reconstruction::new();
     for (c, f) in [(1u32, 500.0), (2, 550.0)] {
@@ -74,7 +86,7 @@ fn synthetic_scene(n_images: u32, n_points: usize, wrong_per_pair: usize, isolat
                 continue;
             }
             kps.insert(k, keypoints.len() as u32);
-            keypoints.push(q + Vector2::new(0.5 * gaussian(&mut rng), 0.5 * gaussian(&mut rng)));
+            keypoints.push(q + Vector2::new(noise_px * gaussian(&mut rng), noise_px * gaussian(&mut rng)));
             owners.push(Some(k));
         }
         for _ in 0..50 {
@@ -298,6 +310,10 @@ fn refinement_recovers_poses_intrinsics_and_tracks() {
         assert!(pa.is_none() || pa != pb, "wrong match ({a},{ka})-({b},{kb}) survived in point {pa:?}");
     }
     assert!(summary.track_stats.num_pairs_invalid_config == 1);
+    // The scene has no duplicate features: the refused (wrong) matches link different points,
+    // which must not be merged (a merge that drops one point's observations is a deletion).
+    assert!(summary.track_stats.num_refused_matches > 0);
+    assert_eq!(summary.rounds.iter().map(|r| r.num_merged_points).sum::<usize>(), 0);
 }
 
 #[test]
@@ -421,4 +437,70 @@ fn bench_50_images_20k_points() {
         "rotation {rot:.4}° centre {centre:.5} relative {rel:.4}° found {found}/{} impure {impure} total {:.2}s",
         scene.num_true_tracks, summary.total_time_s
     );
+}
+
+#[test]
+fn split_tracks_of_one_point_are_merged() {
+    let mut scene = synthetic_scene(6, 300, 0, false, 9);
+    let kp_of = |scene: &Scene, image: ImageId, point: usize| {
+        scene.keypoint_point.get(&image)?.iter().position(|&o| o == Some(point)).map(|k| k as u32)
+    };
+    let p = (0..300).find(|&k| (1..=5).all(|i| kp_of(&scene, i, k).is_some())).expect("a point seen by images 1..=5");
+    let kp: Vec<u32> = (0..=6).map(|i| kp_of(&scene, i, p).unwrap_or(u32::MAX)).collect();
+    // A second keypoint of the point in image 3, 3 px away (beyond the 2 px duplicate tolerance).
+    let dup = scene.graph.images[&3].keypoints.len() as u32;
+    let shifted = scene.graph.images[&3].keypoints[kp[3] as usize] + Vector2::new(3.0, 0.0);
+    scene.graph.images.get_mut(&3).unwrap().keypoints.push(shifted);
+    scene.keypoint_point.get_mut(&3).unwrap().push(Some(p));
+    // Remove the point's matches, then match it as two tracks {1, 2, 3} and {3', 4, 5} joined by
+    // one bridge 2 ↔ 3' (which the conflict split refuses).
+    for (pair, g) in scene.graph.pairs.iter_mut() {
+        let (a, b) = (pair.first as usize, pair.second as usize);
+        g.inlier_matches.retain(|m| !(m[0] == kp[a] && m[1] == kp[b]));
+    }
+    let wanted: [((u32, u32), [u32; 2]); 7] = [
+        ((1, 2), [kp[1], kp[2]]),
+        ((1, 3), [kp[1], kp[3]]),
+        ((2, 3), [kp[2], kp[3]]),
+        ((3, 4), [dup, kp[4]]),
+        ((3, 5), [dup, kp[5]]),
+        ((4, 5), [kp[4], kp[5]]),
+        ((2, 3), [kp[2], dup]),
+    ];
+    for ((a, b), m) in wanted {
+        scene.graph.pairs.get_mut(&ImagePair::new(a, b)).expect("verified pair").inlier_matches.push(m);
+    }
+    let mut rec = perturbed(&scene.truth, 0.5, 0.01, 0.0, 4);
+    let summary = refine_reconstruction(&mut rec, &scene.graph, &GlobalRefinementOptions::default()).unwrap();
+    assert!(summary.track_stats.num_refused_matches >= 1);
+    let merged: usize = summary.rounds.iter().map(|r| r.num_merged_points).sum();
+    assert!(merged >= 1, "nothing merged");
+    let pid = rec.images[&1].points2d[kp[1] as usize].point3d_id.expect("point triangulated");
+    for i in [2, 4, 5] {
+        assert_eq!(rec.images[&i].points2d[kp[i as usize] as usize].point3d_id, Some(pid), "image {i}");
+    }
+    // One observation in image 3: the true keypoint, not the shifted one.
+    assert_eq!(rec.images[&3].points2d[kp[3] as usize].point3d_id, Some(pid));
+    assert_eq!(rec.images[&3].points2d[dup as usize].point3d_id, None);
+    rec.check_consistency().unwrap();
+}
+
+#[test]
+fn noise_free_scene_is_recovered_exactly() {
+    // Without keypoint noise the optimum is the truth: whatever error remains is the method's.
+    let scene = synthetic_scene_with_noise(10, 1000, 3, false, 0.0, 21);
+    let mut rec = perturbed(&scene.truth, 1.0, 0.02, 0.03, 22);
+    let summary = refine_reconstruction(&mut rec, &scene.graph, &GlobalRefinementOptions::default()).unwrap();
+    let (rot, centre, rel) = pose_errors(&scene.truth, &rec);
+    eprintln!(
+        "noise-free: rotation {rot:.2e}° centre {centre:.2e} relative {rel:.2e}° mean error {:.2e} px",
+        summary.mean_reprojection_error_px
+    );
+    assert!(rel < 1e-6 && rot < 1e-6 && centre < 1e-8, "{rot} {centre} {rel}");
+    assert!(summary.mean_reprojection_error_px < 1e-6);
+    for (id, cam) in &rec.cameras {
+        let t = &scene.truth.cameras[id];
+        assert!((cam.params[0] - t.params[0]).abs() < 1e-6 * t.params[0] && (cam.params[3] - t.params[3]).abs() < 1e-6);
+    }
+    assert_eq!(purity(&scene, &rec).0, 0);
 }
