@@ -34,7 +34,7 @@ impl RefinedComponent {
 
 /// The principal point is refined where it is well constrained: on every camera with
 /// `refine_principal_point`, else on cameras with at least `principal_point_min_images`
-/// registered images. A refined principal point that ends more than 10% of the image size from
+/// registered images and a field of view of at least `principal_point_min_fov_deg`. A refined principal point that ends more than 10% of the image size from
 /// the centre means the problem did not constrain it: the component is refined again with that
 /// camera's principal point fixed (COLMAP's default).
 fn refine_with_principal_points(
@@ -53,8 +53,13 @@ fn refine_with_principal_points(
     let mut eligible: BTreeSet<CameraId> = images_per_camera
         .iter()
         .filter(|(id, &n)| {
+            let wide = coarse.cameras.get(id).is_some_and(|c| {
+                let half = 0.5 * c.width.max(c.height) as f64;
+                2.0 * (half / c.mean_focal_length()).atan().to_degrees() >= ba.principal_point_min_fov_deg
+            });
             !base.constant_cameras.contains(id)
-                && (ba.refine_principal_point || (ba.principal_point_min_images > 0 && n >= ba.principal_point_min_images as usize))
+                && (ba.refine_principal_point
+                    || (ba.principal_point_min_images > 0 && n >= ba.principal_point_min_images as usize && wide))
         })
         .map(|(&id, _)| id)
         .collect();

@@ -196,6 +196,7 @@ pub struct BundleAdjustmentConfig {
     pub refine_principal_point: bool,
     pub refine_extra_params: bool,
     pub principal_point_min_images: u32,
+    pub principal_point_min_fov_deg: f64,
     pub refine_known_intrinsics: bool,
 }
 
@@ -208,11 +209,12 @@ impl Default for BundleAdjustmentConfig {
             virtual_loss: "arctan".into(),
             virtual_loss_scale: 5.0,
             virtual_min_angle_deg: 5.0,
-            max_iterations: 100,
+            max_iterations: 50,
             refine_focal_length: true,
             refine_principal_point: false,
             refine_extra_params: true,
             principal_point_min_images: 8,
+            principal_point_min_fov_deg: 40.0,
             refine_known_intrinsics: false,
         }
     }
@@ -307,11 +309,12 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("bundle_adjustment", "virtual_loss", "Robust loss of virtual observations."),
     ("bundle_adjustment", "virtual_loss_scale", "Scale of the virtual loss (pixels)."),
     ("bundle_adjustment", "virtual_min_angle_deg", "Virtual observations whose ray is within this angle of the image plane are skipped."),
-    ("bundle_adjustment", "max_iterations", "Levenberg-Marquardt iterations per solve (stock Ceres tolerances stop most solves well before; COLMAP's cap is 100, the paper's 200)."),
+    ("bundle_adjustment", "max_iterations", "Levenberg-Marquardt iterations per solve (stock Ceres tolerances stop most solves well before; COLMAP's cap is 100, the paper's 200; the refinement runs several solves, so 50 each)."),
     ("bundle_adjustment", "refine_focal_length", "Refine focal lengths."),
     ("bundle_adjustment", "refine_principal_point", "Refine the principal point of every camera."),
     ("bundle_adjustment", "principal_point_min_images", "Also refine the principal point of a camera with at least this many registered images (a shared camera constrains it well; kept only if it stays within 10% of the image size from the centre). 0: never."),
     ("bundle_adjustment", "refine_extra_params", "Refine distortion parameters."),
+    ("bundle_adjustment", "principal_point_min_fov_deg", "... and whose field of view (longer side) is at least this wide: a narrow field of view does not separate the principal point from the rotation (templeSparseRing, 24°, drifts 30 px)."),
     ("bundle_adjustment", "refine_known_intrinsics", "Also refine cameras whose intrinsics are known (imported database priors, features.camera_params)."),
     ("plugins", "", "Dynamic plugins."),
     ("plugins", "load", "Plugin libraries (.so) to load; their names can then be used wherever a plugin is chosen."),

@@ -10,8 +10,11 @@
 //! ```
 //!
 //! * The count term saturates: a pair with a few hundred inliers is certain, one with `τ` inliers
-//!   scores `1 − 1/e ≈ 0.63`. Defaults `τ = 50`, `n_min = 15` (COLMAP's
-//!   `TwoViewGeometryOptions::min_num_inliers`): 100 inliers → 0.86, 200 → 0.98, 30 → 0.45.
+//!   scores `1 − 1/e ≈ 0.63`. Defaults `τ = 15`, `n_min = 15` (COLMAP's
+//!   `TwoViewGeometryOptions::min_num_inliers`): 15 inliers → 0.63, 25 → 0.81, 30 → 0.86,
+//!   50 → 0.96. (τ = 50 put only pairs with ≳ 80 inliers above the view graph's initial 0.8:
+//!   on templeSparseRing 20 of 35 verified pairs, stars of 3.5 images, and motion averaging
+//!   from too few edges.)
 //! * The ratio term penalises pairs whose inliers are a small fraction of the matches: repeated
 //!   structures and symmetric scenes (doppelgangers) produce many putative matches of which only
 //!   a small, accidentally consistent subset survives verification. Default `ρ0 = 0.25`: pairs
@@ -42,7 +45,7 @@ pub struct GeometricPairScorerOptions {
 
 impl Default for GeometricPairScorerOptions {
     fn default() -> Self {
-        Self { inlier_scale: 50.0, full_inlier_ratio: 0.25, min_num_inliers: 15 }
+        Self { inlier_scale: 15.0, full_inlier_ratio: 0.25, min_num_inliers: 15 }
     }
 }
 
