@@ -1,7 +1,8 @@
 //! The gluemap controller: `gluemap --config pipeline.toml` is [`controller::run`]. The stage
 //! functions it runs are the library behind the standalone commands too (`gluemap features`
-//! is [`features::extract_features`], `gluemap match` is [`matching::match_and_verify`]), so
-//! there is one code path (as COLMAP's `exe/` wraps its `controllers/`).
+//! is [`features::extract_features`], `gluemap match` is [`matching::match_and_verify`],
+//! `gluemap merge-stars` reads and writes its files with [`star_files`]), so there is one code
+//! path (as COLMAP's `exe/` wraps its `controllers/`).
 //!
 //! Plugins are resolved by name through `gluemap_core::plugin::PluginRegistry`; the program
 //! that links the plugin crates registers them first (the CLI does it at start-up), so no
@@ -17,6 +18,7 @@ pub mod matching;
 pub mod progress;
 pub mod refinement;
 pub mod report;
+pub mod star_files;
 pub mod star_io;
 pub mod view_graph;
 
