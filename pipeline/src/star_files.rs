@@ -406,7 +406,6 @@ pub fn apply_known_intrinsics(set: &mut StarSet, known: &Reconstruction) -> BTre
     out
 }
 
-
 /// Reads the COLMAP model `model_dir` of known intrinsics and applies it to `set`
 /// ([`apply_known_intrinsics`]); returns the camera ids replaced. An unreadable model is bad
 /// input naming the folder.
@@ -546,9 +545,10 @@ pub fn write_star_set(
         };
         for (k, v) in star.views.iter().enumerate() {
             let im = &set.images[&v.image_id];
-            let gt_cam = gt.cameras.get(&im.camera_id).ok_or_else(|| {
-                PipelineError::bad(format!("{}: image {} has no camera", source.display(), im.name))
-            })?;
+            let gt_cam = gt
+                .cameras
+                .get(&im.camera_id)
+                .ok_or_else(|| PipelineError::bad(format!("{}: image {} has no camera", source.display(), im.name)))?;
             let mut cam = gt_cam.clone();
             cam.camera_id = k as u32 + 1;
             if let Some(s) = v.intrinsics {
@@ -659,8 +659,7 @@ mod tests {
         let record = std::fs::read_to_string(stars_dir.join(SIMULATION_RECORD)).unwrap();
         assert!(record.contains("seed = 1") && record.contains("star_00029"), "{record}");
 
-        let (set, names) =
-            read_star_set(&stars_dir, &ReadStarSetOptions::default()).unwrap_or_else(|e| panic!("{e}"));
+        let (set, names) = read_star_set(&stars_dir, &ReadStarSetOptions::default()).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(set.stars.len(), 30);
         assert_eq!(names[3], "star_00003");
         assert_eq!(set.cameras.len(), 1);

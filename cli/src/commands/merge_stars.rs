@@ -104,8 +104,6 @@ pub struct MergeStarsArgs {
     pub seed: u64,
 }
 
-
-
 /// The merge options of the arguments (usage errors name the flag).
 fn merge_options(args: &MergeStarsArgs) -> Result<MergeOptions, CliError> {
     let mut options = MergeOptions::default();
