@@ -120,7 +120,7 @@ fn merge_options(args: &MergeStarsArgs) -> Result<MergeOptions, CliError> {
     if args.two_way_check {
         options.two_way_check_deg = Some((10.0, 30.0));
     }
-    if !(args.max_rotation_error_deg > 0.0) {
+    if args.max_rotation_error_deg.is_nan() || args.max_rotation_error_deg <= 0.0 {
         return Err(CliError::usage("--max-rotation-error-deg must be > 0"));
     }
     options.rotation.max_rotation_error_deg = args.max_rotation_error_deg;
