@@ -731,6 +731,10 @@ impl Run<'_> {
             );
         }
         set.stars = stars.iter().filter(|s| s.members.len() >= 2).map(LocalStar::from_reconstruction).collect();
+        let added = add_two_view_stars(&mut set, graph, TWO_VIEW_STARS_PER_IMAGE);
+        if added > 0 {
+            tracing::info!("{added} two-view star(s) from verified relative poses for images that no local reconstruction holds");
+        }
         let ma = &cfg.motion_averaging;
         let mut options = MergeOptions::default();
         options.rotation.loss =
@@ -768,6 +772,55 @@ impl Run<'_> {
         stage_cache.complete(&stage_key, &hash)?;
         Ok((models, hash, false))
     }
+}
+
+/// Two-view stars per image that no local reconstruction holds.
+const TWO_VIEW_STARS_PER_IMAGE: usize = 5;
+
+/// Adds, for every image that is in no star of `set` with another image (the local
+/// reconstructor could not register it anywhere — e.g. a weakly textured view), up to `per_image`
+/// two-view stars: the image as centre and one verified neighbour at the pair's relative pose
+/// (unit baseline; each star has its own scale in similarity averaging, so such a star constrains
+/// the baseline direction only). The neighbours are the pairs with the highest scores. Without
+/// them the image would have no edge in motion averaging and be left out. Returns the number added.
+fn add_two_view_stars(set: &mut StarSet, graph: &CorrespondenceGraph, per_image: usize) -> usize {
+    use gluemap_core::estimators::star::StarView;
+    use gluemap_core::scene::Rigid3;
+    let mut covered: BTreeSet<u32> = BTreeSet::new();
+    for star in &set.stars {
+        if star.views.len() >= 2 {
+            covered.extend(star.views.iter().map(|v| v.image_id));
+        }
+    }
+    let mut added = 0;
+    for &id in graph.images.keys() {
+        if covered.contains(&id) {
+            continue;
+        }
+        let mut pairs: Vec<(f64, u32)> = graph
+            .pairs
+            .iter()
+            .filter(|(p, g)| (p.first == id || p.second == id) && g.cam2_from_cam1.is_some())
+            .map(|(p, g)| (g.score, if p.first == id { p.second } else { p.first }))
+            .collect();
+        pairs.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        for &(score, other) in pairs.iter().take(per_image) {
+            let Some(pose) = graph.relative_pose(id, other) else { continue };
+            let view = |image_id, cam_from_star, overlap| StarView {
+                image_id,
+                cam_from_star,
+                overlap,
+                intrinsics: None,
+                triangulation_angle_deg: None,
+            };
+            set.stars.push(LocalStar {
+                views: vec![view(id, Rigid3::identity(), 1.0), view(other, pose, score.max(1e-3))],
+                points: Vec::new(),
+            });
+            added += 1;
+        }
+    }
+    added
 }
 
 /// Models `dir/0`, `dir/1`, … in index order.

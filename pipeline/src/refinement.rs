@@ -9,7 +9,8 @@ use gluemap_core::scene::{CameraId, CorrespondenceGraph, Reconstruction};
 use gluemap_core::estimators::global_refinement::{
     refine_reconstruction, DeregistrationReason, GlobalRefinementOptions,
 };
-use gluemap_core::optim::bundle_adjustment::IntrinsicsRefinement;
+use gluemap_core::optim::bundle_adjustment::{bundle_adjust, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement};
+use gluemap_core::optim::lm::SolverOptions;
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
 use serde_json::{json, Value};
 
@@ -32,11 +33,16 @@ impl RefinedComponent {
     }
 }
 
-/// The principal point is refined where it is well constrained: on every camera with
-/// `refine_principal_point`, else on cameras with at least `principal_point_min_images`
-/// registered images and a field of view of at least `principal_point_min_fov_deg`. A refined principal point that ends more than 10% of the image size from
-/// the centre means the problem did not constrain it: the component is refined again with that
-/// camera's principal point fixed (COLMAP's default).
+/// The principal point is a model choice, made per component from the data (a nested-model
+/// test): the component is refined with principal points fixed at the image centre (COLMAP's
+/// default), then one more bundle adjustment frees the principal point of every eligible camera —
+/// all cameras with `refine_principal_point`, else cameras with at least
+/// `principal_point_min_images` registered images and a field of view of at least
+/// `principal_point_min_fov_deg`. The freed model is kept only if it lowers the RMS reprojection
+/// error by at least `principal_point_min_gain` (relative) and every freed principal point stays
+/// within 10% of the image size from the centre. A principal point the data do not pin down
+/// (narrow field of view, few images, a truly centred camera) thus stays at the centre, and one
+/// that they do (Strecha's fountain-P11: 8 px off centre, RMS 0.228 → lower) is estimated.
 fn refine_with_principal_points(
     coarse: Reconstruction,
     graph: &CorrespondenceGraph,
@@ -50,7 +56,7 @@ fn refine_with_principal_points(
             *images_per_camera.entry(im.camera_id).or_default() += 1;
         }
     }
-    let mut eligible: BTreeSet<CameraId> = images_per_camera
+    let eligible: BTreeSet<CameraId> = images_per_camera
         .iter()
         .filter(|(id, &n)| {
             let wide = coarse.cameras.get(id).is_some_and(|c| {
@@ -63,33 +69,81 @@ fn refine_with_principal_points(
         })
         .map(|(&id, _)| id)
         .collect();
-    loop {
-        let mut options = base.clone();
-        options.camera_refinement = eligible
+    let mut rec = coarse;
+    let summary = refine_reconstruction(&mut rec, graph, base).map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
+    if eligible.is_empty() {
+        return Ok((rec, summary));
+    }
+    let mut freed = rec.clone();
+    let options = BundleAdjustmentOptions {
+        refine_focal_length: ba.refine_focal_length,
+        refine_principal_point: false,
+        refine_extra_params: ba.refine_extra_params,
+        loss: base.loss,
+        constant_cameras: base.constant_cameras.clone(),
+        camera_refinement: eligible
             .iter()
             .map(|&id| {
                 (id, IntrinsicsRefinement { focal_length: ba.refine_focal_length, principal_point: true, extra_params: ba.refine_extra_params })
             })
-            .collect();
-        let mut rec = coarse.clone();
-        let summary = refine_reconstruction(&mut rec, graph, &options).map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
-        let drifted: Vec<CameraId> = eligible
-            .iter()
-            .copied()
-            .filter(|id| {
-                rec.cameras.get(id).is_some_and(|c| {
-                    let [cx, cy] = c.principal_point();
-                    let limit = 0.1 * c.width.max(c.height) as f64;
-                    !((cx - 0.5 * c.width as f64).abs() <= limit && (cy - 0.5 * c.height as f64).abs() <= limit)
-                })
-            })
-            .collect();
-        if drifted.is_empty() || ba.refine_principal_point {
+            .collect(),
+        gauge: Gauge::TwoCamsFromWorld,
+        solver: SolverOptions { max_num_iterations: 2 * base.ba_max_iterations, ..SolverOptions::default() },
+        ..BundleAdjustmentOptions::default()
+    };
+    let ba_summary = match bundle_adjust(&mut freed, &options) {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::warn!("principal-point bundle adjustment failed ({e}); principal points stay at the centre");
             return Ok((rec, summary));
         }
-        tracing::warn!("principal point of camera(s) {drifted:?} left the central 10% when refined; refining again with it fixed");
-        for id in drifted {
-            eligible.remove(&id);
+    };
+    let gain = 1.0 - ba_summary.final_rms_px / ba_summary.initial_rms_px.max(f64::MIN_POSITIVE);
+    let centred = eligible.iter().all(|id| {
+        freed.cameras.get(id).is_some_and(|c| {
+            let [cx, cy] = c.principal_point();
+            let limit = 0.1 * c.width.max(c.height) as f64;
+            (cx - 0.5 * c.width as f64).abs() <= limit && (cy - 0.5 * c.height as f64).abs() <= limit
+        })
+    });
+    let accept = ba_summary.final_rms_px.is_finite() && centred && (ba.refine_principal_point || gain >= ba.principal_point_min_gain);
+    tracing::info!(
+        "principal point of camera(s) {eligible:?}: RMS {:.4} -> {:.4} px (gain {:.1}%), {}",
+        ba_summary.initial_rms_px,
+        ba_summary.final_rms_px,
+        100.0 * gain,
+        if accept { "estimated" } else { "kept at the image centre" }
+    );
+    if !accept {
+        return Ok((rec, summary));
+    }
+    for p in freed.points3d.values_mut() {
+        p.error = -1.0;
+    }
+    recompute_point_errors(&mut freed);
+    Ok((freed, summary))
+}
+
+/// Each point's mean reprojection error (pixels) at the current parameters.
+fn recompute_point_errors(rec: &mut Reconstruction) {
+    let mut errors: BTreeMap<u64, f64> = BTreeMap::new();
+    for (&pid, p) in &rec.points3d {
+        let mut sum = 0.0;
+        let mut n = 0usize;
+        for t in &p.track {
+            let (Some(im), Some(pose)) = (rec.images.get(&t.image_id), rec.cam_from_world(t.image_id)) else { continue };
+            let (Some(cam), Some(obs)) = (rec.cameras.get(&im.camera_id), im.points2d.get(t.point2d_idx as usize)) else { continue };
+            let x = pose.transform_point(&p.xyz);
+            if let Some(proj) = cam.img_from_cam(&x) {
+                sum += (proj - obs.xy).norm();
+                n += 1;
+            }
+        }
+        errors.insert(pid, if n > 0 { sum / n as f64 } else { -1.0 });
+    }
+    for (pid, e) in errors {
+        if let Some(p) = rec.points3d.get_mut(&pid) {
+            p.error = e;
         }
     }
 }

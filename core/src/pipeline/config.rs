@@ -197,6 +197,7 @@ pub struct BundleAdjustmentConfig {
     pub refine_extra_params: bool,
     pub principal_point_min_images: u32,
     pub principal_point_min_fov_deg: f64,
+    pub principal_point_min_gain: f64,
     pub refine_known_intrinsics: bool,
 }
 
@@ -215,6 +216,7 @@ impl Default for BundleAdjustmentConfig {
             refine_extra_params: true,
             principal_point_min_images: 8,
             principal_point_min_fov_deg: 40.0,
+            principal_point_min_gain: 0.0,
             refine_known_intrinsics: false,
         }
     }
@@ -312,9 +314,10 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("bundle_adjustment", "max_iterations", "Levenberg-Marquardt iterations per solve (stock Ceres tolerances stop most solves well before; COLMAP's cap is 100, the paper's 200; the refinement runs several solves, so 50 each)."),
     ("bundle_adjustment", "refine_focal_length", "Refine focal lengths."),
     ("bundle_adjustment", "refine_principal_point", "Refine the principal point of every camera."),
-    ("bundle_adjustment", "principal_point_min_images", "Also refine the principal point of a camera with at least this many registered images (a shared camera constrains it well; kept only if it stays within 10% of the image size from the centre). 0: never."),
+    ("bundle_adjustment", "principal_point_min_images", "Estimate the principal point of a camera with at least this many registered images (tested after the refinement: see the next two keys; kept only within 10% of the image size from the centre). 0: never."),
     ("bundle_adjustment", "refine_extra_params", "Refine distortion parameters."),
     ("bundle_adjustment", "principal_point_min_fov_deg", "... and whose field of view (longer side) is at least this wide: a narrow field of view does not separate the principal point from the rotation (templeSparseRing, 24°, drifts 30 px)."),
+    ("bundle_adjustment", "principal_point_min_gain", "... and only if freeing it lowers the RMS reprojection error by at least this fraction (otherwise it stays at the image centre, COLMAP's default)."),
     ("bundle_adjustment", "refine_known_intrinsics", "Also refine cameras whose intrinsics are known (imported database priors, features.camera_params)."),
     ("plugins", "", "Dynamic plugins."),
     ("plugins", "load", "Plugin libraries (.so) to load; their names can then be used wherever a plugin is chosen."),
