@@ -98,6 +98,9 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
             cfg.resolve(&cfg.run.masks).display()
         )));
     }
+    if !cfg.run.ground_truth.as_os_str().is_empty() && !cfg.resolve(&cfg.run.ground_truth).is_dir() {
+        return Err(PipelineError::bad(format!("[run] ground_truth: {} is not a directory", cfg.resolve(&cfg.run.ground_truth).display())));
+    }
     if cfg.run.output.as_os_str().is_empty() {
         return Err(PipelineError::bad("[run] output is empty: name an output folder"));
     }
@@ -419,6 +422,14 @@ impl Run<'_> {
             report.left_out.push(LeftOut { name: name.clone(), stage: "bundle_adjustment", reason: reason.clone() });
         }
         report.set_components(&refined);
+        if !cfg.run.ground_truth.as_os_str().is_empty() {
+            let gt_dir = cfg.resolve(&cfg.run.ground_truth);
+            let gt = read_model(&gt_dir).map_err(|e| PipelineError::bad(format!("[run] ground_truth: {e}")))?;
+            let models: Vec<Reconstruction> = refined.iter().map(|c| c.reconstruction.clone()).collect();
+            let eval = gluemap_core::eval::evaluate_components(&gt, &models, gluemap_core::eval::Protocol::Colmap, &[1.0, 3.0, 5.0])
+                .map_err(|e| PipelineError::bad(format!("[run] ground_truth {}: {e}", gt_dir.display())))?;
+            report.evaluation = eval.to_json();
+        }
         report.stage(StageReport::new("bundle_adjustment", t, cached));
         report.total_seconds = start.elapsed().as_secs_f64();
         report.left_out.sort_by(|a, b| a.name.cmp(&b.name));

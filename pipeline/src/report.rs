@@ -64,6 +64,8 @@ pub struct RunReport {
     pub view_graph: Value,
     pub motion_averaging: Value,
     pub refinement: Vec<Value>,
+    /// `gluemap eval`'s report against `[run] ground_truth` (Null without one).
+    pub evaluation: Value,
     pub total_seconds: f64,
 }
 
@@ -81,6 +83,7 @@ impl RunReport {
             view_graph: Value::Null,
             motion_averaging: Value::Null,
             refinement: Vec::new(),
+            evaluation: Value::Null,
             total_seconds: 0.0,
         }
     }
@@ -143,6 +146,7 @@ impl RunReport {
             "view_graph": self.view_graph,
             "motion_averaging": self.motion_averaging,
             "refinement": self.refinement,
+            "evaluation": self.evaluation,
         })
     }
 }

@@ -5,26 +5,15 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use gluemap_tests::{gluemap_binary, run_gluemap};
 use rand::{Rng, SeedableRng};
 
-/// A 16-image turntable rendered once per test process (shared read-only by the tests).
-fn turntable() -> &'static Path {
-    static SCENE: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
-    let (_, dir) = SCENE.get_or_init(|| {
-        let tmp = tempfile::tempdir().unwrap();
-        let dir = tmp.path().join("turntable");
-        let out = run_gluemap(&[
-            "synth", "--scene", "turntable", "--out", dir.to_str().unwrap(), "--images", "16", "--size", "480x360",
-            "--seed", "1",
-        ]);
-        assert_eq!(out.status.code(), Some(0), "synth failed");
-        (tmp, dir)
-    });
-    dir
+/// The bundled example: 24 ray-traced views of a turntable (`gluemap synth --scene turntable
+/// --images 24 --size 640x480 --seed 0`) with exact ground truth, committed in examples/.
+fn turntable() -> PathBuf {
+    gluemap_tests::repo_root().join("examples").join("turntable")
 }
 
 fn write_config(dir: &Path, images: &Path, output: &Path, extra: &str) -> PathBuf {
@@ -64,7 +53,7 @@ fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
 
 #[test]
 fn turntable_reconstructs_accurately_and_deterministically() {
-    let scene = turntable();
+    let scene = &turntable();
     let tmp = tempfile::tempdir().unwrap();
     let out_a = tmp.path().join("a");
     let cfg = write_config(tmp.path(), &scene.join("images"), &out_a, "");
@@ -72,11 +61,14 @@ fn turntable_reconstructs_accurately_and_deterministically() {
     assert_eq!(o.status.code(), Some(0));
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out_a.join("report.json")).unwrap()).unwrap();
-    assert_eq!(report["counts"]["images"], 16, "{report}");
+    assert_eq!(report["counts"]["images"], 24, "{report}");
     let eval = eval_json(&scene.join("gt"), &out_a.join("sparse"));
-    assert_eq!(eval["registered"], 16, "{eval}");
+    assert_eq!(eval["registered"], 24, "{eval}");
+    // Measured 93.5 / 97.8 / 98.7 (release and bench-fast builds); COLMAP's global mapper scores
+    // this kind of scene at 92.9 / 97.6 / 98.6 (bench/synth/results.md).
+    let auc1 = eval["auc"]["1"].as_f64().unwrap();
     let auc5 = eval["auc"]["5"].as_f64().unwrap();
-    assert!(auc5 > 90.0, "AUC@5 {auc5}: {eval}");
+    assert!(auc1 > 90.0 && auc5 > 98.0, "AUC@1 {auc1}, AUC@5 {auc5}: {eval}");
     assert!(out_a.join("database.db").is_file() && out_a.join("sparse/coarse/0/images.bin").is_file());
     for stage in ["features", "matching", "view_graph", "local", "motion_averaging", "bundle_adjustment"] {
         assert!(report["stages"].as_array().unwrap().iter().any(|s| s["name"] == stage), "{stage} missing: {report}");
@@ -125,7 +117,7 @@ fn wait_for_stage(child: &mut std::process::Child, out: &Path, stage: &str) -> b
 
 #[test]
 fn killed_runs_resume_to_the_same_model() {
-    let scene = turntable();
+    let scene = &turntable();
     let tmp = tempfile::tempdir().unwrap();
     let reference = tmp.path().join("reference");
     let cfg_ref = write_config(tmp.path(), &scene.join("images"), &reference, "");

@@ -41,6 +41,18 @@ pub fn run(config: &Path, overrides: &[String], from: Option<String>, quiet: boo
     if !report.left_out.is_empty() {
         println!("{} image(s) left out (reasons in {})", report.left_out.len(), out.join("report.json").display());
     }
+    if let Some(auc) = report.evaluation.get("auc") {
+        let get = |t: &str| auc.get(t).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
+        println!(
+            "against the ground truth {}: {} / {} images registered, AUC@1 {:.2}  AUC@3 {:.2}  AUC@5 {:.2} (relative pose, colmap protocol)",
+            cfg.resolve(&cfg.run.ground_truth).display(),
+            report.evaluation.get("registered").and_then(|v| v.as_u64()).unwrap_or(0),
+            report.evaluation.get("total").and_then(|v| v.as_u64()).unwrap_or(0),
+            get("1"),
+            get("3"),
+            get("5")
+        );
+    }
     println!("report: {} ({:.1} s)", out.join("report.json").display(), report.total_seconds);
     Ok(())
 }

@@ -28,6 +28,7 @@ pub struct RunConfig {
     pub output: PathBuf,
     pub database: PathBuf,
     pub masks: PathBuf,
+    pub ground_truth: PathBuf,
     pub seed: u64,
     pub threads: usize,
     pub write_text: bool,
@@ -35,7 +36,7 @@ pub struct RunConfig {
 
 impl Default for RunConfig {
     fn default() -> Self {
-        Self { images: PathBuf::new(), output: PathBuf::new(), database: PathBuf::new(), masks: PathBuf::new(), seed: 0, threads: 0, write_text: false }
+        Self { images: PathBuf::new(), output: PathBuf::new(), database: PathBuf::new(), masks: PathBuf::new(), ground_truth: PathBuf::new(), seed: 0, threads: 0, write_text: false }
     }
 }
 
@@ -256,6 +257,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("run", "output", "Output folder: database.db, sparse/<k>/, cache/, report.json."),
     ("run", "database", "Existing COLMAP database to import instead of extracting features (empty: extract)."),
     ("run", "masks", "Folder of masks (COLMAP's convention: <masks>/<image name>.png, same size; keypoints on 0 pixels are dropped). Empty: no masks."),
+    ("run", "ground_truth", "A COLMAP model of the true cameras (matched by image name): the run scores its models against it (relative-pose AUC@1/3/5, colmap protocol) and reports the result. Empty: no scoring."),
     ("run", "seed", "Seed of every random choice (RANSAC, sampling, noise)."),
     ("run", "threads", "Worker threads; 0 = all cores."),
     ("run", "write_text", "Also write the final models as COLMAP text files."),
