@@ -99,7 +99,10 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
         )));
     }
     if !cfg.run.ground_truth.as_os_str().is_empty() && !cfg.resolve(&cfg.run.ground_truth).is_dir() {
-        return Err(PipelineError::bad(format!("[run] ground_truth: {} is not a directory", cfg.resolve(&cfg.run.ground_truth).display())));
+        return Err(PipelineError::bad(format!(
+            "[run] ground_truth: {} is not a directory",
+            cfg.resolve(&cfg.run.ground_truth).display()
+        )));
     }
     if cfg.run.output.as_os_str().is_empty() {
         return Err(PipelineError::bad("[run] output is empty: name an output folder"));
@@ -404,7 +407,8 @@ impl Run<'_> {
             let format = if cfg.run.write_text { Some(ModelFormat::Text) } else { None };
             cache::replace_dir_atomic(&sparse, |dir| {
                 for (k, c) in refined.iter().enumerate() {
-                    write_model(&c.reconstruction, &dir.join(k.to_string()), ModelFormat::Binary).failed_in("output")?;
+                    write_model(&c.reconstruction, &dir.join(k.to_string()), ModelFormat::Binary)
+                        .failed_in("output")?;
                     if let Some(f) = format {
                         write_model(&c.reconstruction, &dir.join(k.to_string()), f).failed_in("output")?;
                     }
@@ -426,8 +430,13 @@ impl Run<'_> {
             let gt_dir = cfg.resolve(&cfg.run.ground_truth);
             let gt = read_model(&gt_dir).map_err(|e| PipelineError::bad(format!("[run] ground_truth: {e}")))?;
             let models: Vec<Reconstruction> = refined.iter().map(|c| c.reconstruction.clone()).collect();
-            let eval = gluemap_core::eval::evaluate_components(&gt, &models, gluemap_core::eval::Protocol::Colmap, &[1.0, 3.0, 5.0])
-                .map_err(|e| PipelineError::bad(format!("[run] ground_truth {}: {e}", gt_dir.display())))?;
+            let eval = gluemap_core::eval::evaluate_components(
+                &gt,
+                &models,
+                gluemap_core::eval::Protocol::Colmap,
+                &[1.0, 3.0, 5.0],
+            )
+            .map_err(|e| PipelineError::bad(format!("[run] ground_truth {}: {e}", gt_dir.display())))?;
             report.evaluation = eval.to_json();
         }
         report.stage(StageReport::new("bundle_adjustment", t, cached));
@@ -744,7 +753,9 @@ impl Run<'_> {
         set.stars = stars.iter().filter(|s| s.members.len() >= 2).map(LocalStar::from_reconstruction).collect();
         let added = add_two_view_stars(&mut set, graph, TWO_VIEW_STARS_PER_IMAGE);
         if added > 0 {
-            tracing::info!("{added} two-view star(s) from verified relative poses for images that no local reconstruction holds");
+            tracing::info!(
+                "{added} two-view star(s) from verified relative poses for images that no local reconstruction holds"
+            );
         }
         let ma = &cfg.motion_averaging;
         let mut options = MergeOptions::default();

@@ -4,14 +4,14 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use gluemap_core::pipeline::config::PipelineConfig;
-use gluemap_core::scene::{CameraId, CorrespondenceGraph, Reconstruction};
 use gluemap_core::estimators::global_refinement::{
     refine_reconstruction, DeregistrationReason, GlobalRefinementOptions,
 };
 use gluemap_core::optim::bundle_adjustment::{bundle_adjust, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement};
 use gluemap_core::optim::lm::SolverOptions;
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
+use gluemap_core::pipeline::config::PipelineConfig;
+use gluemap_core::scene::{CameraId, CorrespondenceGraph, Reconstruction};
 use serde_json::{json, Value};
 
 use crate::error::PipelineError;
@@ -70,7 +70,8 @@ fn refine_with_principal_points(
         .map(|(&id, _)| id)
         .collect();
     let mut rec = coarse;
-    let summary = refine_reconstruction(&mut rec, graph, base).map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
+    let summary =
+        refine_reconstruction(&mut rec, graph, base).map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
     if eligible.is_empty() {
         return Ok((rec, summary));
     }
@@ -84,7 +85,14 @@ fn refine_with_principal_points(
         camera_refinement: eligible
             .iter()
             .map(|&id| {
-                (id, IntrinsicsRefinement { focal_length: ba.refine_focal_length, principal_point: true, extra_params: ba.refine_extra_params })
+                (
+                    id,
+                    IntrinsicsRefinement {
+                        focal_length: ba.refine_focal_length,
+                        principal_point: true,
+                        extra_params: ba.refine_extra_params,
+                    },
+                )
             })
             .collect(),
         gauge: Gauge::TwoCamsFromWorld,
@@ -106,7 +114,9 @@ fn refine_with_principal_points(
             (cx - 0.5 * c.width as f64).abs() <= limit && (cy - 0.5 * c.height as f64).abs() <= limit
         })
     });
-    let accept = ba_summary.final_rms_px.is_finite() && centred && (ba.refine_principal_point || gain >= ba.principal_point_min_gain);
+    let accept = ba_summary.final_rms_px.is_finite()
+        && centred
+        && (ba.refine_principal_point || gain >= ba.principal_point_min_gain);
     tracing::info!(
         "principal point of camera(s) {eligible:?}: RMS {:.4} -> {:.4} px (gain {:.1}%), {}",
         ba_summary.initial_rms_px,
@@ -131,8 +141,13 @@ fn recompute_point_errors(rec: &mut Reconstruction) {
         let mut sum = 0.0;
         let mut n = 0usize;
         for t in &p.track {
-            let (Some(im), Some(pose)) = (rec.images.get(&t.image_id), rec.cam_from_world(t.image_id)) else { continue };
-            let (Some(cam), Some(obs)) = (rec.cameras.get(&im.camera_id), im.points2d.get(t.point2d_idx as usize)) else { continue };
+            let (Some(im), Some(pose)) = (rec.images.get(&t.image_id), rec.cam_from_world(t.image_id)) else {
+                continue;
+            };
+            let (Some(cam), Some(obs)) = (rec.cameras.get(&im.camera_id), im.points2d.get(t.point2d_idx as usize))
+            else {
+                continue;
+            };
             let x = pose.transform_point(&p.xyz);
             if let Some(proj) = cam.img_from_cam(&x) {
                 sum += (proj - obs.xy).norm();
@@ -157,11 +172,14 @@ pub fn refine_components(
     progress: Progress,
 ) -> Result<Vec<RefinedComponent>, PipelineError> {
     let ba = &cfg.bundle_adjustment;
-    let kind: LossKind = ba
-        .loss
-        .parse()
-        .map_err(|e| PipelineError::bad(format!("[bundle_adjustment] loss = \"{}\": {e} (the refinement takes a built-in loss)", ba.loss)))?;
-    let loss = BuiltinLoss::new(kind, ba.loss_scale).map_err(|e| PipelineError::bad(format!("[bundle_adjustment] loss_scale: {e}")))?;
+    let kind: LossKind = ba.loss.parse().map_err(|e| {
+        PipelineError::bad(format!(
+            "[bundle_adjustment] loss = \"{}\": {e} (the refinement takes a built-in loss)",
+            ba.loss
+        ))
+    })?;
+    let loss = BuiltinLoss::new(kind, ba.loss_scale)
+        .map_err(|e| PipelineError::bad(format!("[bundle_adjustment] loss_scale: {e}")))?;
     let options = GlobalRefinementOptions {
         loss,
         ba_max_iterations: ba.max_iterations as usize,

@@ -9,7 +9,9 @@ use gluemap_core::pipeline::stages::{ImagePair, Star};
 use gluemap_core::scene::{CorrespondenceGraph, ImageId};
 use serde_json::{json, Value};
 
-use gluemap_core::estimators::view_graph::{build_stars, dynamic_threshold, DynamicThresholdOptions, ScoredPair, StarOptions};
+use gluemap_core::estimators::view_graph::{
+    build_stars, dynamic_threshold, DynamicThresholdOptions, ScoredPair, StarOptions,
+};
 
 use crate::cache::Hasher;
 use crate::error::PipelineError;
@@ -76,7 +78,8 @@ pub fn build_view_graph(graph: &CorrespondenceGraph, cfg: &PipelineConfig) -> Re
         min_threshold: ps.min_threshold,
         step: ps.threshold_step,
     };
-    let vg = dynamic_threshold(&ids, &scored, &options).map_err(|e| PipelineError::bad(format!("[pair_scoring]: {e}")))?;
+    let vg =
+        dynamic_threshold(&ids, &scored, &options).map_err(|e| PipelineError::bad(format!("[pair_scoring]: {e}")))?;
     let sequential_edges: Vec<ImagePair> = if cfg.retrieval.sequential {
         let mut by_name: Vec<(&str, ImageId)> = graph.images.values().map(|i| (i.name.as_str(), i.image_id)).collect();
         by_name.sort();
@@ -91,7 +94,10 @@ pub fn build_view_graph(graph: &CorrespondenceGraph, cfg: &PipelineConfig) -> Re
         .map_err(|e| PipelineError::bad(format!("[view_graph]: {e}")))?;
     let mut left_out = BTreeMap::new();
     for id in &vg.isolated {
-        left_out.insert(*id, format!("no verified pair scoring above the lowest view-graph threshold ({})", ps.min_threshold));
+        left_out.insert(
+            *id,
+            format!("no verified pair scoring above the lowest view-graph threshold ({})", ps.min_threshold),
+        );
     }
     for c in &vg.components {
         if c.len() == 2 {

@@ -59,8 +59,7 @@ fn turntable_reconstructs_accurately_and_deterministically() {
     let cfg = write_config(tmp.path(), &scene.join("images"), &out_a, "");
     let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0));
-    let report: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out_a.join("report.json")).unwrap()).unwrap();
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out_a.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["counts"]["images"], 24, "{report}");
     let eval = eval_json(&scene.join("gt"), &out_a.join("sparse"));
     assert_eq!(eval["registered"], 24, "{eval}");
@@ -82,8 +81,7 @@ fn turntable_reconstructs_accurately_and_deterministically() {
 
     // A rerun finds every stage in the cache and leaves the model as it was.
     assert_eq!(run_gluemap(&["--config", cfg_b.to_str().unwrap()]).status.code(), Some(0));
-    let report: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out_b.join("report.json")).unwrap()).unwrap();
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out_b.join("report.json")).unwrap()).unwrap();
     for s in report["stages"].as_array().unwrap() {
         if s["name"] != "view_graph" {
             assert_eq!(s["cached"], true, "{s}");
@@ -192,7 +190,11 @@ fn bad_input_exits_2_and_keeps_the_users_files() {
     std::fs::write(&bogus, b"SQLite format 3\0garbage").unwrap();
     let before = std::fs::read(&bogus).unwrap();
     let cfg = tmp.path().join("db.toml");
-    std::fs::write(&cfg, format!("[run]\ndatabase = \"{}\"\noutput = \"{}\"\n", bogus.display(), tmp.path().join("o4").display())).unwrap();
+    std::fs::write(
+        &cfg,
+        format!("[run]\ndatabase = \"{}\"\noutput = \"{}\"\n", bogus.display(), tmp.path().join("o4").display()),
+    )
+    .unwrap();
     let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(std::fs::read(&bogus).unwrap(), before, "the source database was changed");
