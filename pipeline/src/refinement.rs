@@ -56,10 +56,15 @@ fn refine_with_principal_points(
             *images_per_camera.entry(im.camera_id).or_default() += 1;
         }
     }
+    let mut rec = coarse;
+    let summary =
+        refine_reconstruction(&mut rec, graph, base).map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
+    // Eligibility from the refined focal length: the initial guess (1.2 · max(w, h)) says
+    // nothing about a long lens.
     let eligible: BTreeSet<CameraId> = images_per_camera
         .iter()
         .filter(|(id, &n)| {
-            let wide = coarse.cameras.get(id).is_some_and(|c| {
+            let wide = rec.cameras.get(id).is_some_and(|c| {
                 let half = 0.5 * c.width.max(c.height) as f64;
                 2.0 * (half / c.mean_focal_length()).atan().to_degrees() >= ba.principal_point_min_fov_deg
             });
@@ -69,9 +74,6 @@ fn refine_with_principal_points(
         })
         .map(|(&id, _)| id)
         .collect();
-    let mut rec = coarse;
-    let summary =
-        refine_reconstruction(&mut rec, graph, base).map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
     if eligible.is_empty() {
         return Ok((rec, summary));
     }

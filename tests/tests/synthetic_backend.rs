@@ -102,7 +102,7 @@ fn doppelganger_twin_sees_the_same_scene() {
     let star = &b.stars(4, 0.05)[0];
     let sim = b.simulate(star).unwrap();
     assert_eq!(sim.doppelgangers.len(), star.members.len() - 1);
-    let centre = gt.cam_from_world(star.center()).unwrap();
+    let centre = gt.cam_from_world(star.members[0]).unwrap();
     for (k, &(id, sym)) in sim.doppelgangers.iter().enumerate() {
         let member = &sim.reconstruction.members[k + 1];
         assert_eq!(member.image_id, id);
