@@ -170,10 +170,12 @@ mod tests {
     #[test]
     fn documented_values() {
         let s = GeometricPairScorer::default();
-        assert!((s.score_counts(100, 200) - (1.0 - (-2.0f64).exp())).abs() < 1e-12);
-        assert!(s.score_counts(100, 200) > 0.8, "well-supported pairs pass the initial threshold");
+        // τ = 15: 30 inliers at a healthy ratio → 1 − e⁻² ≈ 0.865.
+        assert!((s.score_counts(30, 60) - (1.0 - (-2.0f64).exp())).abs() < 1e-12);
+        assert!(s.score_counts(30, 60) > 0.8, "well-supported pairs pass the initial threshold");
+        assert!(s.score_counts(20, 40) < 0.8, "weak pairs enter only to connect the graph");
         // Inlier ratio 5 %: penalised by a factor 0.2.
-        assert!((s.score_counts(100, 2000) - 0.2 * (1.0 - (-2.0f64).exp())).abs() < 1e-12);
+        assert!((s.score_counts(30, 600) - 0.2 * (1.0 - (-2.0f64).exp())).abs() < 1e-12);
     }
 
     #[test]
