@@ -854,25 +854,33 @@ fn fix_three_points(point_block: &BTreeMap<Point3DId, BlockId>, problem: &mut Pr
 
 /// `(rms real, rms virtual, failed standard projections)` at the problem's current values.
 fn rms(problem: &Problem, obs: &[Obs]) -> (f64, f64, usize) {
-    let (sr, nr, sv, nv, failed) = obs
-        .par_iter()
-        .map(|o| {
-            let mut params: [&[f64]; 4] = [&[]; 4];
-            for (k, &b) in o.blocks.iter().enumerate() {
-                params[k] = problem.values(b);
-            }
-            let params = &params[..o.blocks.len()];
-            let mut r = [0.0; 2];
-            let ok = o.cost.evaluate(params, &mut r, None);
-            let sq = if ok { r[0] * r[0] + r[1] * r[1] } else { 0.0 };
-            let failed = !o.virtual_ && o.cost.point_in_camera(params)[2] < f64::EPSILON;
-            if o.virtual_ {
-                (0.0, 0usize, sq, 1usize, 0usize)
-            } else {
-                (sq, 1, 0.0, 0, failed as usize)
-            }
+    // Fixed chunks reduced in order: the summary RMS does not depend on the schedule.
+    let parts: Vec<(f64, usize, f64, usize, usize)> = obs
+        .par_chunks(super::lm::SUM_CHUNK)
+        .map(|chunk| {
+            chunk
+                .iter()
+                .map(|o| {
+                    let mut params: [&[f64]; 4] = [&[]; 4];
+                    for (k, &b) in o.blocks.iter().enumerate() {
+                        params[k] = problem.values(b);
+                    }
+                    let params = &params[..o.blocks.len()];
+                    let mut r = [0.0; 2];
+                    let ok = o.cost.evaluate(params, &mut r, None);
+                    let sq = if ok { r[0] * r[0] + r[1] * r[1] } else { 0.0 };
+                    let failed = !o.virtual_ && o.cost.point_in_camera(params)[2] < f64::EPSILON;
+                    if o.virtual_ {
+                        (0.0, 0usize, sq, 1usize, 0usize)
+                    } else {
+                        (sq, 1, 0.0, 0, failed as usize)
+                    }
+                })
+                .fold((0.0, 0, 0.0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3, a.4 + b.4))
         })
-        .reduce(|| (0.0, 0, 0.0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3, a.4 + b.4));
+        .collect();
+    let (sr, nr, sv, nv, failed) =
+        parts.iter().fold((0.0, 0, 0.0, 0, 0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3, a.4 + b.4));
     let f = |s: f64, n: usize| if n == 0 { 0.0 } else { (s / n as f64).sqrt() };
     (f(sr, nr), f(sv, nv), failed)
 }

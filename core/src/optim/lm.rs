@@ -487,8 +487,30 @@ fn variable_norm(p: &Program, x: &[f64]) -> f64 {
 }
 
 fn norm(v: &[f64]) -> f64 {
-    v.par_iter().map(|x| x * x).sum::<f64>().sqrt()
+    deterministic_sum(v.len(), |i| v[i] * v[i]).sqrt()
 }
+
+/// `Σ_{i<n} f(i)` in parallel with a result that does not depend on the thread count or the
+/// schedule: fixed chunks of [`SUM_CHUNK`] terms summed in order, then the chunk sums in order.
+/// (Rayon's `sum()` associates by its adaptive splitting, which varies from run to run: two runs
+/// of the same bundle adjustment could then take different steps.)
+pub fn deterministic_sum(n: usize, f: impl Fn(usize) -> f64 + Sync) -> f64 {
+    let chunks = n.div_ceil(SUM_CHUNK);
+    let parts: Vec<f64> = (0..chunks)
+        .into_par_iter()
+        .map(|c| {
+            let mut s = 0.0;
+            for i in c * SUM_CHUNK..((c + 1) * SUM_CHUNK).min(n) {
+                s += f(i);
+            }
+            s
+        })
+        .collect();
+    parts.iter().sum()
+}
+
+/// Terms per chunk of [`deterministic_sum`].
+pub const SUM_CHUNK: usize = 1024;
 
 /// Multiplies the stored Jacobian's columns by the Jacobi scaling (iteration 0 only).
 fn apply_scale_to_jacobian(p: &Program, jac: &mut [f64], scale: &[f64]) {
@@ -513,42 +535,39 @@ fn apply_scale_to_jacobian(p: &Program, jac: &mut [f64], scale: &[f64]) {
 
 /// `L = −(J y)ᵀ (f + J y / 2)`, in parallel over residual blocks.
 fn model_cost_change(p: &Program, jac: &[f64], res: &[f64], y: &[f64]) -> f64 {
-    (0..p.num_residual_blocks())
-        .into_par_iter()
-        .map(|pos| {
-            let r = p.order[pos];
-            let m = p.res_m[r];
-            let mut jy = [0.0f64; 16];
-            let mut heap;
-            let jy: &mut [f64] = if m <= 16 {
-                &mut jy[..m]
-            } else {
-                heap = vec![0.0; m];
-                &mut heap
-            };
-            for s in &p.slots[p.slot_start[r]..p.slot_start[r + 1]] {
-                if s.jac_offset == super::program::NONE {
-                    continue;
-                }
-                let fs = p.free_size[s.block];
-                let fo = p.free_offset[s.block];
-                let blk = &jac[s.jac_offset..s.jac_offset + m * fs];
-                for i in 0..m {
-                    let mut acc = 0.0;
-                    for k in 0..fs {
-                        acc += blk[i * fs + k] * y[fo + k];
-                    }
-                    jy[i] += acc;
-                }
+    deterministic_sum(p.num_residual_blocks(), |pos| {
+        let r = p.order[pos];
+        let m = p.res_m[r];
+        let mut jy = [0.0f64; 16];
+        let mut heap;
+        let jy: &mut [f64] = if m <= 16 {
+            &mut jy[..m]
+        } else {
+            heap = vec![0.0; m];
+            &mut heap
+        };
+        for s in &p.slots[p.slot_start[r]..p.slot_start[r + 1]] {
+            if s.jac_offset == super::program::NONE {
+                continue;
             }
-            let f = &res[p.res_range(r)];
-            let mut out = 0.0;
+            let fs = p.free_size[s.block];
+            let fo = p.free_offset[s.block];
+            let blk = &jac[s.jac_offset..s.jac_offset + m * fs];
             for i in 0..m {
-                out -= jy[i] * (f[i] + 0.5 * jy[i]);
+                let mut acc = 0.0;
+                for k in 0..fs {
+                    acc += blk[i * fs + k] * y[fo + k];
+                }
+                jy[i] += acc;
             }
-            out
-        })
-        .sum()
+        }
+        let f = &res[p.res_range(r)];
+        let mut out = 0.0;
+        for i in 0..m {
+            out -= jy[i] * (f[i] + 0.5 * jy[i]);
+        }
+        out
+    })
 }
 
 /// Ceres' `gradient_max_norm` from the scaled gradient (`g = g_scaled / s`).

@@ -183,7 +183,10 @@ mod tests {
                     let fd1 = (loss.rho(s + h)[0] - loss.rho(s - h)[0]) / (2.0 * h);
                     let fd2 = (loss.rho(s + h)[1] - loss.rho(s - h)[1]) / (2.0 * h);
                     assert!((d1 - fd1).abs() <= 1e-6 * d1.abs().max(1.0), "{kind} a={scale} s={s}: rho' {d1} vs {fd1}");
-                    assert!((d2 - fd2).abs() <= 1e-5 * d2.abs().max(1e-3), "{kind} a={scale} s={s}: rho'' {d2} vs {fd2}");
+                    assert!(
+                        (d2 - fd2).abs() <= 1e-5 * d2.abs().max(1e-3),
+                        "{kind} a={scale} s={s}: rho'' {d2} vs {fd2}"
+                    );
                 }
             }
         }

@@ -1481,7 +1481,7 @@ impl SchurSolver {
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     if a.len() > 16384 {
-        a.par_iter().zip(b.par_iter()).map(|(x, y)| x * y).sum()
+        super::lm::deterministic_sum(a.len(), |i| a[i] * b[i])
     } else {
         a.iter().zip(b).map(|(x, y)| x * y).sum()
     }

@@ -36,7 +36,16 @@ pub struct RunConfig {
 
 impl Default for RunConfig {
     fn default() -> Self {
-        Self { images: PathBuf::new(), output: PathBuf::new(), database: PathBuf::new(), masks: PathBuf::new(), ground_truth: PathBuf::new(), seed: 0, threads: 0, write_text: false }
+        Self {
+            images: PathBuf::new(),
+            output: PathBuf::new(),
+            database: PathBuf::new(),
+            masks: PathBuf::new(),
+            ground_truth: PathBuf::new(),
+            seed: 0,
+            threads: 0,
+            write_text: false,
+        }
     }
 }
 
@@ -105,7 +114,13 @@ pub struct RetrievalConfig {
 
 impl Default for RetrievalConfig {
     fn default() -> Self {
-        Self { retriever: "auto".into(), exhaustive_max_images: 100, num_neighbors: 100, sequential: false, sequential_window: 30 }
+        Self {
+            retriever: "auto".into(),
+            exhaustive_max_images: 100,
+            num_neighbors: 100,
+            sequential: false,
+            sequential_window: 30,
+        }
     }
 }
 
@@ -122,7 +137,13 @@ pub struct PairScoringConfig {
 
 impl Default for PairScoringConfig {
     fn default() -> Self {
-        Self { scorer: "geometric".into(), weights: PathBuf::new(), initial_threshold: 0.8, min_threshold: 0.2, threshold_step: 0.1 }
+        Self {
+            scorer: "geometric".into(),
+            weights: PathBuf::new(),
+            initial_threshold: 0.8,
+            min_threshold: 0.2,
+            threshold_step: 0.1,
+        }
     }
 }
 
@@ -153,7 +174,13 @@ pub struct LocalConfig {
 
 impl Default for LocalConfig {
     fn default() -> Self {
-        Self { backend: "classical".into(), weights: PathBuf::new(), device: "cpu".into(), tracker: "none".into(), options: toml::Table::new() }
+        Self {
+            backend: "classical".into(),
+            weights: PathBuf::new(),
+            device: "cpu".into(),
+            tracker: "none".into(),
+            options: toml::Table::new(),
+        }
     }
 }
 
@@ -367,14 +394,19 @@ impl PipelineConfig {
 
     fn deserialize_table(table: &toml::Table, text: &str, path: &Path) -> Result<Self, ConfigError> {
         // Re-parse from text for spans when the table is the file itself; otherwise from the table.
-        let rendered = toml::to_string(table).map_err(|e| ConfigError::Invalid { path: path.to_path_buf(), message: e.to_string() })?;
-        let source = if toml::from_str::<toml::Table>(text).ok().as_ref() == Some(table) { text } else { rendered.as_str() };
+        let rendered = toml::to_string(table)
+            .map_err(|e| ConfigError::Invalid { path: path.to_path_buf(), message: e.to_string() })?;
+        let source =
+            if toml::from_str::<toml::Table>(text).ok().as_ref() == Some(table) { text } else { rendered.as_str() };
         toml::from_str::<PipelineConfig>(source).map_err(|e| {
             let (line, column) = e.span().map(|s| line_col(source, s.start)).unwrap_or((0, 0));
             if std::ptr::eq(source, text) {
                 ConfigError::Parse { path: path.to_path_buf(), line, column, message: e.message().to_string() }
             } else {
-                ConfigError::Invalid { path: path.to_path_buf(), message: format!("after --set overrides: {}", e.message()) }
+                ConfigError::Invalid {
+                    path: path.to_path_buf(),
+                    message: format!("after --set overrides: {}", e.message()),
+                }
             }
         })
     }
@@ -420,7 +452,8 @@ impl PipelineConfig {
 
     /// Reads and parses a config file, then applies the overrides.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
         Self::from_toml_str(&text, path, overrides)
     }
 
@@ -428,7 +461,8 @@ impl PipelineConfig {
     pub fn defaults_with(overrides: &[String]) -> Result<Self, ConfigError> {
         let mut table = Self::defaults_table();
         Self::apply_overrides(&mut table, overrides)?;
-        let text = toml::to_string(&table).map_err(|e| ConfigError::Invalid { path: "<defaults>".into(), message: e.to_string() })?;
+        let text = toml::to_string(&table)
+            .map_err(|e| ConfigError::Invalid { path: "<defaults>".into(), message: e.to_string() })?;
         Self::from_toml_str(&text, Path::new("<defaults>"), &[])
     }
 
@@ -490,7 +524,10 @@ mod tests {
         }
         for (section, key, _) in KEY_DOCS {
             if !key.is_empty() {
-                assert!(defaults.get(*section).and_then(|s| s.get(*key)).is_some(), "doc for missing key {section}.{key}");
+                assert!(
+                    defaults.get(*section).and_then(|s| s.get(*key)).is_some(),
+                    "doc for missing key {section}.{key}"
+                );
             }
         }
     }
@@ -527,7 +564,12 @@ mod tests {
         let cfg = PipelineConfig::from_toml_str(
             text,
             Path::new("/cfg/p.toml"),
-            &["local.backend=vggt".into(), "run.seed=42".into(), "bundle_adjustment.loss_scale=2.5".into(), "local.options.patch=14".into()],
+            &[
+                "local.backend=vggt".into(),
+                "run.seed=42".into(),
+                "bundle_adjustment.loss_scale=2.5".into(),
+                "local.options.patch=14".into(),
+            ],
         )
         .unwrap();
         assert_eq!(cfg.local.backend, "vggt");

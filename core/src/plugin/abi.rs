@@ -128,7 +128,10 @@ fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
 ///
 /// # Safety
 /// `config_toml` is null or a valid NUL-terminated string; `error` as in [`ErrorBuffer::write`].
-pub unsafe extern "C" fn loss_create<T: LossPlugin>(config_toml: *const c_char, error: *mut ErrorBuffer) -> *mut c_void {
+pub unsafe extern "C" fn loss_create<T: LossPlugin>(
+    config_toml: *const c_char,
+    error: *mut ErrorBuffer,
+) -> *mut c_void {
     let result = catch_unwind(AssertUnwindSafe(|| {
         let text = if config_toml.is_null() {
             ""
@@ -165,7 +168,12 @@ pub unsafe extern "C" fn loss_destroy<T: LossPlugin>(state: *mut c_void) {
 ///
 /// # Safety
 /// `state` was returned by [`loss_create::<T>`]; `out` points to 3 writable doubles.
-pub unsafe extern "C" fn loss_evaluate<T: LossPlugin>(state: *const c_void, s: f64, out: *mut f64, error: *mut ErrorBuffer) -> i32 {
+pub unsafe extern "C" fn loss_evaluate<T: LossPlugin>(
+    state: *const c_void,
+    s: f64,
+    out: *mut f64,
+    error: *mut ErrorBuffer,
+) -> i32 {
     if state.is_null() || out.is_null() {
         unsafe { ErrorBuffer::write(error, "null state or output pointer") };
         return status::ERROR;
@@ -201,16 +209,17 @@ macro_rules! export_loss_plugin {
                 struct_size: ::std::mem::size_of::<$crate::plugin::abi::LossVTable>() as u32,
                 evaluate: $crate::plugin::abi::loss_evaluate::<$ty>,
             };
-            static GLUEMAP_PLUGIN_DESCRIPTOR: $crate::plugin::abi::PluginDescriptor = $crate::plugin::abi::PluginDescriptor {
-                abi_version: $crate::plugin::abi::ABI_VERSION,
-                struct_size: ::std::mem::size_of::<$crate::plugin::abi::PluginDescriptor>() as u32,
-                kind: $crate::plugin::abi::kind::ROBUST_LOSS,
-                name: ($name as &'static ::std::ffi::CStr).as_ptr(),
-                description: ($description as &'static ::std::ffi::CStr).as_ptr(),
-                create: $crate::plugin::abi::loss_create::<$ty>,
-                destroy: $crate::plugin::abi::loss_destroy::<$ty>,
-                vtable: &GLUEMAP_LOSS_VTABLE as *const $crate::plugin::abi::LossVTable as *const ::std::ffi::c_void,
-            };
+            static GLUEMAP_PLUGIN_DESCRIPTOR: $crate::plugin::abi::PluginDescriptor =
+                $crate::plugin::abi::PluginDescriptor {
+                    abi_version: $crate::plugin::abi::ABI_VERSION,
+                    struct_size: ::std::mem::size_of::<$crate::plugin::abi::PluginDescriptor>() as u32,
+                    kind: $crate::plugin::abi::kind::ROBUST_LOSS,
+                    name: ($name as &'static ::std::ffi::CStr).as_ptr(),
+                    description: ($description as &'static ::std::ffi::CStr).as_ptr(),
+                    create: $crate::plugin::abi::loss_create::<$ty>,
+                    destroy: $crate::plugin::abi::loss_destroy::<$ty>,
+                    vtable: &GLUEMAP_LOSS_VTABLE as *const $crate::plugin::abi::LossVTable as *const ::std::ffi::c_void,
+                };
             #[unsafe(no_mangle)]
             pub extern "C" fn gluemap_plugin_entry() -> *const $crate::plugin::abi::PluginDescriptor {
                 &GLUEMAP_PLUGIN_DESCRIPTOR

@@ -23,7 +23,11 @@ pub struct LoadedPlugin {
 
 impl std::fmt::Debug for LoadedPlugin {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("LoadedPlugin").field("path", &self.path).field("name", &self.name).field("kind", &self.kind).finish()
+        f.debug_struct("LoadedPlugin")
+            .field("path", &self.path)
+            .field("name", &self.name)
+            .field("kind", &self.kind)
+            .finish()
     }
 }
 
@@ -47,24 +51,33 @@ pub fn load_plugin(path: &Path) -> Result<LoadedPlugin, PluginError> {
         .map_err(|e| PluginError::Load { path: path.to_path_buf(), message: e.to_string() })?;
     // Never unload: states and function pointers may outlive any handle we could keep.
     let library: &'static libloading::Library = Box::leak(Box::new(library));
-    let entry: libloading::Symbol<'static, unsafe extern "C" fn() -> *const PluginDescriptor> = unsafe {
-        library.get(abi::ENTRY_SYMBOL)
-    }
-    .map_err(|_| PluginError::MissingSymbol {
-        path: path.to_path_buf(),
-        symbol: String::from_utf8_lossy(&abi::ENTRY_SYMBOL[..abi::ENTRY_SYMBOL.len() - 1]).into_owned(),
-    })?;
+    let entry: libloading::Symbol<'static, unsafe extern "C" fn() -> *const PluginDescriptor> =
+        unsafe { library.get(abi::ENTRY_SYMBOL) }.map_err(|_| PluginError::MissingSymbol {
+            path: path.to_path_buf(),
+            symbol: String::from_utf8_lossy(&abi::ENTRY_SYMBOL[..abi::ENTRY_SYMBOL.len() - 1]).into_owned(),
+        })?;
     let descriptor = unsafe { entry() };
     let Some(descriptor) = (unsafe { descriptor.as_ref() }) else {
-        return Err(PluginError::Invalid { path: path.to_path_buf(), message: "entry returned a null descriptor".into() });
+        return Err(PluginError::Invalid {
+            path: path.to_path_buf(),
+            message: "entry returned a null descriptor".into(),
+        });
     };
     if descriptor.abi_version != abi::ABI_VERSION {
-        return Err(PluginError::AbiMismatch { path: path.to_path_buf(), found: descriptor.abi_version, expected: abi::ABI_VERSION });
+        return Err(PluginError::AbiMismatch {
+            path: path.to_path_buf(),
+            found: descriptor.abi_version,
+            expected: abi::ABI_VERSION,
+        });
     }
     if (descriptor.struct_size as usize) < std::mem::size_of::<PluginDescriptor>() {
         return Err(PluginError::Invalid {
             path: path.to_path_buf(),
-            message: format!("descriptor is {} bytes, ABI v1 needs {}", descriptor.struct_size, std::mem::size_of::<PluginDescriptor>()),
+            message: format!(
+                "descriptor is {} bytes, ABI v1 needs {}",
+                descriptor.struct_size,
+                std::mem::size_of::<PluginDescriptor>()
+            ),
         });
     }
     let read_str = |p: *const c_char, what: &str| -> Result<String, PluginError> {
@@ -92,7 +105,12 @@ impl LoadedPlugin {
     /// Errors with [`PluginError::WrongKind`] unless this plugin fills `wanted`.
     pub fn expect_kind(&self, wanted: PluginKind) -> Result<(), PluginError> {
         if self.kind != wanted {
-            return Err(PluginError::WrongKind { path: self.path.clone(), name: self.name.clone(), found: self.kind, expected: wanted });
+            return Err(PluginError::WrongKind {
+                path: self.path.clone(),
+                name: self.name.clone(),
+                found: self.kind,
+                expected: wanted,
+            });
         }
         Ok(())
     }
@@ -102,10 +120,15 @@ impl LoadedPlugin {
         self.expect_kind(PluginKind::RobustLoss)?;
         let vtable = unsafe { &*(self.descriptor.vtable as *const LossVTable) };
         if (vtable.struct_size as usize) < std::mem::size_of::<LossVTable>() {
-            return Err(PluginError::Invalid { path: self.path.clone(), message: "loss vtable too small for ABI v1".into() });
+            return Err(PluginError::Invalid {
+                path: self.path.clone(),
+                message: "loss vtable too small for ABI v1".into(),
+            });
         }
-        let text = CString::new(toml::to_string(config).unwrap_or_default())
-            .map_err(|_| PluginError::Invalid { path: self.path.clone(), message: "config contains a NUL byte".into() })?;
+        let text = CString::new(toml::to_string(config).unwrap_or_default()).map_err(|_| PluginError::Invalid {
+            path: self.path.clone(),
+            message: "config contains a NUL byte".into(),
+        })?;
         let (state, msg) = call_with_error_buffer(|err| unsafe { (self.descriptor.create)(text.as_ptr(), err) });
         if state.is_null() {
             return Err(PluginError::Create { name: self.name.clone(), message: msg });
@@ -129,11 +152,15 @@ unsafe impl Sync for DynamicLoss {}
 impl RobustLoss for DynamicLoss {
     fn evaluate(&self, s: f64) -> Result<[f64; 3], LossError> {
         let mut out = [0.0f64; 3];
-        let (code, msg) = call_with_error_buffer(|err| unsafe { (self.vtable.evaluate)(self.state, s, out.as_mut_ptr(), err) });
+        let (code, msg) =
+            call_with_error_buffer(|err| unsafe { (self.vtable.evaluate)(self.state, s, out.as_mut_ptr(), err) });
         if code == abi::status::OK {
             Ok(out)
         } else {
-            Err(LossError { loss: self.name.clone(), message: if msg.is_empty() { format!("status {code}") } else { msg } })
+            Err(LossError {
+                loss: self.name.clone(),
+                message: if msg.is_empty() { format!("status {code}") } else { msg },
+            })
         }
     }
 

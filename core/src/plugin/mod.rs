@@ -164,7 +164,11 @@ impl PluginRegistry {
     }
 
     /// A feature extractor by name (built-ins registered with [`register_builtin`]).
-    pub fn create_feature_extractor(&self, name: &str, cfg: &PipelineConfig) -> Result<Box<dyn FeatureExtractor>, PluginError> {
+    pub fn create_feature_extractor(
+        &self,
+        name: &str,
+        cfg: &PipelineConfig,
+    ) -> Result<Box<dyn FeatureExtractor>, PluginError> {
         match self.find_builtin(PluginKind::FeatureExtractor, name)? {
             BuiltinFactory::FeatureExtractor(create) => create(cfg),
             _ => unreachable!("find_builtin returns the asked kind"),

@@ -42,7 +42,14 @@ pub struct Camera {
 impl Camera {
     /// A camera with COLMAP's default parameters for `model`.
     pub fn new(camera_id: CameraId, model: CameraModelId, focal_length: f64, width: u64, height: u64) -> Self {
-        Self { camera_id, model, width, height, params: model.default_params(focal_length, width, height), has_prior_focal_length: false }
+        Self {
+            camera_id,
+            model,
+            width,
+            height,
+            params: model.default_params(focal_length, width, height),
+            has_prior_focal_length: false,
+        }
     }
 
     /// Checks the parameter count and that every value is finite.
@@ -57,7 +64,12 @@ impl Camera {
             ));
         }
         if let Some(i) = self.params.iter().position(|v| !v.is_finite()) {
-            return Err(format!("camera {} parameter {} ({}) is not finite", self.camera_id, i, self.model.param_names()[i]));
+            return Err(format!(
+                "camera {} parameter {} ({}) is not finite",
+                self.camera_id,
+                i,
+                self.model.param_names()[i]
+            ));
         }
         Ok(())
     }

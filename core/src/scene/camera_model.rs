@@ -111,7 +111,11 @@ impl CameraModelId {
     /// Indices of the focal length parameter(s) (one for the SIMPLE_* and RADIAL* models).
     pub fn focal_length_idxs(self) -> &'static [usize] {
         match self {
-            Self::SimplePinhole | Self::SimpleRadial | Self::Radial | Self::SimpleRadialFisheye | Self::RadialFisheye => &[0],
+            Self::SimplePinhole
+            | Self::SimpleRadial
+            | Self::Radial
+            | Self::SimpleRadialFisheye
+            | Self::RadialFisheye => &[0],
             _ => &[0, 1],
         }
     }
@@ -158,7 +162,11 @@ impl fmt::Display for CameraModelId {
 impl FromStr for CameraModelId {
     type Err = CameraModelError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        ALL_CAMERA_MODELS.iter().copied().find(|m| m.name() == s).ok_or_else(|| CameraModelError::UnknownName(s.to_string()))
+        ALL_CAMERA_MODELS
+            .iter()
+            .copied()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| CameraModelError::UnknownName(s.to_string()))
     }
 }
 

@@ -102,7 +102,8 @@ mod tests {
         let mut g = CorrespondenceGraph::default();
         g.cameras.insert(1, Camera::new(1, CameraModelId::SimplePinhole, 100.0, 64, 48));
         for id in [1, 2] {
-            g.images.insert(id, GraphImage { image_id: id, name: format!("{id}.png"), camera_id: 1, keypoints: vec![] });
+            g.images
+                .insert(id, GraphImage { image_id: id, name: format!("{id}.png"), camera_id: 1, keypoints: vec![] });
         }
         let pose = Rigid3::new(UnitQuaternion::from_euler_angles(0.1, 0.0, 0.0), Vector3::new(1.0, 0.0, 0.0));
         g.pairs.insert(

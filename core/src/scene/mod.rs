@@ -14,11 +14,11 @@ pub mod rig;
 pub mod rigid3;
 
 pub use camera::{index_from_pixel, pixel_center_from_index, Camera, CameraId};
-pub use correspondence_graph::{CorrespondenceGraph, GraphImage, PairGeometry};
 pub use camera_model::{CameraModelError, CameraModelId, ALL_CAMERA_MODELS};
-pub use projection::{ParamJacobian, UndistortError, MAX_NUM_PARAMS};
+pub use correspondence_graph::{CorrespondenceGraph, GraphImage, PairGeometry};
 pub use image::{Image, ImageId, Point2D, Point2DIdx};
 pub use point3d::{Point3D, Point3DId, TrackElement};
+pub use projection::{ParamJacobian, UndistortError, MAX_NUM_PARAMS};
 pub use reconstruction::{ConsistencyError, Reconstruction};
 pub use rig::{DataId, Frame, FrameId, Rig, RigId, SensorId, SensorType};
 pub use rigid3::{Rigid3, Sim3};

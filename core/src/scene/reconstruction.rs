@@ -194,7 +194,9 @@ impl Reconstruction {
                 errs.push(ConsistencyError::MissingCamera { image_id: image.image_id, camera_id: image.camera_id });
             }
             match self.frames.get(&image.frame_id) {
-                None => errs.push(ConsistencyError::MissingFrame { image_id: image.image_id, frame_id: image.frame_id }),
+                None => {
+                    errs.push(ConsistencyError::MissingFrame { image_id: image.image_id, frame_id: image.frame_id })
+                }
                 Some(frame) => {
                     if let Some(rig) = self.rigs.get(&frame.rig_id) {
                         if !rig.has_sensor(SensorId::camera(image.camera_id)) {
@@ -347,7 +349,10 @@ mod tests {
                 frame_id: 0,
                 points2d: vec![Point2D { xy: Vector2::new(10.0, 20.0), point3d_id: Some(7) }],
             };
-            let pose = Rigid3::new(UnitQuaternion::from_euler_angles(0.0, 0.1 * id as f64, 0.0), Vector3::new(id as f64, 0.0, 0.0));
+            let pose = Rigid3::new(
+                UnitQuaternion::from_euler_angles(0.0, 0.1 * id as f64, 0.0),
+                Vector3::new(id as f64, 0.0, 0.0),
+            );
             rec.add_image_with_trivial_frame(image, Some(pose));
         }
         rec.points3d.insert(

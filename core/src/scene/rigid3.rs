@@ -132,7 +132,8 @@ impl Sim3 {
     pub fn transform_cam_from_world(&self, cam_from_a: &Rigid3) -> Rigid3 {
         let a_from_b = self.inverse();
         let rotation = cam_from_a.rotation * a_from_b.rotation;
-        let translation = (cam_from_a.rotation * a_from_b.translation) * self.scale + cam_from_a.translation * self.scale;
+        let translation =
+            (cam_from_a.rotation * a_from_b.translation) * self.scale + cam_from_a.translation * self.scale;
         Rigid3 { rotation, translation }
     }
 }
@@ -167,7 +168,11 @@ mod tests {
 
     #[test]
     fn sim3_maps_camera_consistently() {
-        let s = Sim3 { scale: 2.5, rotation: UnitQuaternion::from_euler_angles(0.2, 0.1, -0.3), translation: Vector3::new(1.0, 2.0, 3.0) };
+        let s = Sim3 {
+            scale: 2.5,
+            rotation: UnitQuaternion::from_euler_angles(0.2, 0.1, -0.3),
+            translation: Vector3::new(1.0, 2.0, 3.0),
+        };
         let cam = Rigid3::new(UnitQuaternion::from_euler_angles(-0.5, 0.4, 0.2), Vector3::new(0.3, -0.1, 4.0));
         let x_a = Vector3::new(0.7, -1.2, 2.2);
         let x_b = s.transform_point(&x_a);
