@@ -7,7 +7,9 @@ use std::collections::{BTreeMap, BTreeSet};
 use gluemap_core::estimators::global_refinement::{
     refine_reconstruction, DeregistrationReason, GlobalRefinementOptions,
 };
-use gluemap_core::optim::bundle_adjustment::{bundle_adjust, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement};
+use gluemap_core::optim::bundle_adjustment::{
+    bundle_adjust, update_point_errors, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement,
+};
 use gluemap_core::optim::lm::SolverOptions;
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
 use gluemap_core::pipeline::config::PipelineConfig;
@@ -129,40 +131,9 @@ fn refine_with_principal_points(
     if !accept {
         return Ok((rec, summary));
     }
-    for p in freed.points3d.values_mut() {
-        p.error = -1.0;
-    }
-    recompute_point_errors(&mut freed);
+    let ids: Vec<u64> = freed.points3d.keys().copied().collect();
+    update_point_errors(&mut freed, ids.into_iter());
     Ok((freed, summary))
-}
-
-/// Each point's mean reprojection error (pixels) at the current parameters.
-fn recompute_point_errors(rec: &mut Reconstruction) {
-    let mut errors: BTreeMap<u64, f64> = BTreeMap::new();
-    for (&pid, p) in &rec.points3d {
-        let mut sum = 0.0;
-        let mut n = 0usize;
-        for t in &p.track {
-            let (Some(im), Some(pose)) = (rec.images.get(&t.image_id), rec.cam_from_world(t.image_id)) else {
-                continue;
-            };
-            let (Some(cam), Some(obs)) = (rec.cameras.get(&im.camera_id), im.points2d.get(t.point2d_idx as usize))
-            else {
-                continue;
-            };
-            let x = pose.transform_point(&p.xyz);
-            if let Some(proj) = cam.img_from_cam(&x) {
-                sum += (proj - obs.xy).norm();
-                n += 1;
-            }
-        }
-        errors.insert(pid, if n > 0 { sum / n as f64 } else { -1.0 });
-    }
-    for (pid, e) in errors {
-        if let Some(p) = rec.points3d.get_mut(&pid) {
-            p.error = e;
-        }
-    }
 }
 
 /// Refines every component (≥ 3 images), largest (by registered images) first.

@@ -888,7 +888,7 @@ fn rms(problem: &Problem, obs: &[Obs]) -> (f64, f64, usize) {
 /// COLMAP's `UpdatePoint3DErrors` for the given points: the mean reprojection error over the
 /// track (cheirality-checked projection); observations that do not project are left out, and
 /// a point none of whose observations projects gets −1 (unknown).
-fn update_point_errors(rec: &mut Reconstruction, ids: impl Iterator<Item = Point3DId>) {
+pub fn update_point_errors(rec: &mut Reconstruction, ids: impl Iterator<Item = Point3DId>) {
     let ids: Vec<Point3DId> = ids.collect();
     let errors: Vec<f64> = ids
         .par_iter()
