@@ -11,13 +11,10 @@
 use std::collections::BTreeMap;
 
 use gluemap_core::geometry::config::TwoViewGeometryConfig;
-use gluemap_core::geometry::relative_pose::{
-    calibration_matrix, essential_from_fundamental, normalized_matches, pose_from_essential,
-};
+use gluemap_core::geometry::relative_pose::{normalized_matches, pose_from_essential, relative_pose_from_fundamental};
 use gluemap_core::pipeline::stages::ImagePair;
 use gluemap_core::scene::{Camera, CorrespondenceGraph, GraphImage, PairGeometry, Rigid3};
 use gluemap_interop::database::{image_ids_from_pair_id, Database};
-use nalgebra::Vector2;
 use rayon::prelude::*;
 
 use crate::error::{PipelineError, ResultExt};
@@ -88,13 +85,14 @@ fn recover_relative_pose(
 ) -> Option<Rigid3> {
     let (im1, im2) = (graph.images.get(&pair.first)?, graph.images.get(&pair.second)?);
     let (c1, c2): (&Camera, &Camera) = (graph.cameras.get(&im1.camera_id)?, graph.cameras.get(&im2.camera_id)?);
-    let e = match (row.config, row.e, row.f) {
-        (TwoViewGeometryConfig::Calibrated, Some(e), _) => e,
-        (_, _, Some(f)) => essential_from_fundamental(&f, &calibration_matrix(c1), &calibration_matrix(c2)),
-        (_, Some(e), None) => e,
-        _ => return None,
+    let matches = &row.inlier_matches.0;
+    let pose = match (row.config, row.e, row.f) {
+        (TwoViewGeometryConfig::Calibrated, Some(e), _) | (_, Some(e), None) => {
+            let (x1, x2) = normalized_matches(c1, &im1.keypoints, c2, &im2.keypoints, matches);
+            pose_from_essential(&e, &x1, &x2)
+        }
+        (_, _, Some(f)) => relative_pose_from_fundamental(&f, c1, &im1.keypoints, c2, &im2.keypoints, matches),
+        _ => None,
     };
-    let (x1, x2): (Vec<Vector2<f64>>, Vec<Vector2<f64>>) =
-        normalized_matches(c1, &im1.keypoints, c2, &im2.keypoints, &row.inlier_matches.0);
-    pose_from_essential(&e, &x1, &x2).map(|p| p.cam2_from_cam1)
+    pose.map(|p| p.cam2_from_cam1)
 }
