@@ -877,3 +877,56 @@ fn hash_models<'a>(models: impl Iterator<Item = &'a Reconstruction>) -> String {
     }
     h.hex()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gluemap_core::estimators::star::StarView;
+    use gluemap_core::geometry::config::TwoViewGeometryConfig;
+    use gluemap_core::pipeline::stages::ImagePair;
+    use gluemap_core::scene::{Camera, GraphImage, PairGeometry, Rigid3};
+
+    fn pair(score: f64) -> PairGeometry {
+        PairGeometry {
+            config: TwoViewGeometryConfig::Calibrated,
+            num_matches: 50,
+            inlier_matches: vec![[0, 0]; 40],
+            cam2_from_cam1: Some(Rigid3::new(Default::default(), nalgebra::Vector3::new(1.0, 0.0, 0.0))),
+            score,
+        }
+    }
+
+    #[test]
+    fn images_no_star_holds_get_two_view_stars_from_their_best_pairs() {
+        let mut graph = CorrespondenceGraph::default();
+        graph.cameras.insert(1, Camera::new(1, CameraModelId::SimplePinhole, 100.0, 64, 48));
+        for id in 1..=4 {
+            graph
+                .images
+                .insert(id, GraphImage { image_id: id, name: format!("{id}"), camera_id: 1, keypoints: vec![] });
+        }
+        graph.pairs.insert(ImagePair::new(1, 2), pair(0.9));
+        graph.pairs.insert(ImagePair::new(1, 3), pair(0.5));
+        graph.pairs.insert(ImagePair::new(2, 3), pair(0.7));
+        graph.pairs.insert(ImagePair::new(3, 4), pair(0.6));
+        let view = |image_id| StarView {
+            image_id,
+            cam_from_star: Rigid3::identity(),
+            overlap: 1.0,
+            intrinsics: None,
+            triangulation_angle_deg: None,
+        };
+        let mut set = StarSet::default();
+        set.stars.push(LocalStar { views: vec![view(1), view(2)], points: Vec::new() });
+        // Image 3 and 4 are in no star: 3 gets its 2 best pairs, 4 its only one.
+        assert_eq!(add_two_view_stars(&mut set, &graph, 2), 3);
+        let added: Vec<(u32, u32)> =
+            set.stars[1..].iter().map(|s| (s.views[0].image_id, s.views[1].image_id)).collect();
+        assert_eq!(added, vec![(3, 2), (3, 4), (4, 3)]);
+        // The member's pose is the verified relative pose (cam_other_from_cam_centre).
+        let rel = graph.relative_pose(4, 3).unwrap();
+        assert_eq!(set.stars[3].views[1].cam_from_star, rel);
+        // Nothing more to add once every image is held.
+        assert_eq!(add_two_view_stars(&mut set, &graph, 2), 0);
+    }
+}
