@@ -694,6 +694,21 @@ const MIXED_PRECISION_MAX_STEPS: usize = 10;
 /// f64 factorization reaches ~1e-13 here; LM needs far less (Ceres' inexact steps use 0.1).
 const MIXED_PRECISION_TOLERANCE: f64 = 1e-10;
 
+/// Unknowns of the reduced camera system below which faer's dense kernels run on the calling
+/// thread: for a few dozen cameras a parallel GEMM or Cholesky spends more time in its barrier
+/// than in arithmetic (entry-P10, 10 images: 28 % of the BA in `spindle` barrier waits), and
+/// the surrounding per-point work is already parallel over rayon.
+const DENSE_PARALLEL_MIN_UNKNOWNS: usize = 512;
+
+/// faer's parallelism for a dense kernel on an `n`-unknown reduced system.
+fn dense_par(n: usize) -> Par {
+    if n >= DENSE_PARALLEL_MIN_UNKNOWNS {
+        Par::rayon(0)
+    } else {
+        Par::Seq
+    }
+}
+
 /// Cholesky `S = L Lᵀ` in place (f64 or f32), `S` given by its lower triangle in a row-major
 /// `n × n` buffer. That buffer is the upper triangle of a column-major matrix; its transpose
 /// view holds S's lower triangle, which faer factors in place. False if `S` is not positive
@@ -703,7 +718,7 @@ fn factor_lower_rows_in_place<T: faer::traits::RealField>(buf: &mut [T], n: usiz
     faer::linalg::cholesky::llt::factor::cholesky_in_place(
         a,
         LltRegularization::default(),
-        Par::rayon(0),
+        dense_par(n),
         MemStack::new(mem),
         Default::default(),
     )
@@ -714,7 +729,7 @@ fn factor_lower_rows_in_place<T: faer::traits::RealField>(buf: &mut [T], n: usiz
 fn solve_with_lower_rows<T: faer::traits::RealField>(buf: &[T], n: usize, x: &mut [T]) {
     let l = faer::MatRef::from_column_major_slice(buf, n, n).transpose();
     let mut x = MatMut::from_column_major_slice_mut(x, n, 1);
-    let par = Par::rayon(0);
+    let par = dense_par(n);
     faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, x.as_mut(), par);
     faer::linalg::triangular_solve::solve_upper_triangular_in_place(l.transpose(), x.as_mut(), par);
 }
@@ -741,7 +756,7 @@ impl MixedPrecision {
     fn new(st: &SchurStructure) -> Self {
         let n = st.n_f;
         let req =
-            faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f32>(n, Par::rayon(0), Default::default());
+            faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f32>(n, dense_par(n), Default::default());
         Self {
             factor: vec![0.0; n * n],
             mem: MemBuffer::new(req),
@@ -906,7 +921,7 @@ impl SchurSolver {
             LinearSolverKind::DenseSchur => {
                 let req = faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f64>(
                     n_f,
-                    Par::rayon(0),
+                    dense_par(n_f),
                     Default::default(),
                 );
                 s.dense_mem = Some(MemBuffer::new(req));
@@ -1193,7 +1208,7 @@ impl SchurSolver {
         let n = st.n_f;
         let cols = self.gemm_cols;
         let ne = st.num_e_blocks();
-        let par = Par::rayon(0);
+        let par = dense_par(n);
         let mut e0 = 0;
         while e0 < ne {
             let e1 = (e0 + self.gemm_chunk).min(ne);

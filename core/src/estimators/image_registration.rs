@@ -1,0 +1,310 @@
+//! Registration of the images a finished model lacks against its 3D points (COLMAP's
+//! `IncrementalMapper::RegisterNextImage` applied after a global mapper: GLOMAP has no such
+//! step, so an image that rotation or similarity averaging dropped — too few edges, an outlier
+//! scale — stays out of the model even when dozens of its keypoints match triangulated points).
+//!
+//! For an image `i` not registered in `rec`: every verified pair `(i, j)` with `j` registered
+//! gives 2D–3D correspondences `x_i,k ↔ X_p` for each inlier match `(k, l)` whose keypoint `l`
+//! of `j` observes point `p` (a keypoint that reaches several points keeps the one most matches
+//! agree on, ties to the smaller point id). `cam_from_world` then comes from P3P + LO-RANSAC and
+//! a robust refinement ([`estimate_absolute_pose`]) with the camera's intrinsics (the model's
+//! refined ones when the camera is in it, else the graph's prior, only when it is a real prior).
+//! The pose is kept with at least `min_num_inliers` inliers making up at least
+//! `min_inlier_ratio` of the correspondences (COLMAP's `abs_pose_min_num_inliers = 30`,
+//! `abs_pose_min_inlier_ratio = 0.25`).
+//!
+//! The image is added with its keypoints as `points2d` and no observations: the caller re-runs
+//! the global refinement, which re-triangulates and adjusts with the new views.
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Vector2, Vector3};
+
+use crate::geometry::absolute_pose::{estimate_absolute_pose, AbsolutePoseOptions};
+use crate::scene::{CorrespondenceGraph, Image, ImageId, Point2D, Point3DId, Reconstruction};
+
+/// Options of [`register_missing_images`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImageRegistrationOptions {
+    /// P3P RANSAC and refinement (`ransac.max_error` in pixels; COLMAP's mapper uses 12 px).
+    pub absolute_pose: AbsolutePoseOptions,
+    /// COLMAP's `abs_pose_min_num_inliers` (30).
+    pub min_num_inliers: usize,
+    /// COLMAP's `abs_pose_min_inlier_ratio` (0.25).
+    pub min_inlier_ratio: f64,
+    /// Seed of the RANSAC (combined with the image id).
+    pub seed: u64,
+}
+
+impl Default for ImageRegistrationOptions {
+    fn default() -> Self {
+        Self { absolute_pose: AbsolutePoseOptions::default(), min_num_inliers: 30, min_inlier_ratio: 0.25, seed: 0 }
+    }
+}
+
+/// What happened to one candidate image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegistrationAttempt {
+    pub image_id: ImageId,
+    pub name: String,
+    /// 2D–3D correspondences found through the verified matches.
+    pub num_correspondences: usize,
+    /// P3P inliers (0 when RANSAC failed).
+    pub num_inliers: usize,
+    /// Registered (pose set in the model); otherwise `reason` says why not.
+    pub registered: bool,
+    pub reason: String,
+}
+
+/// The 2D–3D correspondences of image `image_id` with the points of `rec` (see the module
+/// documentation): `(keypoint index, point id)`, ascending by keypoint.
+pub fn correspondences_2d_3d(
+    rec: &Reconstruction,
+    graph: &CorrespondenceGraph,
+    image_id: ImageId,
+) -> Vec<(usize, Point3DId)> {
+    let mut votes: BTreeMap<usize, BTreeMap<Point3DId, usize>> = BTreeMap::new();
+    for (pair, g) in &graph.pairs {
+        let (other, mine_first) = if pair.first == image_id {
+            (pair.second, true)
+        } else if pair.second == image_id {
+            (pair.first, false)
+        } else {
+            continue;
+        };
+        if !rec.is_registered(other) {
+            continue;
+        }
+        let Some(other_image) = rec.images.get(&other) else { continue };
+        for m in &g.inlier_matches {
+            let (mine, theirs) = if mine_first { (m[0], m[1]) } else { (m[1], m[0]) };
+            let Some(p) = other_image.points2d.get(theirs as usize).and_then(|p| p.point3d_id) else { continue };
+            if rec.points3d.contains_key(&p) {
+                *votes.entry(mine as usize).or_default().entry(p).or_default() += 1;
+            }
+        }
+    }
+    votes
+        .into_iter()
+        .filter_map(|(k, v)| {
+            // Most votes, then the smaller id (BTreeMap order makes the tie-break deterministic).
+            v.into_iter().max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0))).map(|(p, _)| (k, p))
+        })
+        .collect()
+}
+
+/// Registers each of `candidates` (images of `graph`) that `rec` does not hold registered;
+/// returns one attempt per candidate, in the order given. Registered images are added to
+/// `rec` (or their frame's pose set) with no observations.
+pub fn register_missing_images(
+    rec: &mut Reconstruction,
+    graph: &CorrespondenceGraph,
+    candidates: &[ImageId],
+    options: &ImageRegistrationOptions,
+) -> Vec<RegistrationAttempt> {
+    let mut out = Vec::with_capacity(candidates.len());
+    for &image_id in candidates {
+        let Some(gimage) = graph.images.get(&image_id) else { continue };
+        let mut attempt = RegistrationAttempt {
+            image_id,
+            name: gimage.name.clone(),
+            num_correspondences: 0,
+            num_inliers: 0,
+            registered: false,
+            reason: String::new(),
+        };
+        if rec.is_registered(image_id) {
+            continue;
+        }
+        let camera = match (rec.cameras.get(&gimage.camera_id), graph.cameras.get(&gimage.camera_id)) {
+            (Some(c), _) => c.clone(),
+            (None, Some(c)) if c.has_prior_focal_length => c.clone(),
+            _ => {
+                attempt.reason = "its camera is not in the model and has no prior focal length".into();
+                out.push(attempt);
+                continue;
+            }
+        };
+        let corr = correspondences_2d_3d(rec, graph, image_id);
+        attempt.num_correspondences = corr.len();
+        if corr.len() < options.min_num_inliers {
+            attempt.reason =
+                format!("{} 2D-3D correspondences with the model (< {})", corr.len(), options.min_num_inliers);
+            out.push(attempt);
+            continue;
+        }
+        let xy: Vec<Vector2<f64>> = corr.iter().map(|&(k, _)| gimage.keypoints[k]).collect();
+        let xyz: Vec<Vector3<f64>> = corr.iter().map(|&(_, p)| rec.points3d[&p].xyz).collect();
+        let mut pnp = options.absolute_pose.clone();
+        pnp.ransac.random_seed = options.seed ^ u64::from(image_id).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        pnp.min_num_inliers = options.min_num_inliers;
+        match estimate_absolute_pose(&camera, &xy, &xyz, &pnp) {
+            Ok(pose) => {
+                attempt.num_inliers = pose.num_inliers;
+                let ratio = pose.num_inliers as f64 / corr.len() as f64;
+                if pose.num_inliers < options.min_num_inliers || ratio < options.min_inlier_ratio {
+                    attempt.reason = format!(
+                        "{} of {} correspondences fit one pose (need {} and {:.0}%)",
+                        pose.num_inliers,
+                        corr.len(),
+                        options.min_num_inliers,
+                        100.0 * options.min_inlier_ratio
+                    );
+                } else {
+                    rec.cameras.entry(camera.camera_id).or_insert(camera);
+                    let registered_in_place =
+                        rec.images.contains_key(&image_id) && rec.set_cam_from_world(image_id, pose.cam_from_world);
+                    if !registered_in_place {
+                        rec.images.remove(&image_id);
+                        let image = Image {
+                            image_id,
+                            name: gimage.name.clone(),
+                            camera_id: gimage.camera_id,
+                            frame_id: image_id,
+                            points2d: gimage.keypoints.iter().map(|&xy| Point2D { xy, point3d_id: None }).collect(),
+                        };
+                        rec.add_image_with_trivial_frame(image, Some(pose.cam_from_world));
+                    }
+                    attempt.registered = true;
+                }
+            }
+            Err(e) => attempt.reason = format!("no pose from {} correspondences: {e}", corr.len()),
+        }
+        out.push(attempt);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::config::TwoViewGeometryConfig;
+    use crate::pipeline::stages::ImagePair;
+    use crate::scene::{Camera, CameraModelId, GraphImage, PairGeometry, Point3D, Rigid3, TrackElement};
+    use nalgebra::UnitQuaternion;
+
+    fn camera() -> Camera {
+        Camera {
+            camera_id: 1,
+            model: CameraModelId::SimplePinhole,
+            width: 640,
+            height: 480,
+            params: vec![500.0, 320.0, 240.0],
+            has_prior_focal_length: false,
+        }
+    }
+
+    fn pose(k: usize) -> Rigid3 {
+        let a = 0.15 * k as f64;
+        let r = UnitQuaternion::from_euler_angles(0.0, a, 0.0);
+        Rigid3::new(r, -(r * Vector3::new(0.8 * k as f64, 0.0, 0.0)))
+    }
+
+    /// Three views of a point cloud; the model holds views 1 and 2 with the points triangulated,
+    /// view 3 is matched to both but left out. Registration recovers its true pose.
+    fn scene(outliers: usize) -> (Reconstruction, CorrespondenceGraph) {
+        let cam = camera();
+        let mut points = Vec::new();
+        let mut s = 7u64;
+        let mut next = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..200 {
+            points.push(Vector3::new(4.0 * next() - 1.0, 3.0 * next() - 1.5, 6.0 + 4.0 * next()));
+        }
+        let mut graph = CorrespondenceGraph::default();
+        graph.cameras.insert(1, cam.clone());
+        for k in 0..3u32 {
+            let p = pose(k as usize);
+            let mut kps: Vec<Vector2<f64>> =
+                points.iter().map(|x| cam.img_from_cam(&p.transform_point(x)).expect("in front")).collect();
+            if k == 2 {
+                for kp in kps.iter_mut().take(outliers) {
+                    *kp = Vector2::new(640.0 * next(), 480.0 * next());
+                }
+            }
+            graph
+                .images
+                .insert(k + 1, GraphImage { image_id: k + 1, name: format!("{k}.png"), camera_id: 1, keypoints: kps });
+        }
+        let all: Vec<[u32; 2]> = (0..points.len() as u32).map(|i| [i, i]).collect();
+        for (a, b) in [(1, 2), (1, 3), (2, 3)] {
+            graph.pairs.insert(
+                ImagePair::new(a, b),
+                PairGeometry {
+                    config: TwoViewGeometryConfig::Calibrated,
+                    num_matches: all.len(),
+                    inlier_matches: all.clone(),
+                    cam2_from_cam1: None,
+                    score: 1.0,
+                },
+            );
+        }
+        let mut rec = Reconstruction::new();
+        rec.cameras.insert(1, cam);
+        for k in 0..2u32 {
+            let g = &graph.images[&(k + 1)];
+            let image = Image {
+                image_id: k + 1,
+                name: g.name.clone(),
+                camera_id: 1,
+                frame_id: k + 1,
+                points2d: g
+                    .keypoints
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &xy)| Point2D { xy, point3d_id: Some(i as u64 + 1) })
+                    .collect(),
+            };
+            rec.add_image_with_trivial_frame(image, Some(pose(k as usize)));
+        }
+        for (i, x) in points.iter().enumerate() {
+            rec.points3d.insert(
+                i as u64 + 1,
+                Point3D {
+                    xyz: *x,
+                    color: [0; 3],
+                    error: 0.0,
+                    track: vec![
+                        TrackElement { image_id: 1, point2d_idx: i as u32 },
+                        TrackElement { image_id: 2, point2d_idx: i as u32 },
+                    ],
+                },
+            );
+        }
+        (rec, graph)
+    }
+
+    #[test]
+    fn a_left_out_view_is_registered_at_its_true_pose() {
+        let (mut rec, graph) = scene(60);
+        assert_eq!(correspondences_2d_3d(&rec, &graph, 3).len(), 200);
+        let attempts = register_missing_images(&mut rec, &graph, &[3, 1], &ImageRegistrationOptions::default());
+        assert_eq!(attempts.len(), 1, "registered images are not candidates: {attempts:?}");
+        let a = &attempts[0];
+        assert!(a.registered, "{a:?}");
+        assert_eq!(a.num_inliers, 140, "{a:?}");
+        let got = rec.cam_from_world(3).unwrap();
+        let truth = pose(2);
+        assert!((got.translation - truth.translation).norm() < 1e-6, "{got:?} vs {truth:?}");
+        assert!(got.rotation.angle_to(&truth.rotation) < 1e-8);
+        assert_eq!(rec.images[&3].points2d.len(), 200);
+        assert!(rec.images[&3].points2d.iter().all(|p| p.point3d_id.is_none()));
+        assert!(rec.check_consistency().is_ok());
+    }
+
+    #[test]
+    fn too_few_consistent_correspondences_leave_the_view_out_with_a_reason() {
+        // 170 of 200 keypoints moved to random places: 30 inliers, 15% < 25%.
+        let (mut rec, graph) = scene(170);
+        let attempts = register_missing_images(&mut rec, &graph, &[3], &ImageRegistrationOptions::default());
+        assert!(!attempts[0].registered && !attempts[0].reason.is_empty(), "{attempts:?}");
+        assert!(!rec.is_registered(3) && !rec.images.contains_key(&3));
+        // Without triangulated points there is nothing to register against.
+        let (mut rec, graph) = scene(0);
+        rec.points3d.clear();
+        let attempts = register_missing_images(&mut rec, &graph, &[3], &ImageRegistrationOptions::default());
+        assert!(!attempts[0].registered && attempts[0].reason.contains("0 2D-3D"), "{attempts:?}");
+    }
+}
