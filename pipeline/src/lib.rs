@@ -21,6 +21,7 @@ pub mod report;
 pub mod star_files;
 pub mod star_io;
 pub mod view_graph;
+pub mod workers;
 
 pub use controller::{run, validate, RunOptions, STAGES};
 pub use error::PipelineError;

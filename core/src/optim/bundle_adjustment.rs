@@ -296,6 +296,8 @@ pub fn bundle_adjust_with_virtual(
     options: &BundleAdjustmentOptions,
 ) -> Result<BaSummary, BaError> {
     match options.num_threads {
+        // Already on a pool of that size (a star's worker pool): no second pool.
+        Some(n) if rayon::current_num_threads() == n.max(1) => run(rec, virtual_tracks, options),
         Some(n) => {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(n.max(1))
