@@ -104,6 +104,12 @@ impl StageCache {
         self.dir.join("manifest.json")
     }
 
+    /// Whether this stage ever started in this output folder (a manifest file exists, readable
+    /// or not).
+    pub fn has_manifest(&self) -> bool {
+        self.manifest_path().exists()
+    }
+
     pub fn read_manifest(&self) -> Option<StageManifest> {
         let text = std::fs::read_to_string(self.manifest_path()).ok()?;
         serde_json::from_str(&text).ok()
