@@ -27,7 +27,6 @@ use gluemap_core::plugin::{LocalReconstructorArgs, PluginKind, PluginRegistry};
 use gluemap_core::scene::{CameraId, CameraModelId, CorrespondenceGraph, ImageId, Reconstruction};
 use gluemap_interop::database::{import_database, Database};
 use gluemap_interop::model::{read_model, write_model, ModelFormat};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::cache::{self, CacheState, Hasher, StageCache, StageKey, CACHE_VERSION};
@@ -426,6 +425,15 @@ impl Run<'_> {
             report.left_out.push(LeftOut { name: name.clone(), stage: "bundle_adjustment", reason: reason.clone() });
         }
         report.set_components(&refined);
+        // An image an earlier stage left out may have been registered after the averaging.
+        let in_models: BTreeSet<&str> = refined
+            .iter()
+            .flat_map(|c| {
+                let r = &c.reconstruction;
+                r.registered_image_ids().into_iter().filter_map(move |id| r.images.get(&id).map(|im| im.name.as_str()))
+            })
+            .collect();
+        report.left_out.retain(|l| !in_models.contains(l.name.as_str()));
         if !cfg.run.ground_truth.as_os_str().is_empty() {
             let gt_dir = cfg.resolve(&cfg.run.ground_truth);
             let gt = read_model(&gt_dir).map_err(|e| PipelineError::bad(format!("[run] ground_truth: {e}")))?;
@@ -570,7 +578,10 @@ impl Run<'_> {
             report.counts.candidate_pairs = db.num_matched_image_pairs().failed_in("matching")? as usize;
             return Ok((hash.clone(), true));
         }
-        if state == CacheState::Fresh {
+        // Matches of an earlier matching run under other settings (or a forced restart) are
+        // stale; matches already in the database before any matching run here came with the
+        // imported `[run] database` and are reused.
+        if state == CacheState::Fresh && (self.forced("matching") || stage_cache.has_manifest()) {
             db.clear_matches_and_geometries().failed_in("matching")?;
         }
         stage_cache.begin(&stage_key, state == CacheState::Fresh)?;
@@ -674,12 +685,10 @@ impl Run<'_> {
         let backend = self.registry.create_local_reconstructor(&cfg.local.backend, &args)?;
         let bar = self.progress.bar("local", vg.stars.len() as u64, "stars");
         let file_of = |star: &Star| stars_dir.join(format!("{}.json", star.center().unwrap_or(0)));
-        // Chunks bound the memory of results in flight; each star is written as it completes.
-        let results: Vec<Result<StarReconstruction, (ImageId, String)>> = vg
-            .stars
-            .par_iter()
-            .with_max_len(1)
-            .map(|star| {
+        // Each star is written as it completes; stars run on their own worker threads
+        // (`workers`: a star's one-thread BA pool must not nest other stars on its stack).
+        let results: Vec<Result<StarReconstruction, (ImageId, String)>> =
+            crate::workers::map_on_workers(&vg.stars, self.threads, |star| {
                 let center = star.center().unwrap_or(0);
                 let path = file_of(star);
                 if let Ok(c) = cache::read_json::<CachedStar>(&path) {
@@ -694,7 +703,7 @@ impl Run<'_> {
                 bar.inc(1);
                 Ok(rec)
             })
-            .collect();
+            .map_err(|e| PipelineError::failed("local", e))?;
         bar.finish();
         let mut stars = Vec::with_capacity(results.len());
         let mut failed = Vec::new();

@@ -7,13 +7,16 @@ use std::collections::{BTreeMap, BTreeSet};
 use gluemap_core::estimators::global_refinement::{
     refine_reconstruction, DeregistrationReason, GlobalRefinementOptions,
 };
+use gluemap_core::estimators::image_registration::{
+    register_missing_images, ImageRegistrationOptions, RegistrationAttempt,
+};
 use gluemap_core::optim::bundle_adjustment::{
     bundle_adjust, update_point_errors, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement,
 };
 use gluemap_core::optim::lm::SolverOptions;
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
 use gluemap_core::pipeline::config::PipelineConfig;
-use gluemap_core::scene::{CameraId, CorrespondenceGraph, Reconstruction};
+use gluemap_core::scene::{CameraId, CorrespondenceGraph, ImageId, Reconstruction};
 use serde_json::{json, Value};
 
 use crate::error::PipelineError;
@@ -136,7 +139,14 @@ fn refine_with_principal_points(
     Ok((freed, summary))
 }
 
-/// Refines every component (≥ 3 images), largest (by registered images) first.
+/// Registration passes after the first refinement of a model (each followed by a shorter
+/// refinement of the model with its new images).
+const MAX_REGISTRATION_PASSES: usize = 2;
+
+/// Refines every component (≥ 3 images), largest (by registered images) first; with
+/// `bundle_adjustment.register_missing_images`, the images no coarse model holds are then
+/// registered against each refined model's points
+/// (`gluemap_core::estimators::image_registration`) and the model refined again with them.
 pub fn refine_components(
     coarse: Vec<Reconstruction>,
     graph: &CorrespondenceGraph,
@@ -165,8 +175,45 @@ pub fn refine_components(
     };
     let bar = progress.bar("bundle_adjustment", coarse.len() as u64, "models");
     let mut out = Vec::with_capacity(coarse.len());
+    // Images no coarse model holds (the view graph or the averaging dropped them) may still be
+    // registered against a refined model's points; each goes to the first (largest) model
+    // that takes it.
+    let mut unplaced: BTreeSet<ImageId> = graph.images.keys().copied().collect();
+    for c in &coarse {
+        for id in c.registered_image_ids() {
+            unplaced.remove(&id);
+        }
+    }
     for coarse_rec in coarse {
-        let (rec, summary) = refine_with_principal_points(coarse_rec, graph, &options, cfg)?;
+        let (mut rec, mut summary) = refine_with_principal_points(coarse_rec, graph, &options, cfg)?;
+        let mut late: Vec<Value> = Vec::new();
+        if ba.register_missing_images {
+            let registration = ImageRegistrationOptions { seed: cfg.run.seed, ..ImageRegistrationOptions::default() };
+            // Each pass registers what the current points allow; the refinement then
+            // triangulates the new views' tracks, which may let a further image in.
+            for _pass in 0..MAX_REGISTRATION_PASSES {
+                let candidates: Vec<ImageId> = unplaced.iter().copied().collect();
+                let attempts = register_missing_images(&mut rec, graph, &candidates, &registration);
+                let added: Vec<&RegistrationAttempt> = attempts.iter().filter(|a| a.registered).collect();
+                if added.is_empty() {
+                    break;
+                }
+                for a in &added {
+                    unplaced.remove(&a.image_id);
+                    tracing::info!(
+                        "registered {} against the model ({} of {} 2D-3D correspondences)",
+                        a.name,
+                        a.num_inliers,
+                        a.num_correspondences
+                    );
+                    late.push(
+                        json!({"name": a.name, "inliers": a.num_inliers, "correspondences": a.num_correspondences}),
+                    );
+                }
+                let again = GlobalRefinementOptions { num_rounds: 2, ..options.clone() };
+                (rec, summary) = refine_with_principal_points(rec, graph, &again, cfg)?;
+            }
+        }
         for line in summary.lines() {
             tracing::debug!("refinement: {line}");
         }
@@ -190,6 +237,7 @@ pub fn refine_components(
             "mean_reprojection_error_px": summary.mean_reprojection_error_px,
             "fraction_tracks_triangulated": summary.fraction_tracks_triangulated,
             "converged": summary.converged,
+            "registered_after_averaging": late,
             "rounds": summary.rounds.len(),
             "seconds": summary.total_time_s,
         });

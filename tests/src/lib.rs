@@ -113,3 +113,22 @@ pub fn run_gluemap(args: &[&str]) -> std::process::Output {
     eprintln!("gluemap {args:?} → {:?}\n{}", out.status.code(), String::from_utf8_lossy(&out.stderr));
     out
 }
+
+/// Every file under `dir` (relative path → bytes), sorted: two output folders compare equal
+/// exactly when they hold the same files with the same bytes.
+pub fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push((p.strip_prefix(dir).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}

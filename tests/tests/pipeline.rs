@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use gluemap_tests::{gluemap_binary, run_gluemap};
+use gluemap_tests::{gluemap_binary, run_gluemap, tree_bytes};
 use rand::{Rng, SeedableRng};
 
 /// The bundled example: 24 ray-traced views of a turntable (`gluemap synth --scene turntable
@@ -31,24 +31,6 @@ fn eval_json(gt: &Path, model: &Path) -> serde_json::Value {
     let out = run_gluemap(&["eval", "--gt", gt.to_str().unwrap(), "--model", model.to_str().unwrap(), "--json"]);
     assert_eq!(out.status.code(), Some(0), "eval failed");
     serde_json::from_slice(&out.stdout).unwrap()
-}
-
-/// Every file under `dir` (relative path → bytes), sorted.
-fn tree_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push((p.strip_prefix(dir).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 #[test]

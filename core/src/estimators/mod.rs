@@ -12,6 +12,7 @@
 
 pub mod global_refinement;
 pub mod graph;
+pub mod image_registration;
 pub mod intrinsics_averaging;
 #[cfg(test)]
 mod merge_tests;

@@ -227,6 +227,7 @@ pub struct BundleAdjustmentConfig {
     pub principal_point_min_fov_deg: f64,
     pub principal_point_min_gain: f64,
     pub refine_known_intrinsics: bool,
+    pub register_missing_images: bool,
 }
 
 impl Default for BundleAdjustmentConfig {
@@ -246,6 +247,7 @@ impl Default for BundleAdjustmentConfig {
             principal_point_min_fov_deg: 40.0,
             principal_point_min_gain: 0.0,
             refine_known_intrinsics: false,
+            register_missing_images: true,
         }
     }
 }
@@ -347,6 +349,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("bundle_adjustment", "refine_extra_params", "Refine distortion parameters."),
     ("bundle_adjustment", "principal_point_min_fov_deg", "... and whose field of view (longer side) is at least this wide: a narrow field of view does not separate the principal point from the rotation (templeSparseRing, 24°, drifts 30 px)."),
     ("bundle_adjustment", "principal_point_min_gain", "... and only if freeing it lowers the RMS reprojection error by at least this fraction (otherwise it stays at the image centre, COLMAP's default)."),
+    ("bundle_adjustment", "register_missing_images", "After the refinement, register the images no model holds (dropped by the view graph or the averaging) against the model's points (P3P + RANSAC, ≥ 30 inliers and ≥ 25%), then refine again with them."),
     ("bundle_adjustment", "refine_known_intrinsics", "Also refine cameras whose intrinsics are known (imported database priors, features.camera_params)."),
     ("plugins", "", "Dynamic plugins."),
     ("plugins", "load", "Plugin libraries (.so) to load; their names can then be used wherever a plugin is chosen."),
