@@ -15,8 +15,8 @@ use gluemap_core::optim::bundle_adjustment::{
 };
 use gluemap_core::optim::lm::SolverOptions;
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
-use gluemap_core::pipeline::config::PipelineConfig;
-use gluemap_core::scene::{CameraId, CorrespondenceGraph, ImageId, Reconstruction};
+use gluemap_core::pipeline::config::{BundleAdjustmentConfig, PipelineConfig};
+use gluemap_core::scene::{Camera, CameraId, CorrespondenceGraph, ImageId, Reconstruction};
 use serde_json::{json, Value};
 
 use crate::error::PipelineError;
@@ -64,21 +64,7 @@ fn refine_with_principal_points(
     let mut rec = coarse;
     let summary =
         refine_reconstruction(&mut rec, graph, base).map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
-    // Eligibility from the refined focal length: the initial guess (1.2 · max(w, h)) says
-    // nothing about a long lens.
-    let eligible: BTreeSet<CameraId> = images_per_camera
-        .iter()
-        .filter(|(id, &n)| {
-            let wide = rec.cameras.get(id).is_some_and(|c| {
-                let half = 0.5 * c.width.max(c.height) as f64;
-                2.0 * (half / c.mean_focal_length()).atan().to_degrees() >= ba.principal_point_min_fov_deg
-            });
-            !base.constant_cameras.contains(id)
-                && (ba.refine_principal_point
-                    || (ba.principal_point_min_images > 0 && n >= ba.principal_point_min_images as usize && wide))
-        })
-        .map(|(&id, _)| id)
-        .collect();
+    let eligible = principal_point_candidates(&rec, &images_per_camera, &base.constant_cameras, ba);
     if eligible.is_empty() {
         return Ok((rec, summary));
     }
@@ -114,13 +100,7 @@ fn refine_with_principal_points(
         }
     };
     let gain = 1.0 - ba_summary.final_rms_px / ba_summary.initial_rms_px.max(f64::MIN_POSITIVE);
-    let centred = eligible.iter().all(|id| {
-        freed.cameras.get(id).is_some_and(|c| {
-            let [cx, cy] = c.principal_point();
-            let limit = 0.1 * c.width.max(c.height) as f64;
-            (cx - 0.5 * c.width as f64).abs() <= limit && (cy - 0.5 * c.height as f64).abs() <= limit
-        })
-    });
+    let centred = eligible.iter().all(|id| freed.cameras.get(id).is_some_and(principal_point_near_centre));
     let accept = ba_summary.final_rms_px.is_finite()
         && centred
         && (ba.refine_principal_point || gain >= ba.principal_point_min_gain);
@@ -137,6 +117,40 @@ fn refine_with_principal_points(
     let ids: Vec<u64> = freed.points3d.keys().copied().collect();
     update_point_errors(&mut freed, ids.into_iter());
     Ok((freed, summary))
+}
+
+/// The cameras whose principal point the extra bundle adjustment frees (see
+/// [`refine_with_principal_points`]): not known (`constant`), and either
+/// `refine_principal_point`, or at least `principal_point_min_images` registered images
+/// (`images_per_camera`) and a field of view `2·atan(max(w, h) / 2f) ≥ principal_point_min_fov_deg`
+/// from the *refined* focal `f` in `rec` (the initial guess, 1.2 · max(w, h), says nothing about
+/// a long lens).
+fn principal_point_candidates(
+    rec: &Reconstruction,
+    images_per_camera: &BTreeMap<CameraId, usize>,
+    constant: &BTreeSet<CameraId>,
+    ba: &BundleAdjustmentConfig,
+) -> BTreeSet<CameraId> {
+    images_per_camera
+        .iter()
+        .filter(|(id, &n)| {
+            let wide = rec.cameras.get(id).is_some_and(|c| {
+                let half = 0.5 * c.width.max(c.height) as f64;
+                2.0 * (half / c.mean_focal_length()).atan().to_degrees() >= ba.principal_point_min_fov_deg
+            });
+            !constant.contains(id)
+                && (ba.refine_principal_point
+                    || (ba.principal_point_min_images > 0 && n >= ba.principal_point_min_images as usize && wide))
+        })
+        .map(|(&id, _)| id)
+        .collect()
+}
+
+/// A freed principal point is believed only within 10 % of the image size from the centre.
+fn principal_point_near_centre(c: &Camera) -> bool {
+    let [cx, cy] = c.principal_point();
+    let limit = 0.1 * c.width.max(c.height) as f64;
+    (cx - 0.5 * c.width as f64).abs() <= limit && (cy - 0.5 * c.height as f64).abs() <= limit
 }
 
 /// Registration passes after the first refinement of a model (each followed by a shorter
@@ -258,4 +272,51 @@ pub fn refine_components(
     out.retain(|c| !c.reconstruction.images.is_empty() || !c.deregistered.is_empty());
     out.sort_by_key(|c| std::cmp::Reverse(c.reconstruction.registered_image_ids().len()));
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gluemap_core::scene::CameraModelId;
+
+    fn camera(id: CameraId, focal: f64, cx: f64, cy: f64) -> Camera {
+        Camera {
+            camera_id: id,
+            model: CameraModelId::SimpleRadial,
+            width: 1000,
+            height: 800,
+            params: vec![focal, cx, cy, 0.0],
+            has_prior_focal_length: false,
+        }
+    }
+
+    #[test]
+    fn principal_points_are_freed_for_wide_well_covered_unknown_cameras_only() {
+        let mut rec = Reconstruction::new();
+        // 1: wide (2·atan(500/800) = 64°), 10 images → freed.
+        // 2: 24° field of view (f = 2350), 10 images → fixed (templeSparseRing's case).
+        // 3: wide but 5 images → fixed.   4: wide, 10 images, known intrinsics → fixed.
+        for (id, f) in [(1, 800.0), (2, 2350.0), (3, 800.0), (4, 800.0)] {
+            rec.cameras.insert(id, camera(id, f, 500.0, 400.0));
+        }
+        let images: BTreeMap<CameraId, usize> = [(1, 10), (2, 10), (3, 5), (4, 10)].into_iter().collect();
+        let constant: BTreeSet<CameraId> = [4].into_iter().collect();
+        let ba = BundleAdjustmentConfig::default();
+        let got = principal_point_candidates(&rec, &images, &constant, &ba);
+        assert_eq!(got, [1].into_iter().collect::<BTreeSet<_>>());
+        // refine_principal_point frees every camera that is not known.
+        let all = BundleAdjustmentConfig { refine_principal_point: true, ..ba.clone() };
+        assert_eq!(principal_point_candidates(&rec, &images, &constant, &all), [1, 2, 3].into_iter().collect());
+        // principal_point_min_images = 0 is COLMAP's convention: never freed.
+        let never = BundleAdjustmentConfig { principal_point_min_images: 0, ..ba };
+        assert!(principal_point_candidates(&rec, &images, &constant, &never).is_empty());
+    }
+
+    #[test]
+    fn a_freed_principal_point_is_kept_within_ten_percent_of_the_centre() {
+        assert!(principal_point_near_centre(&camera(1, 800.0, 500.0, 400.0)));
+        assert!(principal_point_near_centre(&camera(1, 800.0, 599.0, 301.0)));
+        assert!(!principal_point_near_centre(&camera(1, 800.0, 601.0, 400.0)));
+        assert!(!principal_point_near_centre(&camera(1, 800.0, 500.0, 299.0)));
+    }
 }
