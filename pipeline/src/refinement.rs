@@ -5,7 +5,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use gluemap_core::estimators::global_refinement::{
-    refine_reconstruction, DeregistrationReason, GlobalRefinementOptions,
+    refine_reconstruction, DeregistrationReason, GlobalRefinementOptions, RefinementSummary,
 };
 use gluemap_core::estimators::image_registration::{
     register_missing_images, ImageRegistrationOptions, RegistrationAttempt,
@@ -53,7 +53,7 @@ fn refine_with_principal_points(
     graph: &CorrespondenceGraph,
     base: &GlobalRefinementOptions,
     cfg: &PipelineConfig,
-) -> Result<(Reconstruction, gluemap_core::estimators::global_refinement::RefinementSummary), PipelineError> {
+) -> Result<(Reconstruction, RefinementSummary), PipelineError> {
     let ba = &cfg.bundle_adjustment;
     let mut images_per_camera: BTreeMap<CameraId, usize> = BTreeMap::new();
     for id in coarse.registered_image_ids() {
@@ -200,6 +200,21 @@ pub fn refine_components(
     }
     for coarse_rec in coarse {
         let (mut rec, mut summary) = refine_with_principal_points(coarse_rec, graph, &options, cfg)?;
+        // De-registrations of every refinement of this model (a later pass reports only its own).
+        let mut deregistered: BTreeMap<ImageId, (String, String)> = BTreeMap::new();
+        let mut note_deregistered = |summary: &RefinementSummary, unplaced: &mut BTreeSet<ImageId>| {
+            for d in &summary.deregistered_images {
+                let reason = match &d.reason {
+                    DeregistrationReason::TooFewObservations { num_observations, min_required } => format!(
+                        "de-registered by the refinement: {num_observations} observations survived (< {min_required})"
+                    ),
+                };
+                deregistered.insert(d.image_id, (d.name.clone(), reason));
+                // With the other views' points it may still register.
+                unplaced.insert(d.image_id);
+            }
+        };
+        note_deregistered(&summary, &mut unplaced);
         let mut late: Vec<Value> = Vec::new();
         if ba.register_missing_images {
             let registration = ImageRegistrationOptions { seed: cfg.run.seed, ..ImageRegistrationOptions::default() };
@@ -226,23 +241,17 @@ pub fn refine_components(
                 }
                 let again = GlobalRefinementOptions { num_rounds: 2, ..options.clone() };
                 (rec, summary) = refine_with_principal_points(rec, graph, &again, cfg)?;
+                note_deregistered(&summary, &mut unplaced);
             }
+        }
+        for id in rec.registered_image_ids() {
+            deregistered.remove(&id);
+            unplaced.remove(&id);
         }
         for line in summary.lines() {
             tracing::debug!("refinement: {line}");
         }
-        let deregistered: Vec<(String, String)> = summary
-            .deregistered_images
-            .iter()
-            .map(|d| {
-                let reason = match &d.reason {
-                    DeregistrationReason::TooFewObservations { num_observations, min_required } => format!(
-                        "de-registered by the refinement: {num_observations} observations survived (< {min_required})"
-                    ),
-                };
-                (d.name.clone(), reason)
-            })
-            .collect();
+        let deregistered: Vec<(String, String)> = deregistered.into_values().collect();
         let json = json!({
             "registered": summary.num_registered_images,
             "points": summary.num_points,
