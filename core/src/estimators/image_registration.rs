@@ -64,6 +64,7 @@ pub fn correspondences_2d_3d(
     image_id: ImageId,
 ) -> Vec<(usize, Point3DId)> {
     let mut votes: BTreeMap<usize, BTreeMap<Point3DId, usize>> = BTreeMap::new();
+    let num_keypoints = graph.images.get(&image_id).map_or(0, |im| im.keypoints.len());
     for (pair, g) in &graph.pairs {
         let (other, mine_first) = if pair.first == image_id {
             (pair.second, true)
@@ -78,6 +79,11 @@ pub fn correspondences_2d_3d(
         let Some(other_image) = rec.images.get(&other) else { continue };
         for m in &g.inlier_matches {
             let (mine, theirs) = if mine_first { (m[0], m[1]) } else { (m[1], m[0]) };
+            // A match naming a keypoint the image does not have (a damaged database) is skipped,
+            // as the track builder does.
+            if mine as usize >= num_keypoints {
+                continue;
+            }
             let Some(p) = other_image.points2d.get(theirs as usize).and_then(|p| p.point3d_id) else { continue };
             if rec.points3d.contains_key(&p) {
                 *votes.entry(mine as usize).or_default().entry(p).or_default() += 1;
@@ -301,6 +307,11 @@ mod tests {
         let attempts = register_missing_images(&mut rec, &graph, &[3], &ImageRegistrationOptions::default());
         assert!(!attempts[0].registered && !attempts[0].reason.is_empty(), "{attempts:?}");
         assert!(!rec.is_registered(3) && !rec.images.contains_key(&3));
+        // Matches naming keypoints the image lacks are skipped, not indexed.
+        let (rec, mut graph) = scene(0);
+        let bad = graph.pairs.get_mut(&ImagePair::new(1, 3)).unwrap();
+        bad.inlier_matches.push([0, 5000]);
+        assert_eq!(correspondences_2d_3d(&rec, &graph, 3).len(), 200);
         // Without triangulated points there is nothing to register against.
         let (mut rec, graph) = scene(0);
         rec.points3d.clear();
