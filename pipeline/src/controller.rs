@@ -30,6 +30,7 @@ use gluemap_interop::model::{read_model, write_model, ModelFormat};
 use serde::{Deserialize, Serialize};
 
 use crate::cache::{self, CacheState, Hasher, StageCache, StageKey, CACHE_VERSION};
+use crate::calibration::calibrate_view_graph;
 use crate::correspondences::load_correspondence_graph;
 use crate::error::{PipelineError, ResultExt};
 use crate::features::{
@@ -344,17 +345,51 @@ impl Run<'_> {
                 cfg.matching.min_num_inliers
             )));
         }
+        // View-graph calibration (deterministic given the matches, the [view_graph] options,
+        // the known cameras and the seed): its result changes stars and tracks, so the later
+        // stage keys take `graph_hash` in place of the matching output's hash.
+        let calibration = if cfg.view_graph.calibrate_focal_lengths {
+            let s = calibrate_view_graph(&mut graph, &known_cameras, &cfg.view_graph, cfg.run.seed)?;
+            for (id, before, after) in &s.cameras {
+                tracing::info!("view-graph calibration: camera {id} focal length {before:.1} -> {after:.1} px");
+            }
+            for (id, reason) in &s.rejected {
+                tracing::info!("view-graph calibration: camera {id} keeps its focal length: {reason}");
+            }
+            tracing::info!(
+                "view-graph calibration: {} pair(s) re-estimated, {} dropped, {} of {} inconsistent with the focal lengths ({:.1} s)",
+                s.reestimated_pairs,
+                s.dropped_pairs,
+                s.inconsistent_pairs,
+                s.observations,
+                s.seconds
+            );
+            Some(s)
+        } else {
+            None
+        };
+        let graph_hash = {
+            let mut h = Hasher::default();
+            h.update_str(&matching_hash).update_str(&config_hash(cfg, &["view_graph"], &[]));
+            let known: Vec<String> = known_cameras.iter().map(|c| c.to_string()).collect();
+            h.update_str(&known.join(",")).update_str(&cfg.run.seed.to_string());
+            h.hex()
+        };
+        report.counts.verified_pairs = graph.pairs.len();
         self.score_pairs(&mut graph)?;
         let vg = build_view_graph(&graph, cfg)?;
         let view_graph_cache = StageCache::new(&out, "view_graph");
         let vg_hash = vg.hash();
         let vg_key =
-            key("view_graph", config_hash(cfg, &["pair_scoring", "view_graph", "retrieval"], &[]), &[&matching_hash]);
+            key("view_graph", config_hash(cfg, &["pair_scoring", "view_graph", "retrieval"], &[]), &[&graph_hash]);
         view_graph_cache.begin(&vg_key, true)?;
         cache::write_json(&view_graph_cache.path("view_graph.json"), &vg.to_json(&graph))?;
         view_graph_cache.complete(&vg_key, &vg_hash)?;
         report.counts.stars = vg.stars.len();
         report.view_graph = vg.summary_json();
+        if let (Some(c), Some(obj)) = (&calibration, report.view_graph.as_object_mut()) {
+            obj.insert("calibration".into(), c.to_json());
+        }
         for (&id, reason) in &vg.left_out {
             report.left_out.push(LeftOut {
                 name: graph.images[&id].name.clone(),
@@ -367,7 +402,7 @@ impl Run<'_> {
 
         // ---- local
         let t = Instant::now();
-        let (stars, local_hash, cached) = self.local_stage(&out, &graph, &vg, &vg_hash, &matching_hash, &mut report)?;
+        let (stars, local_hash, cached) = self.local_stage(&out, &graph, &vg, &vg_hash, &graph_hash, &mut report)?;
         report.stage(StageReport::new("local", t, cached));
 
         // ---- motion averaging
@@ -390,7 +425,7 @@ impl Run<'_> {
         let t = Instant::now();
         let ba_cache = StageCache::new(&out, "bundle_adjustment");
         let ba_key =
-            key("bundle_adjustment", config_hash(cfg, &["bundle_adjustment", "run"], &[]), &[&ma_hash, &matching_hash]);
+            key("bundle_adjustment", config_hash(cfg, &["bundle_adjustment", "run"], &[]), &[&ma_hash, &graph_hash]);
         let state = ba_cache.state(&ba_key, self.forced("bundle_adjustment"));
         let sparse = out.join("sparse");
         let cached = matches!(state, CacheState::Complete(_)) && sparse.is_dir();
@@ -659,16 +694,13 @@ impl Run<'_> {
         graph: &Arc<CorrespondenceGraph>,
         vg: &ViewGraphOutput,
         vg_hash: &str,
-        matching_hash: &str,
+        graph_hash: &str,
         report: &mut RunReport,
     ) -> Result<(Vec<StarReconstruction>, String, bool), PipelineError> {
         let cfg = self.cfg;
         let stage_cache = StageCache::new(out, "local");
-        let stage_key = key(
-            "local",
-            config_hash(cfg, &["local"], &[("seed", cfg.run.seed.to_string())]),
-            &[vg_hash, matching_hash],
-        );
+        let stage_key =
+            key("local", config_hash(cfg, &["local"], &[("seed", cfg.run.seed.to_string())]), &[vg_hash, graph_hash]);
         let state = stage_cache.state(&stage_key, self.forced("local"));
         let cached = matches!(state, CacheState::Complete(_));
         if !cached {
@@ -902,6 +934,7 @@ mod tests {
             inlier_matches: vec![[0, 0]; 40],
             cam2_from_cam1: Some(Rigid3::new(Default::default(), nalgebra::Vector3::new(1.0, 0.0, 0.0))),
             score,
+            fundamental: None,
         }
     }
 

@@ -58,6 +58,7 @@ pub fn load_correspondence_graph(db: &Database, min_inliers: usize) -> Result<Co
             inlier_matches: g.inlier_matches.0.clone(),
             cam2_from_cam1: g.cam2_from_cam1,
             score: 0.0,
+            fundamental: g.f,
         };
         let need_pose = geometry.cam2_from_cam1.is_none();
         pending.push((pair, geometry, need_pose.then_some(g)));

@@ -9,6 +9,7 @@
 //! stage knows which plugin fills its slot.
 
 pub mod cache;
+pub mod calibration;
 pub mod controller;
 pub mod correspondences;
 pub mod error;

@@ -146,6 +146,7 @@ fn synthetic_scene_with_noise(
                     inlier_matches: inliers,
                     cam2_from_cam1: None,
                     score: 1.0,
+                    fundamental: None,
                 },
             );
         }
@@ -168,6 +169,7 @@ fn synthetic_scene_with_noise(
             inlier_matches: wrong,
             cam2_from_cam1: None,
             score: 0.0,
+            fundamental: None,
         },
     );
     let num_true_tracks = matched.values().filter(|s| s.len() >= 2).count();

@@ -244,6 +244,7 @@ mod tests {
                     inlier_matches: all.clone(),
                     cam2_from_cam1: None,
                     score: 1.0,
+                    fundamental: None,
                 },
             );
         }

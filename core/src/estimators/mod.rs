@@ -25,6 +25,7 @@ pub mod star;
 pub mod star_simulation;
 pub mod tracks;
 pub mod view_graph;
+pub mod view_graph_calibration;
 
 pub use intrinsics_averaging::{average_intrinsics, AveragedIntrinsics, IntrinsicsMode, IntrinsicsSample};
 pub use motion_averaging::{merge_stars, MergeOptions, MergeResult, MergedComponent};

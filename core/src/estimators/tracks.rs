@@ -516,6 +516,7 @@ mod tests {
                 inlier_matches: matches,
                 cam2_from_cam1: None,
                 score: 0.0,
+                fundamental: None,
             },
         );
     }

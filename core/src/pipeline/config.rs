@@ -152,11 +152,28 @@ impl Default for PairScoringConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct ViewGraphConfig {
     pub max_neighbors: u32,
+    /// View-graph calibration: focal lengths of cameras without a prior from the verified
+    /// fundamental matrices, then the relative poses re-estimated with them (GLOMAP's
+    /// `ViewGraphCalibrator`; `estimators::view_graph_calibration`).
+    pub calibrate_focal_lengths: bool,
+    /// Re-estimation after calibration: inlier threshold (pixels) of the essential-matrix
+    /// LO-RANSAC on the pair's inlier matches (GLOMAP: 1).
+    pub relative_pose_max_error_px: f64,
+    /// Re-estimation: a pair keeps at least this many inliers or is dropped (GLOMAP: 30).
+    pub relative_pose_min_inliers: u32,
+    /// Re-estimation: and at least this fraction of its previous inliers (GLOMAP: 0.25).
+    pub relative_pose_min_inlier_ratio: f64,
 }
 
 impl Default for ViewGraphConfig {
     fn default() -> Self {
-        Self { max_neighbors: 25 }
+        Self {
+            max_neighbors: 25,
+            calibrate_focal_lengths: true,
+            relative_pose_max_error_px: 1.0,
+            relative_pose_min_inliers: 30,
+            relative_pose_min_inlier_ratio: 0.25,
+        }
     }
 }
 
@@ -322,6 +339,10 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("pair_scoring", "threshold_step", "Step by which the threshold is lowered."),
     ("view_graph", "", "Stars: each image with its best neighbours."),
     ("view_graph", "max_neighbors", "Neighbours per star (paper: 25)."),
+    ("view_graph", "calibrate_focal_lengths", "Estimate the focal length of cameras without a prior from the verified fundamental matrices and re-estimate the relative poses with it (GLOMAP's view-graph calibration)."),
+    ("view_graph", "relative_pose_max_error_px", "Inlier threshold (pixels) of the relative-pose re-estimation after calibration."),
+    ("view_graph", "relative_pose_min_inliers", "Pairs with fewer inliers after re-estimation are dropped."),
+    ("view_graph", "relative_pose_min_inlier_ratio", "Pairs keeping less than this fraction of their inliers after re-estimation are dropped."),
     ("local", "", "Local (star) reconstruction: the feedforward backend slot (paper Sec. 3.2)."),
     ("local", "backend", "Local-reconstructor plugin: classical (CPU, no weights), pi3, vggt, mapanything, synthetic, or a plugin name."),
     ("local", "weights", "Weights file of a learned backend (local path)."),

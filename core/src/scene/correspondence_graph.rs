@@ -8,7 +8,7 @@
 
 use std::collections::BTreeMap;
 
-use nalgebra::Vector2;
+use nalgebra::{Matrix3, Vector2};
 
 use super::{Camera, CameraId, ImageId, Rigid3};
 use crate::geometry::config::TwoViewGeometryConfig;
@@ -37,6 +37,9 @@ pub struct PairGeometry {
     pub cam2_from_cam1: Option<Rigid3>,
     /// Pair score in [0, 1] from the pair-scorer slot (paper §3.1); 0 until scored.
     pub score: f64,
+    /// The verified fundamental matrix (`x_secondᵀ F x_first = 0`, pixels) when the database
+    /// stores one; view-graph calibration reads the focal lengths from it.
+    pub fundamental: Option<Matrix3<f64>>,
 }
 
 /// Cameras, images and verified pairs (only pairs with at least one inlier match are kept).
@@ -114,6 +117,7 @@ mod tests {
                 inlier_matches: vec![[0, 5], [1, 6]],
                 cam2_from_cam1: Some(pose),
                 score: 0.0,
+                fundamental: None,
             },
         );
         assert_eq!(g.matches(2, 1), vec![[5, 0], [6, 1]]);

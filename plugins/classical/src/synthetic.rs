@@ -163,6 +163,7 @@ pub fn build_synthetic_scene(options: &SyntheticSceneOptions) -> SyntheticScene 
                     inlier_matches: matches,
                     cam2_from_cam1: Some(pose),
                     score: 1.0,
+                    fundamental: None,
                 },
             );
         }
