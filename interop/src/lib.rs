@@ -5,3 +5,5 @@ pub mod database;
 pub mod images;
 pub mod model;
 pub mod ply;
+pub mod replace_dir;
+pub use replace_dir::replace_dir;

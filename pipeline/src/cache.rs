@@ -15,6 +15,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use gluemap_interop::replace_dir::{replace_dir, Carry};
 use serde::{Deserialize, Serialize};
 
 use crate::error::PipelineError;
@@ -181,28 +182,13 @@ pub fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, Pipelin
 }
 
 /// Replaces the folder `dst` by a folder filled by `fill` (written to a temporary sibling first,
-/// then swapped in), so `dst` is always either the old folder or the complete new one.
+/// then exchanged with `dst`: [`gluemap_interop::replace_dir`]), so `dst` is always either the
+/// old folder or the complete new one.
 pub fn replace_dir_atomic(
     dst: &Path,
     fill: impl FnOnce(&Path) -> Result<(), PipelineError>,
 ) -> Result<(), PipelineError> {
-    let fail = |e: std::io::Error, p: &Path| PipelineError::failed("output", format!("{}: {e}", p.display()));
-    let name = dst.file_name().and_then(|n| n.to_str()).unwrap_or("dir");
-    let tmp = dst.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    let old = dst.with_file_name(format!(".{name}.old-{}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(|e| fail(e, &tmp))?;
-    }
-    create_dir(&tmp)?;
-    fill(&tmp)?;
-    if dst.exists() {
-        std::fs::rename(dst, &old).map_err(|e| fail(e, dst))?;
-    }
-    std::fs::rename(&tmp, dst).map_err(|e| fail(e, dst))?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(|e| fail(e, &old))?;
-    }
-    Ok(())
+    replace_dir(dst, Carry::Nothing, |p, e| PipelineError::failed("output", format!("{}: {e}", p.display())), fill)
 }
 
 #[cfg(test)]

@@ -3,8 +3,8 @@
 //! Defaults are pycolmap 4.2.1's `BundleAdjustmentOptions()` except the loss, which defaults
 //! to Huber(1 px) here (pass `--loss trivial` for COLMAP's default). Prints one summary line
 //! (`termination=… iterations=… initial_rms_px=… final_rms_px=… time_s=…`).
-//! Exit codes: 2 for bad input (unreadable model, invalid model or options), 1 when the
-//! solve fails.
+//! Exit codes: 2 for bad input (unreadable model, invalid model or options, `--output` equal
+//! to the input without `--overwrite`), 1 when the solve fails.
 
 use std::path::PathBuf;
 
@@ -13,6 +13,7 @@ use gluemap_core::optim::bundle_adjustment::{bundle_adjust, BaError, BundleAdjus
 use gluemap_core::optim::{BuiltinLoss, LossKind};
 use gluemap_interop::model::{read_model, write_model, ModelFormat};
 
+use crate::commands::model::refuse_overwriting_input;
 use crate::exit::{CliError, InputContext};
 
 #[derive(Debug, Clone, Args)]
@@ -20,9 +21,13 @@ pub struct BundleAdjustArgs {
     /// Input COLMAP model directory (binary or text).
     #[arg(long)]
     pub input: PathBuf,
-    /// Output model directory (created if missing).
+    /// Output model directory (created if missing; written whole, then swapped in).
     #[arg(long)]
     pub output: PathBuf,
+    /// Allow --output to be the input model in the same format (replaced only once the
+    /// adjusted model is complete).
+    #[arg(long)]
+    pub overwrite: bool,
     /// Output format.
     #[arg(long, default_value = "binary", value_parser = ["binary", "text"])]
     pub output_format: String,
@@ -53,6 +58,8 @@ pub struct BundleAdjustArgs {
 }
 
 pub fn run(args: BundleAdjustArgs) -> Result<(), CliError> {
+    let format = if args.output_format == "text" { ModelFormat::Text } else { ModelFormat::Binary };
+    refuse_overwriting_input(&args.input, &args.output, format, args.overwrite)?;
     let kind: LossKind = args.loss.parse().map_err(|e: String| CliError::input(anyhow::anyhow!("--loss: {e}")))?;
     let loss =
         BuiltinLoss::new(kind, args.loss_scale).map_err(|e| CliError::input(anyhow::anyhow!("--loss-scale: {e}")))?;
@@ -80,7 +87,6 @@ pub fn run(args: BundleAdjustArgs) -> Result<(), CliError> {
         BaError::Solve(_) | BaError::ThreadPool(_) => CliError::failure(e),
         _ => CliError::input(e),
     })?;
-    let format = if args.output_format == "text" { ModelFormat::Text } else { ModelFormat::Binary };
     write_model(&rec, &args.output, format).failed()?;
     println!("{}", summary.line());
     Ok(())

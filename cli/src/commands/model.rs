@@ -32,6 +32,10 @@ pub enum ModelCommand {
         output: PathBuf,
         #[arg(long, value_enum)]
         format: FormatArg,
+        /// Allow --output to be the input model in the same format (replaced only once the new
+        /// model is complete).
+        #[arg(long)]
+        overwrite: bool,
     },
     /// Compare a model with a reference: relative-pose AUC (colmap protocol) and ATE after Sim3 alignment.
     Compare {
@@ -51,6 +55,29 @@ pub enum ModelCommand {
     },
 }
 
+/// Refuses (exit 2) an `--output` that would replace the files the model in `input` is read
+/// from (same folder, same format; [`read_model`] reads `.bin` when `cameras.bin` exists),
+/// unless `overwrite`. Writing the other format into the input's folder adds files beside it.
+pub fn refuse_overwriting_input(
+    input: &Path,
+    output: &Path,
+    format: ModelFormat,
+    overwrite: bool,
+) -> Result<(), CliError> {
+    let same_folder = match (input.canonicalize(), output.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    let input_format = if input.join("cameras.bin").exists() { ModelFormat::Binary } else { ModelFormat::Text };
+    if same_folder && input_format == format && !overwrite {
+        return Err(CliError::usage(&format!(
+            "--output {} is the input model (same folder and format); pass --overwrite to replace it (it is replaced only once the new model is complete)",
+            output.display()
+        )));
+    }
+    Ok(())
+}
+
 /// Reads a model named by a command-line option; errors are bad input (exit 2).
 pub fn read_model_arg(dir: &Path, option: &str) -> Result<Reconstruction, CliError> {
     read_model(dir).map_err(|e| CliError::input(anyhow::anyhow!("{option} {}: {e}", dir.display())))
@@ -63,12 +90,13 @@ pub fn run(cmd: ModelCommand) -> Result<(), CliError> {
             print_info(&rec);
             Ok(())
         }
-        ModelCommand::Convert { input, output, format } => {
-            let rec = read_model_arg(&input, "--input")?;
+        ModelCommand::Convert { input, output, format, overwrite } => {
             let format = match format {
                 FormatArg::Bin => ModelFormat::Binary,
                 FormatArg::Txt => ModelFormat::Text,
             };
+            refuse_overwriting_input(&input, &output, format, overwrite)?;
+            let rec = read_model_arg(&input, "--input")?;
             write_model(&rec, &output, format).failed()?;
             tracing::info!("wrote {} ({:?})", output.display(), format);
             Ok(())

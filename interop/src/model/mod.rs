@@ -17,12 +17,14 @@
 //!   ([`pose`]). Output is byte-identical to pycolmap's `write_binary`/`write_text` for the
 //!   same model whenever pycolmap registered the frames in ascending id order, which is the
 //!   case for every model it read from files it wrote.
-//! * Writes are atomic per file: each file goes to a temporary file in the target directory;
-//!   the renames start only after all five were written, so a failed validation or write
-//!   leaves existing files untouched, and even a failing rename leaves only complete files
-//!   (old or new). No fsync: this protects against errors, not against power loss.
-//!   Files of the other format already in the directory are left alone (pycolmap does the
-//!   same); [`read_model`] prefers `cameras.bin`.
+//! * Writes are atomic per folder ([`crate::replace_dir`]): the five files are written into a
+//!   temporary sibling folder, which is then exchanged with the target (one
+//!   `renameat2(RENAME_EXCHANGE)` on Linux), so the target is always the complete old model or
+//!   the complete new one — after a failed validation or write, and after a killed process.
+//!   Everything else in the target folder (the other format's files, a user's notes,
+//!   sub-folders) is carried into the new folder; pycolmap also leaves the other format's
+//!   files alone, and [`read_model`] prefers `cameras.bin`. No fsync: this protects against
+//!   errors and killed processes, not against power loss.
 //!
 //! Per-file readers for fuzzing and tools: [`binary`]`::*_from_bytes` / `read_*_from` and
 //! [`text`]`::*_from_bytes` / `read_*_from`.
@@ -44,6 +46,8 @@ use gluemap_core::scene::{
 };
 
 pub use error::{ErrorKind, ModelError};
+
+use crate::replace_dir::{replace_dir, Carry};
 pub use pose::{colmap_cam_from_world, compose_colmap};
 
 /// On-disk format of a sparse model.
@@ -450,65 +454,40 @@ pub fn write_model(rec: &Reconstruction, dir: &Path, format: ModelFormat) -> Res
             ("frames.txt", text::write_frames::<File>),
         ],
     };
-    write_files_atomically(rec, dir, &files)
+    replace_dir(dir, Carry::OtherEntries, ModelError::io, |tmp| write_files(rec, tmp, &files))
 }
 
-fn temp_path(dir: &Path, name: &str) -> PathBuf {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static SEQ: AtomicU64 = AtomicU64::new(0);
-    let seq = SEQ.fetch_add(1, Ordering::Relaxed);
-    dir.join(format!(".{name}.tmp-{}-{seq}", std::process::id()))
-}
-
-/// Writes every file to a temporary file in `dir` (the two big ones on their own threads),
-/// then renames them into place; on any error the temporaries are removed and the existing
-/// files are untouched.
-fn write_files_atomically(rec: &Reconstruction, dir: &Path, files: &[(&str, FileWriter)]) -> Result<(), ModelError> {
-    let temps: Vec<(PathBuf, PathBuf)> = files.iter().map(|(name, _)| (temp_path(dir, name), dir.join(name))).collect();
-    let write_one = |tmp: &Path, f: FileWriter| -> Result<(), ModelError> {
-        let mut file = File::options().write(true).create_new(true).open(tmp).map_err(|e| ModelError::io(tmp, e))?;
-        f(rec, &mut file).map_err(|e| ModelError::io(tmp, e))
+/// Writes every file into the fresh folder `dir` (the two big ones on their own threads).
+fn write_files(rec: &Reconstruction, dir: &Path, files: &[(&str, FileWriter)]) -> Result<(), ModelError> {
+    let write_one = |path: &Path, f: FileWriter| -> Result<(), ModelError> {
+        let mut file = File::options().write(true).create_new(true).open(path).map_err(|e| ModelError::io(path, e))?;
+        f(rec, &mut file).map_err(|e| ModelError::io(path, e))
     };
+    let paths: Vec<PathBuf> = files.iter().map(|(name, _)| dir.join(name)).collect();
     let results: Vec<Result<(), ModelError>> = std::thread::scope(|s| {
         let handles: Vec<_> = files
             .iter()
-            .zip(&temps)
-            .map(|((name, f), (tmp, _))| {
+            .zip(&paths)
+            .map(|((name, f), path)| {
                 let big = name.starts_with("images") || name.starts_with("points3D");
                 if big {
-                    let tmp = tmp.clone();
                     let f = *f;
-                    Err(s.spawn(move || write_one(&tmp, f)))
+                    Err(s.spawn(move || write_one(path, f)))
                 } else {
-                    Ok(write_one(tmp, *f))
+                    Ok(write_one(path, *f))
                 }
             })
             .collect();
         handles
             .into_iter()
-            .zip(&temps)
-            .map(|(h, (tmp, _))| match h {
+            .zip(&paths)
+            .map(|(h, path)| match h {
                 Ok(r) => r,
-                Err(j) => j.join().unwrap_or_else(|_| Err(ModelError::WorkerPanicked(tmp.clone()))),
+                Err(j) => j.join().unwrap_or_else(|_| Err(ModelError::WorkerPanicked(path.clone()))),
             })
             .collect()
     });
-    let cleanup = |temps: &[(PathBuf, PathBuf)]| {
-        for (tmp, _) in temps {
-            let _ = std::fs::remove_file(tmp);
-        }
-    };
-    if let Some(e) = results.into_iter().find_map(Result::err) {
-        cleanup(&temps);
-        return Err(e);
-    }
-    for (i, (tmp, dst)) in temps.iter().enumerate() {
-        if let Err(e) = std::fs::rename(tmp, dst) {
-            cleanup(&temps[i..]);
-            return Err(ModelError::io(dst, e));
-        }
-    }
-    Ok(())
+    results.into_iter().find_map(Result::err).map_or(Ok(()), Err)
 }
 
 #[cfg(test)]

@@ -285,15 +285,27 @@ fn unwritable_models_leave_existing_files_alone() {
 
 #[test]
 fn io_failure_midway_keeps_old_files() {
-    // The target of one file is a directory: its rename fails after all temporaries were
-    // written; the other files must keep their old content or the new complete one, never
-    // a partial one, and no temporaries remain.
+    // The target of one file is a folder of the user's: the write fails after all files were
+    // written to the temporary folder; the folder and its content stay, and no temporaries
+    // remain.
+    // The four other files of an older model must all stay as they were (a model written file by
+    // file would have replaced those before reaching points3D.bin).
     let rec = sample();
     let dir = tempfile::tempdir().unwrap();
+    let mut older = sample();
+    older.cameras.get_mut(&1).unwrap().params[0] = 123.0;
+    older.images.get_mut(&1).unwrap().name = "older.png".into();
+    write_model(&older, dir.path(), ModelFormat::Binary).unwrap();
+    std::fs::remove_file(dir.path().join("points3D.bin")).unwrap();
+    let others = ["cameras.bin", "images.bin", "rigs.bin", "frames.bin"];
+    let before: Vec<Vec<u8>> = others.iter().map(|n| std::fs::read(dir.path().join(n)).unwrap()).collect();
     std::fs::create_dir(dir.path().join("points3D.bin")).unwrap();
     std::fs::write(dir.path().join("points3D.bin/keep"), b"x").unwrap();
     let e = write_model(&rec, dir.path(), ModelFormat::Binary).unwrap_err();
     assert!(matches!(e, ModelError::Io { .. }), "{e}");
+    assert_eq!(std::fs::read(dir.path().join("points3D.bin/keep")).unwrap(), b"x");
+    let after: Vec<Vec<u8>> = others.iter().map(|n| std::fs::read(dir.path().join(n)).unwrap()).collect();
+    assert_eq!(before, after, "a failed write changed files of the older model");
     let leftovers: Vec<_> = std::fs::read_dir(dir.path())
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
