@@ -24,7 +24,9 @@ use gluemap_core::geometry::two_view::{estimate_two_view_geometry, TwoViewGeomet
 use gluemap_core::matching::{match_descriptors, PreparedDescriptors, SiftMatchingOptions};
 use gluemap_core::pipeline::stages::{Features, ImagePair, Keypoint, RetrievalInput, Retriever};
 use gluemap_core::scene::{Camera, CameraId, ImageId};
-use gluemap_interop::database::{pair_id_from_image_ids, Database, ImageRow, Keypoints, Matches, TwoViewGeometry};
+use gluemap_interop::database::{
+    pair_id_from_image_ids, Database, DescriptorType, ImageRow, Keypoints, Matches, TwoViewGeometry,
+};
 use nalgebra::Vector2;
 use rayon::prelude::*;
 
@@ -122,6 +124,20 @@ pub fn read_features(db: &Database, row: &ImageRow) -> Result<Features, Pipeline
             kp.rows,
             desc.rows
         )));
+    }
+    // COLMAP 4 databases may hold learned descriptors (ALIKED, LoMa: float rows) that the SIFT
+    // matcher would misread as bytes.
+    match DescriptorType::from_i32(desc.type_) {
+        Some(DescriptorType::Sift) | Some(DescriptorType::Undefined) => {}
+        other => {
+            let what = other.map_or_else(|| format!("unknown type {}", desc.type_), |t| format!("{t:?}"));
+            return Err(PipelineError::bad(format!(
+                "{}: image {} has {what} descriptors (descriptors.type = {}); gluemap matches SIFT descriptors only: extract SIFT features into a new database (gluemap features) or match this one with COLMAP",
+                db.path().display(),
+                row.name,
+                desc.type_
+            )));
+        }
     }
     let keypoints = (0..kp.rows).filter_map(|i| kp.row(i)).map(keypoint_of_row).collect();
     Ok(Features { keypoints, descriptor_dim: desc.cols, descriptors: desc.data })

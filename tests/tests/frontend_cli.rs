@@ -155,3 +155,35 @@ fn features_and_match_feed_pycolmaps_mapper() {
     let best = v["models"].as_object().map(|m| m.values().filter_map(|x| x.as_u64()).max().unwrap_or(0)).unwrap_or(0);
     assert_eq!(best, 4, "pycolmap's incremental mapper on our database: {stdout}");
 }
+
+/// A COLMAP 4 database whose descriptors are not SIFT (here ALIKED, `descriptors.type = 1`) is
+/// refused by `match` with exit 2 and a message naming the database, the image and the type;
+/// nothing is matched.
+#[test]
+fn match_refuses_descriptors_it_cannot_match() {
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    for n in ["0003.jpg", "0004.jpg"] {
+        std::fs::copy(fountain(n), images.join(n)).unwrap();
+    }
+    let db = dir.path().join("db.db");
+    let (db_s, img_s) = (db.to_str().unwrap(), images.to_str().unwrap());
+    let args =
+        ["features", "--images", img_s, "--database", db_s, "--max-image-size", "384", "--max-num-features", "512"];
+    assert_eq!(run_gluemap(&args).status.code(), Some(0));
+    {
+        let conn = rusqlite::Connection::open(&db).unwrap();
+        conn.execute("UPDATE descriptors SET type = 1 WHERE image_id = (SELECT MIN(image_id) FROM descriptors)", [])
+            .unwrap();
+    }
+    let out = run_gluemap(&["match", "--database", db_s, "--pairs", "exhaustive"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("AlikedN16Rot descriptors") && err.contains("descriptors.type = 1") && err.contains(db_s),
+        "{err}"
+    );
+    let d = Database::open_read_only(&db).unwrap();
+    assert_eq!(d.num_matched_image_pairs().unwrap(), 0);
+}
