@@ -37,8 +37,14 @@ fn eval_json_has_the_documented_shape() {
     assert!(text.starts_with("{\"registered\":11,\"total\":11,\"auc\":{\"1\":"), "{text}");
     let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
     assert_eq!(v["protocol"], "colmap");
-    let auc3 = v["auc"]["3"].as_f64().unwrap();
-    assert!(auc3 > 50.0 && auc3 < 100.0, "COLMAP on fountain-P11: AUC@3 {auc3}");
+    // The committed model's scores, pinned (COLMAP's incremental mapper on fountain-P11; the
+    // protocol itself is checked against an independent numpy implementation in
+    // tests/tests/eval_protocols.rs).
+    for (t, expected) in [("1", 65.62975935158224), ("3", 88.54325311719408), ("5", 93.12595187031643)] {
+        let auc = v["auc"][t].as_f64().unwrap();
+        assert!((auc - expected).abs() < 1e-6, "COLMAP on fountain-P11: AUC@{t} {auc}, committed value {expected}");
+    }
+    assert_eq!(v["n_pairs"].as_u64(), Some(55));
 
     let o = gluemap(&["eval", "--gt", &example("gt"), "--model", &example("gt"), "--json", "--thresholds", "1,2.5"]);
     assert_code(&o, 0);

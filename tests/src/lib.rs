@@ -38,6 +38,25 @@ pub fn gt_scenes() -> Vec<(String, PathBuf)> {
     out
 }
 
+/// True under CI (`CI=true` or `CI=1`): missing data or tools fail a test instead of skipping it.
+pub fn under_ci() -> bool {
+    std::env::var("CI").map(|v| v == "true" || v == "1").unwrap_or(false)
+}
+
+/// The GT scenes ([`gt_scenes`]); when there are none, a panic under CI, else a `SKIPPED` line
+/// and an empty list — a test must not pass by looping over nothing.
+pub fn require_gt_scenes(test: &str) -> Vec<(String, PathBuf)> {
+    let scenes = gt_scenes();
+    if scenes.is_empty() {
+        let msg = format!("{test}: no GT scenes under {} (set GLUEMAP_DATA)", shared_data_dir().display());
+        if under_ci() {
+            panic!("{msg}; they are required under CI");
+        }
+        eprintln!("SKIPPED {msg}");
+    }
+    scenes
+}
+
 /// A Python interpreter that can `import pycolmap`, if there is one.
 pub fn pycolmap_python() -> Option<PathBuf> {
     let candidates: Vec<PathBuf> = match std::env::var("GLUEMAP_PYTHON") {
@@ -55,7 +74,7 @@ pub fn require_pycolmap(test: &str) -> Option<PathBuf> {
     match pycolmap_python() {
         Some(p) => Some(p),
         None => {
-            if std::env::var("CI").map(|v| v == "true" || v == "1").unwrap_or(false) {
+            if under_ci() {
                 panic!("{test}: pycolmap is required under CI but no interpreter with it was found (GLUEMAP_PYTHON / .venv)");
             }
             eprintln!("SKIPPED {test}: no Python with pycolmap (run .ci/run once, or set GLUEMAP_PYTHON)");

@@ -19,7 +19,7 @@ use gluemap_interop::model::{
     self, colmap_cam_from_world, read_model, read_model_binary, read_model_text, write_model, ModelFormat,
 };
 use gluemap_interop::ply;
-use gluemap_tests::{gt_scenes, python_script, require_pycolmap, run_python};
+use gluemap_tests::{gt_scenes, python_script, require_gt_scenes, require_pycolmap, run_python};
 use nalgebra::{Vector2, Vector3};
 use serde_json::{json, Value};
 
@@ -418,7 +418,11 @@ fn legacy_3x_layout_matches_pycolmap() {
         s(&t.join("synthetic/py_bin")),
         s(&t.join("synthetic/py_txt"))
     ])];
-    for (name, gt) in gt_scenes() {
+    let scenes = require_gt_scenes("legacy_3x_layout_matches_pycolmap");
+    if scenes.is_empty() {
+        return;
+    }
+    for (name, gt) in scenes {
         let d = t.join(&name);
         jobs.push(json!(["convert", s(&gt), s(&d.join("py_bin")), s(&d.join("py_txt")), s(&d.join("py.json"))]));
         sources.push(name);
@@ -514,10 +518,7 @@ fn ply_export_matches_pycolmap() {
 /// Byte-level mutations of a real model never panic the readers (no pycolmap needed).
 #[test]
 fn mutated_model_files_never_panic() {
-    let Some((_, gt)) = gt_scenes().into_iter().next() else {
-        eprintln!("SKIPPED mutated_model_files_never_panic: no GT scenes");
-        return;
-    };
+    let Some((_, gt)) = require_gt_scenes("mutated_model_files_never_panic").into_iter().next() else { return };
     let mut rec = read_model(&gt).unwrap();
     // Give it observations and points so every file has content.
     let ids: Vec<u32> = rec.images.keys().copied().collect();

@@ -91,7 +91,7 @@ type Scene = (String, std::path::PathBuf, Vec<(u32, String, Rigid3)>);
 /// `tmp` so the tests always have data.
 fn scenes(tmp: &Path) -> Vec<Scene> {
     let mut out = Vec::new();
-    for (name, dir) in gluemap_tests::gt_scenes() {
+    for (name, dir) in gluemap_tests::require_gt_scenes("eval_protocols") {
         if !dir.join("images.txt").exists() {
             eprintln!("{name}: no images.txt in {}, skipped", dir.display());
             continue;
@@ -104,6 +104,7 @@ fn scenes(tmp: &Path) -> Vec<Scene> {
         out.push((name, dir, images));
     }
     if out.is_empty() {
+        assert!(!gluemap_tests::under_ci(), "no usable GT scene under CI");
         eprintln!(
             "no GT scenes under {}; only the synthetic scene is used",
             gluemap_tests::shared_data_dir().display()

@@ -1,5 +1,8 @@
-//! Agreement with the oracle, pycolmap 4.2.1's CPU SIFT, on crops of real images: same features in
-//! the same order (positions, scales, orientations) and (nearly) identical descriptor bytes.
+//! Agreement with the oracle, pycolmap 4.2.1's CPU SIFT, on crops of real images: exactly the same
+//! number of features, in the same order (positions, scales, orientations to float precision), and
+//! descriptor bytes that differ by at most 1 (plugins/sift/README.md states exactly this: measured
+//! over 47 full images, 99.979 % of descriptors byte-identical, max difference 1; these crops are
+//! byte-identical).
 
 mod common;
 
@@ -20,13 +23,15 @@ fn check(test: &str, rel: &str, crop: Option<(usize, usize, usize, usize)>) {
     let m = ref_kp.len() as f64;
     eprintln!("{test}: ours {n} pycolmap {m}");
     assert!(m > 200.0, "{test}: the crop should carry a few hundred features, pycolmap finds {m}");
-    assert!((n - m).abs() <= 0.01 * m, "{test}: {n} features vs pycolmap's {m}");
+    assert_eq!(n, m, "{test}: {n} features vs pycolmap's {m}");
     let fwd = match_frames(&ours_kp, &ref_kp, 0.02, 1e-3, Some(2e-3));
     let back = match_frames(&ref_kp, &ours_kp, 0.02, 1e-3, Some(2e-3));
     let fwd_rate = fwd.iter().filter(|j| j.is_some()).count() as f64 / n;
     let back_rate = back.iter().filter(|j| j.is_some()).count() as f64 / m;
     eprintln!("{test}: matched {fwd_rate:.4} of ours, {back_rate:.4} of pycolmap's");
-    assert!(fwd_rate >= 0.99 && back_rate >= 0.99, "{test}: frame agreement {fwd_rate} / {back_rate}");
+    assert!(fwd_rate == 1.0 && back_rate == 1.0, "{test}: frame agreement {fwd_rate} / {back_rate}");
+    let out_of_order = fwd.iter().enumerate().filter(|(i, j)| **j != Some(*i)).count();
+    assert_eq!(out_of_order, 0, "{test}: {out_of_order} features not at pycolmap's index");
     let mut max_diff = 0;
     let mut total_diff = 0u64;
     let mut pairs = 0u64;
@@ -43,7 +48,7 @@ fn check(test: &str, rel: &str, crop: Option<(usize, usize, usize, usize)>) {
     }
     let mean = total_diff as f64 / (128 * pairs) as f64;
     eprintln!("{test}: descriptor bytes: mean |diff| {mean:.5}, max {max_diff}");
-    assert!(mean < 0.01 && max_diff <= 8, "{test}: descriptors differ (mean {mean}, max {max_diff})");
+    assert!(mean < 1e-3 && max_diff <= 1, "{test}: descriptors differ (mean {mean}, max {max_diff})");
 }
 
 #[test]
