@@ -14,8 +14,7 @@ use clap::{Args, Parser, Subcommand};
 use exit::CliError;
 
 #[derive(Parser, Debug)]
-#[command(name = "gluemap", version, about = "Hybrid global Structure-from-Motion with COLMAP interop", long_about = None)]
-#[command(args_conflicts_with_subcommands = true)]
+#[command(name = "gluemap", version = env!("GLUEMAP_VERSION"), about = "Hybrid global Structure-from-Motion with COLMAP interop", long_about = None)]
 struct Cli {
     #[command(flatten)]
     run: RunArgs,
@@ -27,6 +26,9 @@ struct Cli {
     /// Only warnings and errors.
     #[arg(short, long, global = true)]
     quiet: bool,
+    /// Log lines as JSON objects on stderr (timestamp, level, fields), one per line.
+    #[arg(long, global = true)]
+    log_json: bool,
 }
 
 #[derive(Args, Debug)]
@@ -69,9 +71,14 @@ enum Command {
     MergeStars(commands::merge_stars::MergeStarsArgs),
     /// Render a synthetic scene with exact ground truth (images, depth, masks, GT model).
     Synth(commands::synth::SynthArgs),
+    /// Print a shell completion script: `gluemap completions bash > /etc/bash_completion.d/gluemap`.
+    Completions {
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
+    },
 }
 
-fn init_logging(verbose: u8, quiet: bool) {
+fn init_logging(verbose: u8, quiet: bool, json: bool) {
     let level = if quiet {
         "warn"
     } else {
@@ -83,8 +90,8 @@ fn init_logging(verbose: u8, quiet: bool) {
     };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
-    let _ =
-        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+    let fmt = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false);
+    let _ = if json { fmt.json().flatten_event(true).try_init() } else { fmt.try_init() };
 }
 
 /// Built-in plugin crates register their slots here: the core and the pipeline cannot depend on
@@ -106,7 +113,13 @@ fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
-    init_logging(cli.verbose, cli.quiet);
+    // The pipeline's options and a subcommand exclude each other; the global flags (-v, -q,
+    // --log-json) go with either, before or after the subcommand.
+    if cli.command.is_some() && (cli.run.config.is_some() || !cli.run.set.is_empty() || cli.run.from.is_some()) {
+        eprintln!("error: --config, --set and --from run the pipeline and cannot be combined with a subcommand");
+        return ExitCode::from(2);
+    }
+    init_logging(cli.verbose, cli.quiet, cli.log_json);
     register_builtin_plugins();
     let result: Result<(), CliError> = match cli.command {
         Some(Command::Model(c)) => commands::model::run(c),
@@ -119,6 +132,15 @@ fn main() -> ExitCode {
         Some(Command::Plugins(c)) => commands::plugins::run(c),
         Some(Command::MergeStars(a)) => commands::merge_stars::run(a),
         Some(Command::Synth(a)) => commands::synth::run(a),
+        Some(Command::Completions { shell }) => {
+            clap_complete::generate(
+                shell,
+                &mut <Cli as clap::CommandFactory>::command(),
+                "gluemap",
+                &mut std::io::stdout(),
+            );
+            Ok(())
+        }
         None => match cli.run.config {
             Some(path) => commands::run::run(&path, &cli.run.set, cli.run.from, cli.quiet),
             None => Err(CliError::usage("nothing to do: pass --config pipeline.toml or a subcommand (see --help)")),

@@ -223,3 +223,42 @@ fn plugins_list_shows_builtins() {
     let o = gluemap(&["plugins", "list", "--load", "/nonexistent/libp.so"]);
     assert_code(&o, 2);
 }
+
+#[test]
+fn version_names_the_commit_and_completions_cover_the_subcommands() {
+    let o = gluemap(&["--version"]);
+    assert_code(&o, 0);
+    let v = stdout(&o);
+    assert!(v.starts_with("gluemap 0.") && v.contains("(git "), "{v}");
+    for shell in ["bash", "zsh", "fish"] {
+        let o = gluemap(&["completions", shell]);
+        assert_code(&o, 0);
+        let script = stdout(&o);
+        for sub in ["bundle-adjust", "merge-stars", "completions"] {
+            assert!(script.contains(sub), "{shell} completion lacks {sub}");
+        }
+    }
+    let o = gluemap(&["completions", "tcsh-or-so"]);
+    assert_code(&o, 2);
+    // Global flags before a subcommand; the pipeline's options with one are refused.
+    assert_code(&gluemap(&["-v", "model", "info", "--input", &example("gt")]), 0);
+    let o = gluemap(&["--config", "x.toml", "model", "info", "--input", &example("gt")]);
+    assert_code(&o, 2);
+    assert!(stderr(&o).contains("cannot be combined with a subcommand"), "{}", stderr(&o));
+}
+
+#[test]
+fn log_json_writes_one_json_object_per_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("m").display().to_string();
+    let o =
+        gluemap(&["--log-json", "model", "convert", "--input", &example("gt"), "--output", &out, "--format", "txt"]);
+    assert_code(&o, 0);
+    let err = stderr(&o);
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert!(!lines.is_empty(), "no log lines");
+    for line in lines {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}"));
+        assert!(v["level"].is_string() && v["timestamp"].is_string(), "{line}");
+    }
+}
