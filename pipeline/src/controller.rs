@@ -645,6 +645,11 @@ impl Run<'_> {
             summary.already_in_database
         );
         report.counts.candidate_pairs = summary.num_candidates;
+        report.matching = serde_json::json!({
+            "kernel": summary.kernel, "candidate_pairs": summary.num_candidates, "processed": summary.processed,
+            "verified": summary.verified, "inlier_matches": summary.inlier_matches,
+            "already_in_database": summary.already_in_database,
+        });
         let mut h = Hasher::default();
         for (pair_id, (n, config)) in db.read_two_view_geometry_stats().failed_in("matching")? {
             h.update_str(&format!("{pair_id} {n} {}", config.id()));

@@ -54,6 +54,8 @@ impl Default for MatchingOptions {
 
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct MatchingSummary {
+    /// The descriptor kernel that ran (`Kernel::detect`: AMX, AVX-512 VNNI, AVX2 or scalar).
+    pub kernel: String,
     pub num_candidates: usize,
     pub processed: usize,
     pub already_in_database: usize,
@@ -210,7 +212,9 @@ pub fn match_and_verify(
     let cameras: HashMap<CameraId, Camera> =
         db.read_all_cameras().bad_input()?.into_iter().map(|c| (c.camera_id, c)).collect();
     let rows: BTreeMap<ImageId, ImageRow> = images_with_features(db)?.into_iter().map(|r| (r.image_id, r)).collect();
-    let mut summary = MatchingSummary { num_candidates: candidates.len(), ..Default::default() };
+    let kernel = gluemap_core::matching::Kernel::detect();
+    let mut summary =
+        MatchingSummary { kernel: format!("{kernel:?}"), num_candidates: candidates.len(), ..Default::default() };
 
     // Resume: skip pairs with both rows; reuse stored matches of pairs without a geometry.
     let have_geometry: BTreeSet<u64> = db.read_two_view_geometry_stats().failed_in(STAGE)?.keys().copied().collect();
@@ -226,6 +230,9 @@ pub fn match_and_verify(
         todo.push((pair, db.read_matches(pair.first, pair.second).failed_in(STAGE)?));
     }
 
+    if !todo.is_empty() {
+        tracing::info!("matching: {} pairs with the {kernel:?} descriptor kernel", todo.len());
+    }
     // Block schedule: image index → block; pairs grouped by (block of first, block of second).
     let index: HashMap<ImageId, usize> = rows.keys().enumerate().map(|(k, &id)| (id, k)).collect();
     let block = options.block_size.max(1);

@@ -114,8 +114,9 @@ pub fn run(args: MatchArgs) -> Result<(), CliError> {
         })
         .map_err(pipeline_error)?;
     tracing::info!(
-        "match: {} pairs processed ({} verified, {} inlier matches), {} already in the database; {:.1} s",
+        "match: {} pairs processed with the {} kernel ({} verified, {} inlier matches), {} already in the database; {:.1} s",
         summary.processed,
+        summary.kernel,
         summary.verified,
         summary.inlier_matches,
         summary.already_in_database,

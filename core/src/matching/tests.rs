@@ -32,6 +32,12 @@ fn perturbed(rng: &mut ChaCha8Rng, a: &[u8], dim: usize, n_b: usize, noise: i32)
 }
 
 fn check_all_kernels(a: &[u8], b: &[u8], dim: usize, options: &SiftMatchingOptions) -> usize {
+    // Say which kernels this CPU let the test check: a kernel it lacks is not tested here.
+    static SAY: std::sync::Once = std::sync::Once::new();
+    SAY.call_once(|| {
+        let (tested, untested): (Vec<Kernel>, Vec<Kernel>) = KERNELS.into_iter().partition(|k| k.is_available());
+        eprintln!("matcher kernels tested: {tested:?}; not available on this CPU, so NOT tested: {untested:?}");
+    });
     let expected = match_descriptors_reference(a, b, dim, options);
     for kernel in KERNELS.into_iter().filter(|k| k.is_available()) {
         let pa = PreparedDescriptors::with_kernel(a, dim, kernel).unwrap();
