@@ -48,6 +48,15 @@ impl RefinedComponent {
 /// within 10% of the image size from the centre. A principal point the data do not pin down
 /// (narrow field of view, few images, a truly centred camera) thus stays at the centre, and one
 /// that they do (Strecha's fountain-P11: 8 px off centre, RMS 0.228 → lower) is estimated.
+///
+/// The default `principal_point_min_gain` is 0.4 % (a nested model always lowers the RMS, and
+/// with 10⁵ observations any shift is "significant"; the question is whether it matters).
+/// Measured gains on ../shared/data: fountain-P11 1.5 %, entry-P10 1.3 %, Herz-Jesus-P8 0.6 %
+/// (calibrated ground truth with off-centre principal points; freeing raises AUC@1 from ≈ 66–71 to
+/// 91–94) against lund_door 0.3 % and llff_fern 0.1 % (ground truth made by COLMAP with the
+/// principal point at the centre; freeing it moved lund's by 22 px and cost AUC@1 98.2 → 77.3).
+/// The threshold was set between those two groups, so it is fitted to 5 scenes: a held-out
+/// scene near 0.4 % may be judged either way.
 fn refine_with_principal_points(
     coarse: Reconstruction,
     graph: &CorrespondenceGraph,

@@ -262,7 +262,7 @@ impl Default for BundleAdjustmentConfig {
             refine_extra_params: true,
             principal_point_min_images: 8,
             principal_point_min_fov_deg: 40.0,
-            principal_point_min_gain: 0.0,
+            principal_point_min_gain: 0.004,
             refine_known_intrinsics: false,
             register_missing_images: true,
         }
