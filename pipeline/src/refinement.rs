@@ -111,8 +111,7 @@ fn refine_with_principal_points(
     let gain = 1.0 - ba_summary.final_rms_px / ba_summary.initial_rms_px.max(f64::MIN_POSITIVE);
     let centred = eligible.iter().all(|id| freed.cameras.get(id).is_some_and(principal_point_near_centre));
     let accept = ba_summary.final_rms_px.is_finite()
-        && centred
-        && (ba.refine_principal_point || gain >= ba.principal_point_min_gain);
+        && accept_freed_principal_points(gain, centred, ba.refine_principal_point, ba.principal_point_min_gain);
     tracing::info!(
         "principal point of camera(s) {eligible:?}: RMS {:.4} -> {:.4} px (gain {:.1}%), {}",
         ba_summary.initial_rms_px,
@@ -126,6 +125,13 @@ fn refine_with_principal_points(
     let ids: Vec<u64> = freed.points3d.keys().copied().collect();
     update_point_errors(&mut freed, ids.into_iter());
     Ok((freed, summary))
+}
+
+/// Whether the model with freed principal points replaces the centred one: every freed point
+/// stays near the centre, and the user asked for it (`refine_all`) or it lowered the RMS
+/// reprojection error by the relative `gain ≥ min_gain` (NaN gains never pass).
+fn accept_freed_principal_points(gain: f64, centred: bool, refine_all: bool, min_gain: f64) -> bool {
+    centred && (refine_all || gain >= min_gain)
 }
 
 /// The cameras whose principal point the extra bundle adjustment frees (see
@@ -328,6 +334,20 @@ mod tests {
         // principal_point_min_images = 0 is COLMAP's convention: never freed.
         let never = BundleAdjustmentConfig { principal_point_min_images: 0, ..ba };
         assert!(principal_point_candidates(&rec, &images, &constant, &never).is_empty());
+    }
+
+    #[test]
+    fn freed_principal_points_are_kept_only_for_a_large_enough_gain() {
+        let min = BundleAdjustmentConfig::default().principal_point_min_gain;
+        assert_eq!(min, 0.004);
+        // The measured gains of docs/benchmarks.md run 3: kept for fountain, entry and Herz-Jesus,
+        // not for lund_door and llff_fern.
+        for (gain, kept) in [(0.015, true), (0.013, true), (0.006, true), (0.003, false), (0.001, false)] {
+            assert_eq!(accept_freed_principal_points(gain, true, false, min), kept, "gain {gain}");
+        }
+        assert!(!accept_freed_principal_points(f64::NAN, true, false, min));
+        assert!(!accept_freed_principal_points(0.05, false, false, min), "off-centre is never kept");
+        assert!(accept_freed_principal_points(-0.01, true, true, min), "refine_principal_point frees them");
     }
 
     #[test]
