@@ -36,38 +36,41 @@ fn sibling(parent: &Path, name: &str, kind: &str) -> PathBuf {
     parent.join(format!(".{name}.{kind}-{}-{seq}", std::process::id()))
 }
 
-/// Replaces the folder `dst` by one that `fill` writes (see the module documentation). `io`
-/// turns a file-system error at a path into the caller's error type.
+/// Replaces the folder `dst` by one that `fill` writes (see the module documentation).
+/// `io_error` turns a file-system error at a path into the caller's error type.
 pub fn replace_dir<E>(
     dst: &Path,
     carry: Carry,
-    io: impl Fn(&Path, io::Error) -> E,
+    io_error: impl Fn(&Path, io::Error) -> E,
     fill: impl FnOnce(&Path) -> Result<(), E>,
 ) -> Result<(), E> {
     // A name to put siblings next to ("." or "sub/.." have none of their own).
-    let dst: PathBuf = if dst.exists() { dst.canonicalize().map_err(|e| io(dst, e))? } else { dst.to_path_buf() };
+    let dst: PathBuf = if dst.exists() { dst.canonicalize().map_err(|e| io_error(dst, e))? } else { dst.to_path_buf() };
     let exists = dst.exists();
     if exists && !dst.is_dir() {
-        return Err(io(&dst, io::Error::new(io::ErrorKind::AlreadyExists, "exists and is not a folder")));
+        return Err(io_error(&dst, io::Error::new(io::ErrorKind::AlreadyExists, "exists and is not a folder")));
     }
     let name = dst.file_name().and_then(|n| n.to_str()).unwrap_or("dir").to_string();
     let parent = match dst.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    std::fs::create_dir_all(&parent).map_err(|e| io(&parent, e))?;
+    std::fs::create_dir_all(&parent).map_err(|e| io_error(&parent, e))?;
     let tmp = sibling(&parent, &name, "tmp");
-    std::fs::create_dir(&tmp).map_err(|e| io(&tmp, e))?;
+    std::fs::create_dir(&tmp).map_err(|e| io_error(&tmp, e))?;
     let result = fill(&tmp).and_then(|()| {
         if !exists {
-            return std::fs::rename(&tmp, &dst).map_err(|e| io(&dst, e));
+            return std::fs::rename(&tmp, &dst).map_err(|e| io_error(&dst, e));
         }
-        let subdirs =
-            if carry == Carry::OtherEntries { carry_files(&dst, &tmp).map_err(|(p, e)| io(&p, e))? } else { vec![] };
+        let subdirs = if carry == Carry::OtherEntries {
+            carry_files(&dst, &tmp).map_err(|(p, e)| io_error(&p, e))?
+        } else {
+            vec![]
+        };
         for sub in &subdirs {
-            std::fs::rename(dst.join(sub), tmp.join(sub)).map_err(|e| io(&dst.join(sub), e))?;
+            std::fs::rename(dst.join(sub), tmp.join(sub)).map_err(|e| io_error(&dst.join(sub), e))?;
         }
-        exchange(&tmp, &dst, &parent, &name).map_err(|(p, e)| io(&p, e))
+        exchange(&tmp, &dst, &parent, &name).map_err(|(p, e)| io_error(&p, e))
     });
     // After a successful exchange `tmp` holds the old folder; after a failure, the partial new one.
     if tmp.exists() {

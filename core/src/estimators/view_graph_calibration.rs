@@ -222,6 +222,14 @@ struct Term {
     camera2: CameraId,
 }
 
+impl Term {
+    /// `‖(r₁, r₂)‖²` at the focal lengths `focal`.
+    fn squared_error(&self, focal: &BTreeMap<CameraId, f64>) -> f64 {
+        let (r, _) = fetzer_residuals(&self.d, focal[&self.camera1], focal[&self.camera2]);
+        r[0] * r[0] + r[1] * r[1]
+    }
+}
+
 /// Estimates the focal length of every camera of `cameras` that appears in `observations`, is
 /// not in `fixed` and has no prior focal length (see the module documentation). Starting
 /// values are the cameras' mean focal lengths. An observation naming an unknown camera is an
@@ -270,8 +278,7 @@ pub fn calibrate_focal_lengths(
         terms
             .iter()
             .map(|t| {
-                let (r, _) = fetzer_residuals(&t.d, focal[&t.camera1], focal[&t.camera2]);
-                let s = r[0] * r[0] + r[1] * r[1];
+                let s = t.squared_error(focal);
                 if s.is_finite() {
                     a2 * (1.0 + s / a2).ln()
                 } else {
@@ -357,10 +364,7 @@ pub fn calibrate_focal_lengths(
         }
     }
     result.final_cost = cost;
-    let error_of = |t: &Term, focal: &BTreeMap<CameraId, f64>| {
-        let (r, _) = fetzer_residuals(&t.d, focal[&t.camera1], focal[&t.camera2]);
-        (r[0] * r[0] + r[1] * r[1]).sqrt()
-    };
+    let error_of = |t: &Term, focal: &BTreeMap<CameraId, f64>| t.squared_error(focal).sqrt();
     let mut errors_of: BTreeMap<CameraId, Vec<f64>> = BTreeMap::new();
     for t in &terms {
         let e = error_of(t, &focal);
