@@ -70,11 +70,13 @@ impl CalibrationSummary {
 /// The fundamental matrix of a pair as calibration reads it (see the module documentation).
 fn fundamental_of(graph: &CorrespondenceGraph, pair: &ImagePair, g: &PairGeometry) -> Option<FundamentalObservation> {
     let (c1, c2) = (graph.images.get(&pair.first)?.camera_id, graph.images.get(&pair.second)?.camera_id);
+    // A damaged database can name a camera it lacks; such a pair says nothing here.
+    let (cam1, cam2) = (graph.cameras.get(&c1)?, graph.cameras.get(&c2)?);
     let f = match g.config {
         TwoViewGeometryConfig::Calibrated => {
             let pose = g.cam2_from_cam1?;
             let e = essential_from_pose(&pose.rotation_matrix(), &pose.translation);
-            let (k1, k2) = (calibration_matrix(graph.cameras.get(&c1)?), calibration_matrix(graph.cameras.get(&c2)?));
+            let (k1, k2) = (calibration_matrix(cam1), calibration_matrix(cam2));
             k2.try_inverse()?.transpose() * e * k1.try_inverse()?
         }
         TwoViewGeometryConfig::Uncalibrated => g.fundamental?,
@@ -150,11 +152,14 @@ fn reestimate_relative_poses(
         .collect();
     let updates: Vec<(ImagePair, Option<PairGeometry>)> = todo
         .par_iter()
-        .map(|pair| {
+        .filter_map(|pair| {
             let g = &graph_ref.pairs[pair];
-            let (im1, im2) = (&graph_ref.images[&pair.first], &graph_ref.images[&pair.second]);
-            let (c1, c2) =
-                (calibrated(&graph_ref.cameras[&im1.camera_id]), calibrated(&graph_ref.cameras[&im2.camera_id]));
+            let (im1, im2) = (graph_ref.images.get(&pair.first)?, graph_ref.images.get(&pair.second)?);
+            // A pair naming a camera the database lacks is left as it is.
+            let (c1, c2) = (
+                calibrated(graph_ref.cameras.get(&im1.camera_id)?),
+                calibrated(graph_ref.cameras.get(&im2.camera_id)?),
+            );
             let mut o = options.clone();
             o.ransac.random_seed = seed ^ pair_id_from_image_ids(pair.first, pair.second);
             let new = estimate_two_view_geometry(&c1, &im1.keypoints, &c2, &im2.keypoints, &g.inlier_matches, &o);
@@ -169,7 +174,7 @@ fn reestimate_relative_poses(
                 score: g.score,
                 fundamental: new.f.or(g.fundamental),
             });
-            (*pair, kept)
+            Some((*pair, kept))
         })
         .collect();
     summary.reestimated_pairs = updates.len();
@@ -292,6 +297,22 @@ mod tests {
         assert!(graph.pairs.values().all(|g| g.config == TwoViewGeometryConfig::Calibrated));
         let after = worst_rotation_error(&graph, &poses);
         assert!(after < 0.5 * before && after < 0.3, "relative rotation error {before}° -> {after}°");
+    }
+
+    #[test]
+    fn a_pair_naming_a_missing_camera_is_left_as_it_is() {
+        // A damaged database: image 9's camera 7 does not exist. Its pairs are neither
+        // observations nor re-estimated, and nothing panics.
+        let (mut graph, _) = scene();
+        let mut image = graph.images[&2].clone();
+        (image.image_id, image.camera_id) = (9, 7);
+        graph.images.insert(9, image);
+        let pair = graph.pairs[&ImagePair::new(1, 2)].clone();
+        assert_eq!(pair.config, TwoViewGeometryConfig::Uncalibrated);
+        graph.pairs.insert(ImagePair::new(1, 9), pair.clone());
+        let s = calibrate_view_graph(&mut graph, &BTreeSet::new(), &ViewGraphConfig::default(), 0).unwrap();
+        assert_eq!((s.observations, s.reestimated_pairs), (28, 28));
+        assert_eq!(graph.pairs[&ImagePair::new(1, 9)], pair);
     }
 
     #[test]

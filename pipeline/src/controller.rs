@@ -154,6 +154,19 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
     if cfg.view_graph.max_neighbors == 0 {
         return Err(PipelineError::bad("[view_graph] max_neighbors must be at least 1"));
     }
+    let vgc = &cfg.view_graph;
+    if !(vgc.relative_pose_max_error_px > 0.0 && vgc.relative_pose_max_error_px.is_finite()) {
+        return Err(PipelineError::bad(format!(
+            "[view_graph] relative_pose_max_error_px must be a positive number of pixels, got {}",
+            vgc.relative_pose_max_error_px
+        )));
+    }
+    if !(0.0..=1.0).contains(&vgc.relative_pose_min_inlier_ratio) {
+        return Err(PipelineError::bad(format!(
+            "[view_graph] relative_pose_min_inlier_ratio must be in [0, 1], got {}",
+            vgc.relative_pose_min_inlier_ratio
+        )));
+    }
     Ok(registry)
 }
 
@@ -376,6 +389,12 @@ impl Run<'_> {
             h.hex()
         };
         report.counts.verified_pairs = graph.pairs.len();
+        if graph.pairs.is_empty() {
+            return Err(PipelineError::failed(
+                "view_graph",
+                "view-graph calibration dropped every pair (none kept enough inliers as a calibrated pair); rerun with --set view_graph.calibrate_focal_lengths=false or a larger view_graph.relative_pose_max_error_px",
+            ));
+        }
         self.score_pairs(&mut graph)?;
         let vg = build_view_graph(&graph, cfg)?;
         let view_graph_cache = StageCache::new(&out, "view_graph");

@@ -54,6 +54,17 @@ fn turntable_reconstructs_accurately_and_deterministically() {
     for stage in ["features", "matching", "view_graph", "local", "motion_averaging", "bundle_adjustment"] {
         assert!(report["stages"].as_array().unwrap().iter().any(|s| s["name"] == stage), "{stage} missing: {report}");
     }
+    // The matcher names its kernel; view-graph calibration ran and, on a turntable (optical axes
+    // that meet), kept the camera's focal length with the reason.
+    let kernel = report["matching"]["kernel"].as_str().unwrap_or_default();
+    assert!(["Amx", "Avx512Vnni", "Avx2", "Scalar"].contains(&kernel), "{report}");
+    let calibration = &report["view_graph"]["calibration"];
+    assert_eq!(calibration["cameras"].as_array().map(Vec::len), Some(0), "{calibration}");
+    let rejected = calibration["rejected_cameras"].as_array().unwrap();
+    assert!(
+        rejected.len() == 1 && rejected[0]["reason"].as_str().unwrap().contains("do not determine"),
+        "{rejected:?}"
+    );
 
     // Same seed, same threads, another folder: the same bytes.
     let out_b = tmp.path().join("b");
@@ -75,6 +86,15 @@ fn turntable_reconstructs_accurately_and_deterministically() {
     assert!(tree_bytes(&out_a.join("sparse")) == tree_bytes(&out_b.join("sparse")));
     let o = run_gluemap(&["--config", cfg_b.to_str().unwrap(), "--from", "nostage"]);
     assert_eq!(o.status.code(), Some(2));
+    // Turning calibration off changes the later stages' keys (the stars are recomputed, not
+    // reused); it rejected the focal length here, so the model is the same.
+    let o = run_gluemap(&["--config", cfg_b.to_str().unwrap(), "--set", "view_graph.calibrate_focal_lengths=false"]);
+    assert_eq!(o.status.code(), Some(0));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out_b.join("report.json")).unwrap()).unwrap();
+    let local = report["stages"].as_array().unwrap().iter().find(|s| s["name"] == "local").unwrap();
+    assert_eq!(local["cached"], false, "{report}");
+    assert!(report["view_graph"].get("calibration").is_none(), "{report}");
+    assert!(tree_bytes(&out_a.join("sparse")) == tree_bytes(&out_b.join("sparse")));
 }
 
 /// Waits until `stage`'s manifest says it started (not complete), or the process ends.
@@ -167,6 +187,12 @@ fn bad_input_exits_2_and_keeps_the_users_files() {
     assert_eq!(code, Some(2));
     assert!(err.contains("nope") && err.contains("classical"), "{err}");
     assert!(!tmp.path().join("o3").exists());
+    // A re-estimation option out of range names the key; nothing is written.
+    let (code, err) =
+        run(&turntable().join("images"), &tmp.path().join("o4"), "[view_graph]\nrelative_pose_max_error_px = -1.0\n");
+    assert_eq!(code, Some(2));
+    assert!(err.contains("relative_pose_max_error_px"), "{err}");
+    assert!(!tmp.path().join("o4").exists());
     // A database that is not a COLMAP database.
     let bogus = tmp.path().join("bogus.db");
     std::fs::write(&bogus, b"SQLite format 3\0garbage").unwrap();
