@@ -8,13 +8,14 @@ use gluemap_core::estimators::global_refinement::{
     refine_reconstruction, DeregistrationReason, GlobalRefinementOptions, RefinementSummary,
 };
 use gluemap_core::estimators::image_registration::{
-    register_missing_images, ImageRegistrationOptions, RegistrationAttempt,
+    register_missing_images, relocalize_images, ImageRegistrationOptions, RegistrationAttempt, RelocalizationOptions,
 };
 use gluemap_core::optim::bundle_adjustment::{
     bundle_adjust, update_point_errors, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement,
 };
 use gluemap_core::optim::lm::SolverOptions;
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
+use gluemap_core::optim::point_refinement::refine_short_track_points;
 use gluemap_core::pipeline::config::{BundleAdjustmentConfig, PipelineConfig};
 use gluemap_core::scene::{Camera, CameraId, CorrespondenceGraph, ImageId, Reconstruction};
 use serde_json::{json, Value};
@@ -99,10 +100,14 @@ fn refine_with_principal_points(
             .collect(),
         gauge: Gauge::TwoCamsFromWorld,
         solver: SolverOptions { max_num_iterations: 2 * base.ba_max_iterations, ..SolverOptions::default() },
+        min_track_length: base.ba_min_track_length,
         ..BundleAdjustmentOptions::default()
     };
     let ba_summary = match bundle_adjust(&mut freed, &options) {
-        Ok(s) => s,
+        Ok(s) => {
+            refine_short_track_points(&mut freed, options.min_track_length, &options.loss);
+            s
+        }
         Err(e) => {
             tracing::warn!("principal-point bundle adjustment failed ({e}); principal points stay at the centre");
             return Ok((rec, summary));
@@ -171,6 +176,8 @@ fn principal_point_near_centre(c: &Camera) -> bool {
 /// Registration passes after the first refinement of a model (each followed by a shorter
 /// refinement of the model with its new images).
 const MAX_REGISTRATION_PASSES: usize = 2;
+/// Relocalization passes (each followed by a full refinement) of one model.
+const MAX_RELOCALIZATION_PASSES: usize = 2;
 
 /// Refines every component (≥ 3 images), largest (by registered images) first; with
 /// `bundle_adjustment.register_missing_images`, the images no coarse model holds are then
@@ -199,6 +206,7 @@ pub fn refine_components(
         refine_principal_point: ba.refine_principal_point,
         refine_extra_params: ba.refine_extra_params,
         constant_cameras: if ba.refine_known_intrinsics { BTreeSet::new() } else { known_cameras.clone() },
+        ba_min_track_length: ba.min_track_length as usize,
         seed: cfg.run.seed,
         ..GlobalRefinementOptions::default()
     };
@@ -259,6 +267,40 @@ pub fn refine_components(
                 note_deregistered(&summary, &mut unplaced);
             }
         }
+        // Registered images whose matches fit another pose far better than the refined one
+        // (`relocalize_images`): moved there, and the model refined again from its tracks.
+        let mut relocalized: Vec<Value> = Vec::new();
+        if ba.relocalize_images {
+            let relocalization = RelocalizationOptions {
+                registration: ImageRegistrationOptions { seed: cfg.run.seed, ..ImageRegistrationOptions::default() },
+                ..RelocalizationOptions::default()
+            };
+            for _pass in 0..MAX_RELOCALIZATION_PASSES {
+                let moved = relocalize_images(&mut rec, graph, &relocalization);
+                if moved.is_empty() {
+                    break;
+                }
+                for m in &moved {
+                    tracing::info!(
+                        "relocalized {}: {} of {} 2D-3D correspondences fit a pose {:.1}° away ({} observations before)",
+                        m.name,
+                        m.num_inliers,
+                        m.num_correspondences,
+                        m.rotation_change_deg,
+                        m.num_observations
+                    );
+                    relocalized.push(json!({
+                        "name": m.name,
+                        "observations_before": m.num_observations,
+                        "correspondences": m.num_correspondences,
+                        "inliers": m.num_inliers,
+                        "rotation_change_deg": m.rotation_change_deg,
+                    }));
+                }
+                (rec, summary) = refine_with_principal_points(rec, graph, &options, cfg)?;
+                note_deregistered(&summary, &mut unplaced);
+            }
+        }
         for id in rec.registered_image_ids() {
             deregistered.remove(&id);
             unplaced.remove(&id);
@@ -276,6 +318,7 @@ pub fn refine_components(
             "fraction_tracks_triangulated": summary.fraction_tracks_triangulated,
             "converged": summary.converged,
             "registered_after_averaging": late,
+            "relocalized": relocalized,
             "rounds": summary.rounds.len(),
             "seconds": summary.total_time_s,
         });

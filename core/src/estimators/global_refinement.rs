@@ -22,7 +22,8 @@
 //!    `≥ min_triangulation_angle_deg`.
 //! 3. **Rounds** `r = 0, 1, …, num_rounds − 1` (COLMAP's `IterativeGlobalRefinement`): bundle
 //!    adjustment (robust `loss`, focal + extra parameters refined, principal point fixed by
-//!    default, gauge `TwoCamsFromWorld`), then the filters with the decreasing threshold
+//!    default, gauge `TwoCamsFromWorld`; points with tracks shorter than `ba_min_track_length`
+//!    stay out of it and are re-estimated at the adjusted cameras), then the filters with the decreasing threshold
 //!    `τ_r = max(1, filter_scale_start − r) · max_reprojection_error_px` (GLOMAP's
 //!    `max(1, 3 − ite)` schedule, here in pixels): observations with error `> τ_r` or negative
 //!    depth are removed, a point left with < 2 observations is deleted
@@ -75,9 +76,12 @@ use super::tracks::{build_tracks, TrackError, TrackOptions, TrackSet, TrackStats
 use crate::geometry::triangulation::{
     check_point, triangulate_multi_view, triangulate_two_view, triangulation_angle, Observation, TriangulationChecks,
 };
-use crate::optim::bundle_adjustment::{bundle_adjust, BaError, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement};
+use crate::optim::bundle_adjustment::{
+    bundle_adjust, BaError, BaSummary, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement,
+};
 use crate::optim::lm::SolverOptions;
 use crate::optim::loss::{BuiltinLoss, LossKind};
+use crate::optim::point_refinement::refine_short_track_points;
 use crate::scene::{
     Camera, CameraId, CorrespondenceGraph, ImageId, Point2D, Point3D, Point3DId, Reconstruction, Rigid3, TrackElement,
 };
@@ -125,6 +129,13 @@ pub struct GlobalRefinementOptions {
     /// (reference-notes.md §17.4); COLMAP's [`SolverOptions::colmap_bundle_adjustment`]
     /// (function tolerance 0) reaches the same optimum on the tests with 3–10× more iterations.
     pub ba_solver: SolverOptions,
+    /// Points with shorter tracks stay out of every bundle adjustment and are re-estimated at
+    /// the adjusted cameras afterwards (`optim::point_refinement`): GLOMAP's
+    /// `BundleAdjusterOptions::min_num_view_per_track = 3`. A two-view track cannot be checked
+    /// by a third view, so an epipolar-consistent wrong match (a specular highlight, a
+    /// repeated texture) pulls the poses unopposed. 0 or 2 = every track adjusts the poses
+    /// (GLUEMAP's `min_track_length = 2`, whose BA has deep and virtual tracks besides).
+    pub ba_min_track_length: usize,
     /// Robust loss of the bundle adjustment (GLUEMAP / GLOMAP: Huber with scale 1 px).
     pub loss: BuiltinLoss,
     /// Intrinsics refinement (COLMAP defaults: focal and extra parameters yes, principal point no).
@@ -159,6 +170,7 @@ impl Default for GlobalRefinementOptions {
             max_refinement_change: 0.0005,
             ba_max_iterations: 100,
             ba_solver: SolverOptions::default(),
+            ba_min_track_length: 3,
             loss: BuiltinLoss { kind: LossKind::Huber, scale: 1.0 },
             refine_focal_length: true,
             refine_extra_params: true,
@@ -1087,6 +1099,7 @@ fn run(
             ..SolverOptions::colmap_bundle_adjustment()
         },
         num_threads: options.num_threads,
+        min_track_length: options.ba_min_track_length,
         ..BundleAdjustmentOptions::default()
     };
     let threshold =
@@ -1105,7 +1118,7 @@ fn run(
     for round in 0..options.num_rounds {
         let t_round = Instant::now();
         let tau = threshold(round);
-        let ba = bundle_adjust(rec, &ba_options)?;
+        let ba = adjust(rec, &ba_options)?;
         state.refresh_views(rec);
         let filtered = state.filter(rec, tau, min_angle);
         // Re-triangulate, complete, merge with the better poses.
@@ -1163,7 +1176,7 @@ fn run(
     // Final BA and filter, repeated while the filter removes something (an outlier pulls the
     // solution even under the robust loss, so the model is re-adjusted without it), at most
     // `MAX_FINAL_BA` solves.
-    let mut ba = bundle_adjust(rec, &ba_options)?;
+    let mut ba = adjust(rec, &ba_options)?;
     let (mut ba_iterations, mut ba_time_s, ba_initial_rms_px) = (ba.iterations, ba.time_s, ba.initial_rms_px);
     state.refresh_views(rec);
     let mut filtered = state.filter(rec, tau, min_angle);
@@ -1173,7 +1186,7 @@ fn run(
         if filtered.observations == 0 || rec.points3d.is_empty() {
             break;
         }
-        ba = bundle_adjust(rec, &ba_options)?;
+        ba = adjust(rec, &ba_options)?;
         ba_iterations += ba.iterations;
         ba_time_s += ba.time_s;
         state.refresh_views(rec);
@@ -1218,6 +1231,14 @@ fn run(
         0.0
     };
     summary.total_time_s = t_start.elapsed().as_secs_f64();
+    Ok(summary)
+}
+
+/// One bundle adjustment, then the points it left out (tracks shorter than
+/// `options.min_track_length`) re-estimated at the adjusted cameras.
+fn adjust(rec: &mut Reconstruction, options: &BundleAdjustmentOptions) -> Result<BaSummary, BaError> {
+    let summary = bundle_adjust(rec, options)?;
+    refine_short_track_points(rec, options.min_track_length, &options.loss);
     Ok(summary)
 }
 

@@ -506,3 +506,64 @@ fn noise_free_scene_is_recovered_exactly() {
     }
     assert_eq!(purity(&scene, &rec).0, 0);
 }
+
+#[test]
+fn two_view_tracks_do_not_pull_the_poses() {
+    // Noise-free scene plus, in every verified pair, 15 two-view matches that are 2 px off the
+    // epipolar geometry (a wrong match that still triangulates within the filters' 4 px: a
+    // specular highlight, a repeated texture). No third view can expose them.
+    let mut scene = synthetic_scene_with_noise(10, 1000, 0, false, 0.0, 31);
+    let mut rng = ChaCha8Rng::seed_from_u64(32);
+    let pairs: Vec<ImagePair> = scene
+        .graph
+        .pairs
+        .iter()
+        .filter(|(_, g)| g.config == TwoViewGeometryConfig::Calibrated)
+        .map(|(p, _)| *p)
+        .collect();
+    for pair in pairs {
+        let (a, b) = (pair.first, pair.second);
+        let (pose_a, pose_b) = (scene.truth.cam_from_world(a).unwrap(), scene.truth.cam_from_world(b).unwrap());
+        let cam_a = scene.truth.cameras[&scene.truth.images[&a].camera_id].clone();
+        let cam_b = scene.truth.cameras[&scene.truth.images[&b].camera_id].clone();
+        let mut added = 0;
+        while added < 15 {
+            let y = Vector3::new(rng.random_range(-1.5..1.5), rng.random_range(-1.0..1.0), rng.random_range(-1.5..1.5));
+            let (Some(qa), Some(qb)) = (cam_a.img_from_world(&pose_a, &y), cam_b.img_from_world(&pose_b, &y)) else {
+                continue;
+            };
+            let angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            let qb = qb + 2.0 * Vector2::new(angle.cos(), angle.sin());
+            let ka = scene.graph.images[&a].keypoints.len() as u32;
+            let kb = scene.graph.images[&b].keypoints.len() as u32;
+            scene.graph.images.get_mut(&a).unwrap().keypoints.push(qa);
+            scene.graph.images.get_mut(&b).unwrap().keypoints.push(qb);
+            scene.graph.pairs.get_mut(&pair).unwrap().inlier_matches.push([ka, kb]);
+            added += 1;
+        }
+    }
+    let start = perturbed(&scene.truth, 1.0, 0.02, 0.03, 33);
+    let refine = |min_track: usize| {
+        let mut rec = start.clone();
+        let options = GlobalRefinementOptions { ba_min_track_length: min_track, ..GlobalRefinementOptions::default() };
+        let summary = refine_reconstruction(&mut rec, &scene.graph, &options).unwrap();
+        (rec, summary)
+    };
+    let (excluded, summary) = refine(3);
+    let (included, _) = refine(2);
+    let rel_excluded = pose_errors(&scene.truth, &excluded).2;
+    let rel_included = pose_errors(&scene.truth, &included).2;
+    eprintln!("relative rotation error: two-view tracks excluded {rel_excluded:.2e}°, included {rel_included:.2e}°");
+    assert!(rel_excluded < 1e-6, "{rel_excluded}");
+    assert!(rel_included > 100.0 * rel_excluded.max(1e-9), "{rel_included} vs {rel_excluded}");
+    // The two-view points stay in the model, re-estimated at the final cameras: 2 px of
+    // disagreement split between two views of focal lengths 500 and 550 leaves about 1 px each.
+    let short: Vec<&Point3D> = excluded.points3d.values().filter(|p| p.track.len() == 2).collect();
+    assert!(short.len() > 100, "{}", short.len());
+    assert!(
+        short.iter().all(|p| p.error >= 0.0 && p.error <= 1.2),
+        "worst {:?}",
+        short.iter().map(|p| p.error).fold(0.0, f64::max)
+    );
+    assert!(summary.mean_reprojection_error_px < 1.0);
+}

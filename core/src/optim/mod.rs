@@ -11,11 +11,14 @@
 //! * [`schur`]: the Schur-complement linear solvers (dense / sparse Cholesky, PCG).
 //! * [`reprojection`]: reprojection residuals for every camera model (standard and virtual).
 //! * [`bundle_adjustment`]: [`bundle_adjust`] on a reconstruction with COLMAP's options.
+//! * [`point_refinement`]: points re-estimated with poses and cameras fixed (the short tracks a
+//!   bundle adjustment left out).
 
 pub mod bundle_adjustment;
 pub mod lm;
 pub mod loss;
 pub mod manifold;
+pub mod point_refinement;
 pub mod problem;
 mod program;
 pub mod reprojection;

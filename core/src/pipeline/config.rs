@@ -237,6 +237,7 @@ pub struct BundleAdjustmentConfig {
     pub virtual_loss_scale: f64,
     pub virtual_min_angle_deg: f64,
     pub max_iterations: u32,
+    pub min_track_length: u32,
     pub refine_focal_length: bool,
     pub refine_principal_point: bool,
     pub refine_extra_params: bool,
@@ -245,6 +246,7 @@ pub struct BundleAdjustmentConfig {
     pub principal_point_min_gain: f64,
     pub refine_known_intrinsics: bool,
     pub register_missing_images: bool,
+    pub relocalize_images: bool,
 }
 
 impl Default for BundleAdjustmentConfig {
@@ -257,6 +259,7 @@ impl Default for BundleAdjustmentConfig {
             virtual_loss_scale: 5.0,
             virtual_min_angle_deg: 5.0,
             max_iterations: 50,
+            min_track_length: 3,
             refine_focal_length: true,
             refine_principal_point: false,
             refine_extra_params: true,
@@ -265,6 +268,7 @@ impl Default for BundleAdjustmentConfig {
             principal_point_min_gain: 0.004,
             refine_known_intrinsics: false,
             register_missing_images: true,
+            relocalize_images: true,
         }
     }
 }
@@ -364,6 +368,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("bundle_adjustment", "virtual_loss_scale", "Scale of the virtual loss (pixels)."),
     ("bundle_adjustment", "virtual_min_angle_deg", "Virtual observations whose ray is within this angle of the image plane are skipped."),
     ("bundle_adjustment", "max_iterations", "Levenberg-Marquardt iterations per solve (stock Ceres tolerances stop most solves well before; COLMAP's cap is 100, the paper's 200; the refinement runs several solves, so 50 each)."),
+    ("bundle_adjustment", "min_track_length", "Points seen in fewer images stay out of the bundle adjustments and are re-estimated at the adjusted cameras afterwards (GLOMAP's min_num_view_per_track = 3): a two-view track has no third view to expose a wrong match. 0 or 2: every track adjusts the poses."),
     ("bundle_adjustment", "refine_focal_length", "Refine focal lengths."),
     ("bundle_adjustment", "refine_principal_point", "Refine the principal point of every camera."),
     ("bundle_adjustment", "principal_point_min_images", "Estimate the principal point of a camera with at least this many registered images (tested after the refinement: see the next two keys; kept only within 10% of the image size from the centre). 0: never."),
@@ -371,6 +376,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("bundle_adjustment", "principal_point_min_fov_deg", "... and whose field of view (longer side) is at least this wide: a narrow field of view does not separate the principal point from the rotation (templeSparseRing, 24°, drifts 30 px)."),
     ("bundle_adjustment", "principal_point_min_gain", "... and only if freeing it lowers the RMS reprojection error by at least this fraction (otherwise it stays at the image centre, COLMAP's default)."),
     ("bundle_adjustment", "register_missing_images", "After the refinement, register the images no model holds (dropped by the view graph or the averaging) against the model's points (P3P + RANSAC, ≥ 30 inliers and ≥ 25%), then refine again with them."),
+    ("bundle_adjustment", "relocalize_images", "After the refinement, re-estimate every registered image's pose by P3P + RANSAC from its matches to the model's points; where that pose has at least 1.25x the image's observations as inliers and turns the camera by at least 1 degree (a view the refinement left in a wrong basin), move the image there and refine again (at most 2 passes; report.json lists them under refinement[k].relocalized)."),
     ("bundle_adjustment", "refine_known_intrinsics", "Also refine cameras whose intrinsics are known (imported database priors, features.camera_params)."),
     ("plugins", "", "Dynamic plugins."),
     ("plugins", "load", "Plugin libraries (.so) to load; their names can then be used wherever a plugin is chosen."),
