@@ -11,11 +11,11 @@ use gluemap_core::estimators::image_registration::{
     register_missing_images, relocalize_images, ImageRegistrationOptions, RegistrationAttempt, RelocalizationOptions,
 };
 use gluemap_core::optim::bundle_adjustment::{
-    bundle_adjust, update_point_errors, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement,
+    update_point_errors, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement,
 };
 use gluemap_core::optim::lm::SolverOptions;
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
-use gluemap_core::optim::point_refinement::refine_short_track_points;
+use gluemap_core::optim::point_refinement::bundle_adjust_and_place_short_tracks;
 use gluemap_core::pipeline::config::{BundleAdjustmentConfig, PipelineConfig};
 use gluemap_core::scene::{Camera, CameraId, CorrespondenceGraph, ImageId, Reconstruction};
 use serde_json::{json, Value};
@@ -103,11 +103,8 @@ fn refine_with_principal_points(
         min_track_length: base.ba_min_track_length,
         ..BundleAdjustmentOptions::default()
     };
-    let ba_summary = match bundle_adjust(&mut freed, &options) {
-        Ok(s) => {
-            refine_short_track_points(&mut freed, options.min_track_length, &options.loss);
-            s
-        }
+    let ba_summary = match bundle_adjust_and_place_short_tracks(&mut freed, &options) {
+        Ok(s) => s,
         Err(e) => {
             tracing::warn!("principal-point bundle adjustment failed ({e}); principal points stay at the centre");
             return Ok((rec, summary));

@@ -66,6 +66,9 @@ fn turntable_reconstructs_accurately_and_deterministically() {
         "{rejected:?}"
     );
 
+    // The refinement reports the views it relocalized (none on this clean turntable).
+    assert_eq!(report["refinement"][0]["relocalized"].as_array().map(Vec::len), Some(0), "{report}");
+
     // Same seed, same threads, another folder: the same bytes.
     let out_b = tmp.path().join("b");
     let cfg_b = write_config(tmp.path(), &scene.join("images"), &out_b, "");

@@ -76,12 +76,10 @@ use super::tracks::{build_tracks, TrackError, TrackOptions, TrackSet, TrackStats
 use crate::geometry::triangulation::{
     check_point, triangulate_multi_view, triangulate_two_view, triangulation_angle, Observation, TriangulationChecks,
 };
-use crate::optim::bundle_adjustment::{
-    bundle_adjust, BaError, BaSummary, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement,
-};
+use crate::optim::bundle_adjustment::{BaError, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement};
 use crate::optim::lm::SolverOptions;
 use crate::optim::loss::{BuiltinLoss, LossKind};
-use crate::optim::point_refinement::refine_short_track_points;
+use crate::optim::point_refinement::bundle_adjust_and_place_short_tracks;
 use crate::scene::{
     Camera, CameraId, CorrespondenceGraph, ImageId, Point2D, Point3D, Point3DId, Reconstruction, Rigid3, TrackElement,
 };
@@ -1118,7 +1116,7 @@ fn run(
     for round in 0..options.num_rounds {
         let t_round = Instant::now();
         let tau = threshold(round);
-        let ba = adjust(rec, &ba_options)?;
+        let ba = bundle_adjust_and_place_short_tracks(rec, &ba_options)?;
         state.refresh_views(rec);
         let filtered = state.filter(rec, tau, min_angle);
         // Re-triangulate, complete, merge with the better poses.
@@ -1176,7 +1174,7 @@ fn run(
     // Final BA and filter, repeated while the filter removes something (an outlier pulls the
     // solution even under the robust loss, so the model is re-adjusted without it), at most
     // `MAX_FINAL_BA` solves.
-    let mut ba = adjust(rec, &ba_options)?;
+    let mut ba = bundle_adjust_and_place_short_tracks(rec, &ba_options)?;
     let (mut ba_iterations, mut ba_time_s, ba_initial_rms_px) = (ba.iterations, ba.time_s, ba.initial_rms_px);
     state.refresh_views(rec);
     let mut filtered = state.filter(rec, tau, min_angle);
@@ -1186,7 +1184,7 @@ fn run(
         if filtered.observations == 0 || rec.points3d.is_empty() {
             break;
         }
-        ba = adjust(rec, &ba_options)?;
+        ba = bundle_adjust_and_place_short_tracks(rec, &ba_options)?;
         ba_iterations += ba.iterations;
         ba_time_s += ba.time_s;
         state.refresh_views(rec);
@@ -1231,14 +1229,6 @@ fn run(
         0.0
     };
     summary.total_time_s = t_start.elapsed().as_secs_f64();
-    Ok(summary)
-}
-
-/// One bundle adjustment, then the points it left out (tracks shorter than
-/// `options.min_track_length`) re-estimated at the adjusted cameras.
-fn adjust(rec: &mut Reconstruction, options: &BundleAdjustmentOptions) -> Result<BaSummary, BaError> {
-    let summary = bundle_adjust(rec, options)?;
-    refine_short_track_points(rec, options.min_track_length, &options.loss);
     Ok(summary)
 }
 

@@ -16,6 +16,7 @@
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
+use super::bundle_adjustment::{bundle_adjust, BaError, BaSummary, BundleAdjustmentOptions};
 use super::loss::BuiltinLoss;
 use crate::scene::{Point3DId, Reconstruction};
 
@@ -139,6 +140,18 @@ pub fn refine_short_track_points(rec: &mut Reconstruction, min_track_length: usi
     let ids: Vec<Point3DId> =
         rec.points3d.iter().filter(|(_, p)| p.track.len() < min_track_length).map(|(&id, _)| id).collect();
     refine_points_at_fixed_cameras(rec, &ids, loss)
+}
+
+/// [`bundle_adjust`], then the points it left out (tracks shorter than
+/// `options.min_track_length`) re-estimated at the adjusted cameras with the same loss: the one
+/// way every caller runs a bundle adjustment that skips short tracks.
+pub fn bundle_adjust_and_place_short_tracks(
+    rec: &mut Reconstruction,
+    options: &BundleAdjustmentOptions,
+) -> Result<BaSummary, BaError> {
+    let summary = bundle_adjust(rec, options)?;
+    refine_short_track_points(rec, options.min_track_length, &options.loss);
+    Ok(summary)
 }
 
 #[cfg(test)]
