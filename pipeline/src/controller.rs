@@ -21,8 +21,8 @@ use std::time::Instant;
 use gluemap_core::estimators::motion_averaging::{merge_stars, MergeOptions};
 use gluemap_core::estimators::star::{LocalStar, StarImage, StarSet};
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
-use gluemap_core::pipeline::config::PipelineConfig;
-use gluemap_core::pipeline::stages::{PairEvidence, Star, StarReconstruction};
+use gluemap_core::pipeline::config::{PipelineConfig, TRACK_KINDS};
+use gluemap_core::pipeline::stages::{PairEvidence, Star};
 use gluemap_core::plugin::{LocalReconstructorArgs, PluginKind, PluginRegistry};
 use gluemap_core::scene::{CameraId, CameraModelId, CorrespondenceGraph, ImageId, Reconstruction};
 use gluemap_interop::database::{import_database, Database};
@@ -39,8 +39,11 @@ use crate::features::{
 use crate::image_list::list_images;
 use crate::matching::{candidate_pairs, images_with_features, match_and_verify, MatchingOptions};
 use crate::progress::Progress;
-use crate::refinement::{refine_components, RefinedComponent};
+use crate::refinement::{
+    deep_stats_json, refine_components, virtual_tracks_of_components, with_deep_tracks, RefinedComponent,
+};
 use crate::report::{LeftOut, RunReport, StageReport};
+use crate::star_depth::{process_star_depth, LocalStarResult};
 use crate::star_io::CachedStar;
 use crate::view_graph::{build_view_graph, ViewGraphOutput};
 
@@ -133,17 +136,55 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
     }
     if cfg.local.tracker != "none" {
         registry.create_tracker(&cfg.local.tracker, cfg)?;
-        return Err(PipelineError::bad(format!(
-            "[local] tracker = \"{}\": deep tracks are not used by this pipeline yet; set tracker = \"none\"",
-            cfg.local.tracker
-        )));
     }
     let ba = &cfg.bundle_adjustment;
     registry.create_loss(&ba.loss, ba.loss_scale, &toml::Table::new())?;
-    registry.create_loss(&ba.virtual_loss, ba.virtual_loss_scale, &toml::Table::new())?;
+    builtin_loss("bundle_adjustment.virtual_loss", &ba.virtual_loss, ba.virtual_loss_scale)?;
+    let local = &cfg.local;
+    if !["depth", "backend"].contains(&local.covisibility.as_str()) {
+        return Err(PipelineError::bad(format!(
+            "[local] covisibility = \"{}\": known values are depth, backend",
+            local.covisibility
+        )));
+    }
+    if !(local.covisibility_threshold_px > 0.0 && local.covisibility_threshold_px.is_finite())
+        || local.covisibility_stride == 0
+    {
+        return Err(PipelineError::bad(format!(
+            "[local] covisibility_threshold_px must be a positive number of pixels and covisibility_stride at least 1 (got {}, {})",
+            local.covisibility_threshold_px, local.covisibility_stride
+        )));
+    }
+    let tracks = &cfg.tracks;
+    if let Some(bad) = tracks.use_tracks.iter().find(|k| !TRACK_KINDS.contains(&k.as_str())) {
+        return Err(PipelineError::bad(format!(
+            "[tracks] use: unknown track kind \"{bad}\"; known kinds are {}",
+            TRACK_KINDS.join(", ")
+        )));
+    }
+    if !tracks.uses("sift") {
+        return Err(PipelineError::bad(
+            "[tracks] use must include \"sift\": the refinement starts from the triangulated SIFT tracks (a run on deep and virtual tracks alone is not supported)",
+        ));
+    }
+    if !((0.0..=1.0).contains(&tracks.virtual_global_fraction)
+        && tracks.virtual_max_angle_error_deg > 0.0
+        && tracks.virtual_max_angle_error_deg.is_finite())
+    {
+        return Err(PipelineError::bad(format!(
+            "[tracks] virtual_global_fraction must be in [0, 1] and virtual_max_angle_error_deg positive (got {}, {})",
+            tracks.virtual_global_fraction, tracks.virtual_max_angle_error_deg
+        )));
+    }
     let ma = &cfg.motion_averaging;
     builtin_loss("motion_averaging.rotation_loss", &ma.rotation_loss, ma.rotation_loss_scale)?;
     builtin_loss("motion_averaging.similarity_loss", &ma.similarity_loss, ma.similarity_loss_scale)?;
+    if !(0.0..=1.0).contains(&ma.min_overlap) {
+        return Err(PipelineError::bad(format!(
+            "[motion_averaging] min_overlap must be in [0, 1], got {}",
+            ma.min_overlap
+        )));
+    }
     let ps = &cfg.pair_scoring;
     if !(ps.threshold_step > 0.0 && ps.min_threshold <= ps.initial_threshold) {
         return Err(PipelineError::bad(format!(
@@ -426,7 +467,7 @@ impl Run<'_> {
 
         // ---- motion averaging
         let t = Instant::now();
-        let (coarse, ma_hash, cached) =
+        let (coarse, star_scales, ma_hash, cached) =
             self.motion_averaging_stage(&out, &graph, &stars, &local_hash, &known_cameras, &mut report)?;
         report.stage(StageReport::new("motion_averaging", t, cached));
 
@@ -443,8 +484,11 @@ impl Run<'_> {
         // ---- global refinement (bundle adjustment)
         let t = Instant::now();
         let ba_cache = StageCache::new(&out, "bundle_adjustment");
-        let ba_key =
-            key("bundle_adjustment", config_hash(cfg, &["bundle_adjustment", "run"], &[]), &[&ma_hash, &graph_hash]);
+        let ba_key = key(
+            "bundle_adjustment",
+            config_hash(cfg, &["bundle_adjustment", "tracks", "run"], &[]),
+            &[&ma_hash, &graph_hash, &local_hash],
+        );
         let state = ba_cache.state(&ba_key, self.forced("bundle_adjustment"));
         let sparse = out.join("sparse");
         let cached = matches!(state, CacheState::Complete(_)) && sparse.is_dir();
@@ -454,7 +498,15 @@ impl Run<'_> {
             (models, cache::read_json(&left_out_path)?)
         } else {
             ba_cache.begin(&ba_key, true)?;
-            let mut refined = refine_components(coarse.clone(), &graph, cfg, &known_cameras, self.progress)?;
+            // Deep tracks join the graph (snapped to SIFT keypoints, merged with SIFT tracks).
+            let deep = with_deep_tracks(&graph, &stars, cfg);
+            let graph_ba: &CorrespondenceGraph = deep.as_ref().map(|(g, _)| g).unwrap_or(&graph);
+            if let Some((_, s)) = &deep {
+                report.deep_tracks = deep_stats_json(s);
+            }
+            let virtual_tracks = virtual_tracks_of_components(&coarse, &stars, &star_scales, graph_ba, cfg);
+            let mut refined =
+                refine_components(coarse.clone(), virtual_tracks, graph_ba, cfg, &known_cameras, self.progress)?;
             let deregistered: Vec<(String, String)> = refined.iter().flat_map(|c| c.deregistered.clone()).collect();
             refined.retain(|c| c.reconstruction.registered_image_ids().len() >= 3);
             let format = if cfg.run.write_text { Some(ModelFormat::Text) } else { None };
@@ -720,7 +772,7 @@ impl Run<'_> {
         vg_hash: &str,
         graph_hash: &str,
         report: &mut RunReport,
-    ) -> Result<(Vec<StarReconstruction>, String, bool), PipelineError> {
+    ) -> Result<(Vec<LocalStarResult>, String, bool), PipelineError> {
         let cfg = self.cfg;
         let stage_cache = StageCache::new(out, "local");
         let stage_key =
@@ -739,25 +791,34 @@ impl Run<'_> {
             correspondences: Some(graph),
         };
         let backend = self.registry.create_local_reconstructor(&cfg.local.backend, &args)?;
+        let tracker = if cfg.local.tracker != "none" {
+            Some(self.registry.create_tracker(&cfg.local.tracker, cfg)?)
+        } else {
+            None
+        };
         let bar = self.progress.bar("local", vg.stars.len() as u64, "stars");
         let file_of = |star: &Star| stars_dir.join(format!("{}.json", star.center().unwrap_or(0)));
         // Each star is written as it completes; stars run on their own worker threads
         // (`workers`: a star's one-thread BA pool must not nest other stars on its stack).
-        let results: Vec<Result<StarReconstruction, (ImageId, String)>> =
+        let results: Vec<Result<LocalStarResult, (ImageId, String)>> =
             crate::workers::map_on_workers(&vg.stars, self.threads, |star| {
                 let center = star.center().unwrap_or(0);
                 let path = file_of(star);
                 if let Ok(c) = cache::read_json::<CachedStar>(&path) {
                     if c.star == star.members {
                         bar.inc(1);
-                        return Ok(c.to_reconstruction());
+                        return Ok(c.to_result());
                     }
                 }
                 let rec = backend.reconstruct(star).map_err(|e| (center, e.to_string()))?;
-                cache::write_json(&path, &CachedStar::from_reconstruction(&rec))
-                    .map_err(|e| (center, e.to_string()))?;
+                // Depth → covisibility weights and virtual points; the depth is dropped here.
+                let mut result = process_star_depth(rec, graph, &cfg.local, cfg.run.seed);
+                if let Some(t) = &tracker {
+                    result.deep_tracks = t.track(star).map_err(|e| (center, format!("tracker: {e}")))?;
+                }
+                cache::write_json(&path, &CachedStar::from_result(&result)).map_err(|e| (center, e.to_string()))?;
                 bar.inc(1);
-                Ok(rec)
+                Ok(result)
             })
             .map_err(|e| PipelineError::failed("local", e))?;
         bar.finish();
@@ -779,9 +840,15 @@ impl Run<'_> {
             ));
         }
         report.failed_stars = failed;
+        report.local = serde_json::json!({
+            "stars": stars.len(),
+            "depth_covisibility": stars.iter().filter(|s| s.depth_covisibility).count(),
+            "virtual_points": stars.iter().map(|s| s.virtual_points.len()).sum::<usize>(),
+            "deep_tracks": stars.iter().map(|s| s.deep_tracks.len()).sum::<usize>(),
+        });
         let mut h = Hasher::default();
         for s in &stars {
-            h.update(&serde_json::to_vec(&CachedStar::from_reconstruction(s)).unwrap_or_default());
+            h.update(&serde_json::to_vec(&CachedStar::from_result(s)).unwrap_or_default());
         }
         stage_cache.complete(&stage_key, &h.hex())?;
         Ok((stars, h.hex(), cached))
@@ -791,19 +858,20 @@ impl Run<'_> {
         &self,
         out: &Path,
         graph: &CorrespondenceGraph,
-        stars: &[StarReconstruction],
+        stars: &[LocalStarResult],
         local_hash: &str,
         known_cameras: &BTreeSet<CameraId>,
         report: &mut RunReport,
-    ) -> Result<(Vec<Reconstruction>, String, bool), PipelineError> {
+    ) -> Result<(Vec<Reconstruction>, Vec<StarScales>, String, bool), PipelineError> {
         let cfg = self.cfg;
         let stage_cache = StageCache::new(out, "motion_averaging");
         let stage_key = key("motion_averaging", config_hash(cfg, &["motion_averaging"], &[]), &[local_hash]);
         let state = stage_cache.state(&stage_key, self.forced("motion_averaging"));
         let models_dir = stage_cache.path("models");
+        let scales_path = stage_cache.path("star_scales.json");
         if let CacheState::Complete(hash) = &state {
-            if let Ok(models) = read_components(&models_dir) {
-                return Ok((models, hash.clone(), true));
+            if let (Ok(models), Ok(scales)) = (read_components(&models_dir), cache::read_json(&scales_path)) {
+                return Ok((models, scales, hash.clone(), true));
             }
         }
         stage_cache.begin(&stage_key, true)?;
@@ -815,7 +883,13 @@ impl Run<'_> {
                 StarImage { image_id: im.image_id, name: im.name.clone(), camera_id: im.camera_id },
             );
         }
-        set.stars = stars.iter().filter(|s| s.members.len() >= 2).map(LocalStar::from_reconstruction).collect();
+        set.stars = stars
+            .iter()
+            .map(|s| &s.reconstruction)
+            .filter(|s| s.members.len() >= 2)
+            .map(LocalStar::from_reconstruction)
+            .collect();
+        let num_local_stars = set.stars.len();
         let added = add_two_view_stars(&mut set, graph, TWO_VIEW_STARS_PER_IMAGE);
         if added > 0 {
             tracing::info!(
@@ -823,6 +897,17 @@ impl Run<'_> {
             );
         }
         let ma = &cfg.motion_averaging;
+        let overlap_filter = (ma.min_overlap > 0.0).then(|| set.filter_low_overlap_edges(ma.min_overlap));
+        if let Some(f) = &overlap_filter {
+            tracing::info!(
+                "overlap filter (< {}): {} of {} star edges dropped, {} kept for connectivity, {} revived",
+                ma.min_overlap,
+                f.removed,
+                f.edges,
+                f.kept_for_connectivity,
+                f.revived
+            );
+        }
         let mut options = MergeOptions::default();
         options.rotation.loss =
             builtin_loss("motion_averaging.rotation_loss", &ma.rotation_loss, ma.rotation_loss_scale)?;
@@ -845,7 +930,22 @@ impl Run<'_> {
             "triangulation_gated": s.triangulation_gated, "similarity_outliers": s.similarity_outliers,
             "rotation_seconds": s.rotation_seconds, "similarity_seconds": s.similarity_seconds,
             "components": result.components.iter().map(|c| c.reconstruction.images.len()).collect::<Vec<_>>(),
+            "overlap_filter": overlap_filter.map(|f| serde_json::json!({
+                "edges": f.edges, "removed": f.removed, "kept_for_connectivity": f.kept_for_connectivity, "revived": f.revived,
+            })),
         });
+        // s_l of every local star (by centre), per component: the virtual tracks' scale.
+        let scales: Vec<StarScales> = result
+            .components
+            .iter()
+            .map(|c| {
+                c.star_scales
+                    .iter()
+                    .filter(|(&l, _)| l < num_local_stars)
+                    .filter_map(|(&l, &s)| Some((set.stars[l].center_id()?, s)))
+                    .collect()
+            })
+            .collect();
         let models: Vec<Reconstruction> = result.components.into_iter().map(|c| c.reconstruction).collect();
         cache::replace_dir_atomic(&models_dir, |dir| {
             for (k, m) in models.iter().enumerate() {
@@ -853,13 +953,17 @@ impl Run<'_> {
             }
             Ok(())
         })?;
+        cache::write_json(&scales_path, &scales)?;
         // Read back what was written, so a cached rerun continues from exactly the same values.
         let models = read_components(&models_dir)?;
         let hash = hash_models(models.iter());
         stage_cache.complete(&stage_key, &hash)?;
-        Ok((models, hash, false))
+        Ok((models, scales, hash, false))
     }
 }
+
+/// `s_l` by star centre (star units = `s_l ×` the component's units).
+type StarScales = std::collections::BTreeMap<ImageId, f64>;
 
 /// Two-view stars per image that no local reconstruction holds.
 const TWO_VIEW_STARS_PER_IMAGE: usize = 5;

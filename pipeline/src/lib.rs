@@ -19,6 +19,7 @@ pub mod matching;
 pub mod progress;
 pub mod refinement;
 pub mod report;
+pub mod star_depth;
 pub mod star_files;
 pub mod star_io;
 pub mod view_graph;

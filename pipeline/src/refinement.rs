@@ -1,17 +1,21 @@
 //! Stage `bundle_adjustment`: the global refinement of every motion-averaging component
 //! (`gluemap_core::estimators::global_refinement`): SIFT tracks, triangulation at the global
-//! poses, bundle-adjustment rounds with re-triangulation and filtering.
+//! poses, bundle-adjustment rounds with re-triangulation and filtering — augmented with the
+//! virtual tracks of the stars' depth (`[tracks] use` has `virtual`, paper §3.4,
+//! `gluemap_core::estimators::virtual_tracks`).
 
 use std::collections::{BTreeMap, BTreeSet};
 
+use gluemap_core::estimators::deep_tracks::{merge_deep_tracks, DeepTrackOptions, DeepTrackStats};
 use gluemap_core::estimators::global_refinement::{
-    refine_reconstruction, DeregistrationReason, GlobalRefinementOptions, RefinementSummary,
+    refine_reconstruction_with_virtual, DeregistrationReason, GlobalRefinementOptions, RefinementSummary,
 };
 use gluemap_core::estimators::image_registration::{
     register_missing_images, relocalize_images, ImageRegistrationOptions, RegistrationAttempt, RelocalizationOptions,
 };
+use gluemap_core::estimators::virtual_tracks::{build_virtual_tracks, VirtualTrackOptions, VirtualTrackStats};
 use gluemap_core::optim::bundle_adjustment::{
-    update_point_errors, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement,
+    update_point_errors, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement, VirtualTrack,
 };
 use gluemap_core::optim::lm::SolverOptions;
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
@@ -22,6 +26,97 @@ use serde_json::{json, Value};
 
 use crate::error::PipelineError;
 use crate::progress::Progress;
+use crate::star_depth::LocalStarResult;
+
+/// The correspondence graph with the stars' deep tracks merged in (`[tracks] use` has `deep`
+/// and some star has deep tracks; else None): `estimators::deep_tracks` (snapping within
+/// `deep_snap_radius_px`, mixing by `min_sift_support`, seeded by `[run] seed`).
+pub fn with_deep_tracks(
+    graph: &CorrespondenceGraph,
+    stars: &[LocalStarResult],
+    cfg: &PipelineConfig,
+) -> Option<(CorrespondenceGraph, DeepTrackStats)> {
+    if !cfg.tracks.uses("deep") || stars.iter().all(|s| s.deep_tracks.is_empty()) {
+        return None;
+    }
+    let tracks: Vec<_> = stars.iter().flat_map(|s| s.deep_tracks.iter().cloned()).collect();
+    let options = DeepTrackOptions {
+        snap_radius_px: cfg.tracks.deep_snap_radius_px,
+        min_sift_support: cfg.tracks.min_sift_support as usize,
+        seed: cfg.run.seed,
+    };
+    let mut augmented = graph.clone();
+    let stats = merge_deep_tracks(&mut augmented, &tracks, &options);
+    tracing::info!(
+        "deep tracks: {} of {} kept ({} where SIFT supports every pair), {} observations ({} snapped to SIFT keypoints, {} new keypoints), {} matches added ({} new pairs)",
+        stats.kept,
+        stats.tracks,
+        stats.supported_elsewhere,
+        stats.observations,
+        stats.snapped,
+        stats.new_keypoints,
+        stats.matches_added,
+        stats.new_pairs
+    );
+    Some((augmented, stats))
+}
+
+/// `report.json`'s `deep_tracks`.
+pub fn deep_stats_json(s: &DeepTrackStats) -> Value {
+    json!({
+        "tracks": s.tracks, "kept": s.kept, "supported_elsewhere": s.supported_elsewhere,
+        "observations": s.observations, "snapped": s.snapped, "new_keypoints": s.new_keypoints,
+        "unknown_images": s.unknown_images, "matches_added": s.matches_added, "new_pairs": s.new_pairs,
+    })
+}
+
+/// The virtual tracks of every coarse model (`[tracks] use` has `virtual`; else none): the
+/// stars' virtual points at their scale `s_l` (`star_scales[k]` for model `k`), mixed by the SIFT
+/// support of each pair — its verified inlier matches, one per SIFT track the pair shares.
+pub fn virtual_tracks_of_components(
+    coarse: &[Reconstruction],
+    stars: &[LocalStarResult],
+    star_scales: &[BTreeMap<ImageId, f64>],
+    graph: &CorrespondenceGraph,
+    cfg: &PipelineConfig,
+) -> Vec<(Vec<VirtualTrack>, VirtualTrackStats)> {
+    let star_points: Vec<_> = stars.iter().filter_map(LocalStarResult::virtual_points).collect();
+    if !cfg.tracks.uses("virtual") || star_points.is_empty() {
+        return coarse.iter().map(|_| Default::default()).collect();
+    }
+    let support: BTreeMap<(ImageId, ImageId), usize> =
+        graph.pairs.iter().map(|(p, g)| ((p.first, p.second), g.inlier_matches.len())).collect();
+    let options = VirtualTrackOptions {
+        global_fraction: cfg.tracks.virtual_global_fraction,
+        max_angle_error_deg: cfg.tracks.virtual_max_angle_error_deg,
+        min_angle_deg: cfg.bundle_adjustment.virtual_min_angle_deg,
+        min_sift_support: cfg.tracks.min_sift_support as usize,
+        max_tracks: cfg.tracks.max_virtual_tracks as usize,
+        per_pair: cfg.tracks.virtual_per_pair,
+        seed: cfg.run.seed,
+    };
+    let empty = BTreeMap::new();
+    coarse
+        .iter()
+        .enumerate()
+        .map(|(k, rec)| {
+            let (tracks, stats) =
+                build_virtual_tracks(rec, &star_points, star_scales.get(k).unwrap_or(&empty), &support, &options);
+            tracing::info!(
+                "virtual tracks of model {k}: {} tracks, {} observations from {} stars ({} candidates; {} observations off the global rays by > {}°, {} near the image plane; {} tracks where SIFT supports every pair)",
+                stats.tracks,
+                stats.observations,
+                stats.stars,
+                stats.candidates,
+                stats.angle_rejected,
+                options.max_angle_error_deg,
+                stats.plane_rejected,
+                stats.supported_elsewhere
+            );
+            (tracks, stats)
+        })
+        .collect()
+}
 
 /// One refined model, with the images the refinement de-registered.
 #[derive(Debug, Clone)]
@@ -61,6 +156,7 @@ impl RefinedComponent {
 fn refine_with_principal_points(
     coarse: Reconstruction,
     graph: &CorrespondenceGraph,
+    virtual_tracks: &mut Vec<VirtualTrack>,
     base: &GlobalRefinementOptions,
     cfg: &PipelineConfig,
 ) -> Result<(Reconstruction, RefinementSummary), PipelineError> {
@@ -72,8 +168,8 @@ fn refine_with_principal_points(
         }
     }
     let mut rec = coarse;
-    let summary =
-        refine_reconstruction(&mut rec, graph, base).map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
+    let summary = refine_reconstruction_with_virtual(&mut rec, graph, virtual_tracks, base)
+        .map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
     let eligible = principal_point_candidates(&rec, &images_per_camera, &base.constant_cameras, ba);
     if eligible.is_empty() {
         return Ok((rec, summary));
@@ -101,9 +197,12 @@ fn refine_with_principal_points(
         gauge: Gauge::TwoCamsFromWorld,
         solver: SolverOptions { max_num_iterations: 2 * base.ba_max_iterations, ..SolverOptions::default() },
         min_track_length: base.ba_min_track_length,
+        virtual_loss: base.virtual_loss,
+        virtual_min_angle_deg: base.virtual_min_angle_deg,
         ..BundleAdjustmentOptions::default()
     };
-    let ba_summary = match bundle_adjust_and_place_short_tracks(&mut freed, &options) {
+    let mut freed_virtual = virtual_tracks.clone();
+    let ba_summary = match bundle_adjust_and_place_short_tracks(&mut freed, &mut freed_virtual, &options) {
         Ok(s) => s,
         Err(e) => {
             tracing::warn!("principal-point bundle adjustment failed ({e}); principal points stay at the centre");
@@ -126,6 +225,7 @@ fn refine_with_principal_points(
     }
     let ids: Vec<u64> = freed.points3d.keys().copied().collect();
     update_point_errors(&mut freed, ids.into_iter());
+    *virtual_tracks = freed_virtual;
     Ok((freed, summary))
 }
 
@@ -182,6 +282,7 @@ const MAX_RELOCALIZATION_PASSES: usize = 2;
 /// (`gluemap_core::estimators::image_registration`) and the model refined again with them.
 pub fn refine_components(
     coarse: Vec<Reconstruction>,
+    virtual_tracks: Vec<(Vec<VirtualTrack>, VirtualTrackStats)>,
     graph: &CorrespondenceGraph,
     cfg: &PipelineConfig,
     known_cameras: &BTreeSet<CameraId>,
@@ -205,6 +306,14 @@ pub fn refine_components(
         constant_cameras: if ba.refine_known_intrinsics { BTreeSet::new() } else { known_cameras.clone() },
         ba_min_track_length: ba.min_track_length as usize,
         seed: cfg.run.seed,
+        virtual_loss: {
+            let kind: LossKind = ba.virtual_loss.parse().map_err(|e| {
+                PipelineError::bad(format!("[bundle_adjustment] virtual_loss = \"{}\": {e}", ba.virtual_loss))
+            })?;
+            BuiltinLoss::new(kind, ba.virtual_loss_scale)
+                .map_err(|e| PipelineError::bad(format!("[bundle_adjustment] virtual_loss_scale: {e}")))?
+        },
+        virtual_min_angle_deg: ba.virtual_min_angle_deg,
         ..GlobalRefinementOptions::default()
     };
     let bar = progress.bar("bundle_adjustment", coarse.len() as u64, "models");
@@ -218,8 +327,34 @@ pub fn refine_components(
             unplaced.remove(&id);
         }
     }
+    let mut virtual_tracks = virtual_tracks.into_iter();
     for coarse_rec in coarse {
-        let (mut rec, mut summary) = refine_with_principal_points(coarse_rec, graph, &options, cfg)?;
+        let (mut virtual_k, virtual_stats) = virtual_tracks.next().unwrap_or_default();
+        let names: Vec<String> = coarse_rec
+            .registered_image_ids()
+            .iter()
+            .filter_map(|id| coarse_rec.images.get(id).map(|im| im.name.clone()))
+            .collect();
+        // A component the refinement cannot finish (every point filtered out of a small,
+        // weakly matched model) is left out with the reason; the other models are still written.
+        let (mut rec, mut summary) =
+            match refine_with_principal_points(coarse_rec, graph, &mut virtual_k, &options, cfg) {
+                Ok(r) => r,
+                Err(e) => {
+                    tracing::warn!(
+                        "a component of {} images could not be refined and is not written: {e}",
+                        names.len()
+                    );
+                    let reason = format!("its model could not be refined: {e}");
+                    out.push(RefinedComponent {
+                        reconstruction: Reconstruction::new(),
+                        deregistered: names.into_iter().map(|n| (n, reason.clone())).collect(),
+                        summary: json!({"error": e.to_string()}),
+                    });
+                    bar.inc(1);
+                    continue;
+                }
+            };
         // De-registrations of every refinement of this model (a later pass reports only its own).
         let mut deregistered: BTreeMap<ImageId, (String, String)> = BTreeMap::new();
         let mut note_deregistered = |summary: &RefinementSummary, unplaced: &mut BTreeSet<ImageId>| {
@@ -260,7 +395,7 @@ pub fn refine_components(
                     );
                 }
                 let again = GlobalRefinementOptions { num_rounds: 2, ..options.clone() };
-                (rec, summary) = refine_with_principal_points(rec, graph, &again, cfg)?;
+                (rec, summary) = refine_with_principal_points(rec, graph, &mut virtual_k, &again, cfg)?;
                 note_deregistered(&summary, &mut unplaced);
             }
         }
@@ -294,7 +429,7 @@ pub fn refine_components(
                         "rotation_change_deg": m.rotation_change_deg,
                     }));
                 }
-                (rec, summary) = refine_with_principal_points(rec, graph, &options, cfg)?;
+                (rec, summary) = refine_with_principal_points(rec, graph, &mut virtual_k, &options, cfg)?;
                 note_deregistered(&summary, &mut unplaced);
             }
         }
@@ -316,6 +451,18 @@ pub fn refine_components(
             "converged": summary.converged,
             "registered_after_averaging": late,
             "relocalized": relocalized,
+            "virtual_tracks": {
+                "stars": virtual_stats.stars,
+                "candidates": virtual_stats.candidates,
+                "built": virtual_stats.tracks,
+                "built_observations": virtual_stats.observations,
+                "angle_rejected_observations": virtual_stats.angle_rejected,
+                "plane_rejected_observations": virtual_stats.plane_rejected,
+                "supported_elsewhere": virtual_stats.supported_elsewhere,
+                "pair_supported_observations": virtual_stats.pair_supported_observations,
+                "final": summary.num_virtual_tracks,
+                "final_observations": summary.num_virtual_observations,
+            },
             "rounds": summary.rounds.len(),
             "seconds": summary.total_time_s,
         });
@@ -388,6 +535,35 @@ mod tests {
         assert!(!accept_freed_principal_points(f64::NAN, true, false, min));
         assert!(!accept_freed_principal_points(0.05, false, false, min), "off-centre is never kept");
         assert!(accept_freed_principal_points(-0.01, true, true, min), "refine_principal_point frees them");
+    }
+
+    #[test]
+    fn a_component_that_cannot_be_refined_is_left_out_with_the_reason() {
+        // Three registered views without a single match: nothing triangulates.
+        let mut graph = CorrespondenceGraph::default();
+        let mut coarse = Reconstruction::new();
+        graph.cameras.insert(1, camera(1, 800.0, 500.0, 400.0));
+        coarse.cameras.insert(1, camera(1, 800.0, 500.0, 400.0));
+        for id in 1..=3u32 {
+            let name = format!("{id}.png");
+            graph.images.insert(
+                id,
+                gluemap_core::scene::GraphImage { image_id: id, name: name.clone(), camera_id: 1, keypoints: vec![] },
+            );
+            let image = gluemap_core::scene::Image { image_id: id, name, camera_id: 1, frame_id: 0, points2d: vec![] };
+            let pose = gluemap_core::scene::Rigid3::new(
+                nalgebra::UnitQuaternion::identity(),
+                nalgebra::Vector3::new(id as f64, 0.0, 0.0),
+            );
+            coarse.add_image_with_trivial_frame(image, Some(pose));
+        }
+        let cfg = PipelineConfig::default();
+        let out = refine_components(vec![coarse], Vec::new(), &graph, &cfg, &BTreeSet::new(), Progress::hidden())
+            .expect("a failed component is not a failed run");
+        assert_eq!(out.len(), 1);
+        assert!(out[0].reconstruction.images.is_empty());
+        assert_eq!(out[0].deregistered.len(), 3);
+        assert!(out[0].deregistered[0].1.contains("could not be refined"), "{:?}", out[0].deregistered);
     }
 
     #[test]

@@ -61,6 +61,10 @@ pub struct RunReport {
     pub components: Vec<ComponentReport>,
     pub left_out: Vec<LeftOut>,
     pub failed_stars: Vec<Value>,
+    /// What the local stage took from the stars' depth (stars with depth covisibility, virtual points).
+    pub local: Value,
+    /// Deep tracks merged into the graph (snapping, mixing); Null without deep tracks.
+    pub deep_tracks: Value,
     /// What the matching stage did this run (kernel, pair counts); Null when it was cached.
     pub matching: Value,
     pub view_graph: Value,
@@ -82,6 +86,8 @@ impl RunReport {
             components: Vec::new(),
             left_out: Vec::new(),
             failed_stars: Vec::new(),
+            local: Value::Null,
+            deep_tracks: Value::Null,
             matching: Value::Null,
             view_graph: Value::Null,
             motion_averaging: Value::Null,
@@ -146,6 +152,8 @@ impl RunReport {
             })).collect::<Vec<_>>(),
             "left_out": self.left_out.iter().map(|l| json!({"image": l.name, "stage": l.stage, "reason": l.reason})).collect::<Vec<_>>(),
             "failed_stars": self.failed_stars,
+            "local": self.local,
+            "deep_tracks": self.deep_tracks,
             "matching": self.matching,
             "view_graph": self.view_graph,
             "motion_averaging": self.motion_averaging,

@@ -2,11 +2,15 @@
 //!
 //! Poses as COLMAP stores them (`qw qx qy qz`, `tx ty tz`); floats in serde_json's shortest
 //! round-trip form, so a star read back is bit-identical to the one written (a resumed run
-//! merges exactly what an uninterrupted one does). Dense depth is not cached: the stages that
-//! consume it (the hybrid path) are not part of this pipeline yet.
+//! merges exactly what an uninterrupted one does). Dense depth is not cached: the local stage
+//! turns it into covisibility weights (the members' `overlap`) and virtual points
+//! (`crate::star_depth`), which are.
 
-use gluemap_core::pipeline::stages::{Star, StarMember, StarReconstruction};
+use gluemap_core::pipeline::stages::{Star, StarMember, StarReconstruction, Track2D};
 use gluemap_core::scene::Rigid3;
+use nalgebra::Vector3;
+
+use crate::star_depth::LocalStarResult;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -26,11 +30,51 @@ pub struct CachedStar {
     pub star: Vec<u32>,
     /// The members the backend reconstructed.
     pub members: Vec<CachedMember>,
+    /// Virtual points (centre camera frame, star units).
+    #[serde(default)]
+    pub virtual_points: Vec<[f64; 3]>,
+    /// Whether the overlaps are the depth covisibility.
+    #[serde(default)]
+    pub depth_covisibility: bool,
+    /// Deep tracks: per track, `(image, [x, y])` (COLMAP pixels), the query first.
+    #[serde(default)]
+    pub deep_tracks: Vec<Vec<(u32, [f64; 2])>>,
 }
 
 impl CachedStar {
+    pub fn from_result(result: &LocalStarResult) -> Self {
+        Self {
+            virtual_points: result.virtual_points.iter().map(|p| [p.x, p.y, p.z]).collect(),
+            depth_covisibility: result.depth_covisibility,
+            deep_tracks: result
+                .deep_tracks
+                .iter()
+                .map(|t| t.observations.iter().map(|(id, xy)| (*id, [xy.x, xy.y])).collect())
+                .collect(),
+            ..Self::from_reconstruction(&result.reconstruction)
+        }
+    }
+
+    pub fn to_result(&self) -> LocalStarResult {
+        LocalStarResult {
+            reconstruction: self.to_reconstruction(),
+            virtual_points: self.virtual_points.iter().map(|p| Vector3::new(p[0], p[1], p[2])).collect(),
+            depth_covisibility: self.depth_covisibility,
+            deep_tracks: self
+                .deep_tracks
+                .iter()
+                .map(|t| Track2D {
+                    observations: t.iter().map(|(id, xy)| (*id, nalgebra::Vector2::new(xy[0], xy[1]))).collect(),
+                })
+                .collect(),
+        }
+    }
+
     pub fn from_reconstruction(rec: &StarReconstruction) -> Self {
         Self {
+            virtual_points: Vec::new(),
+            depth_covisibility: false,
+            deep_tracks: Vec::new(),
             star: rec.star.members.clone(),
             members: rec
                 .members
@@ -91,5 +135,16 @@ mod tests {
         let text = serde_json::to_string(&CachedStar::from_reconstruction(&rec)).unwrap();
         let back: CachedStar = serde_json::from_str(&text).unwrap();
         assert_eq!(back.to_reconstruction(), rec);
+        let result = LocalStarResult {
+            reconstruction: rec,
+            virtual_points: vec![Vector3::new(0.1, 1.0 / 7.0, 3.0e-9)],
+            depth_covisibility: true,
+            deep_tracks: vec![Track2D {
+                observations: vec![(3, nalgebra::Vector2::new(0.5, 1.0 / 3.0)), (1, nalgebra::Vector2::new(7.25, 8.0))],
+            }],
+        };
+        let text = serde_json::to_string(&CachedStar::from_result(&result)).unwrap();
+        let back: CachedStar = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.to_result(), result);
     }
 }

@@ -76,7 +76,7 @@ use super::tracks::{build_tracks, TrackError, TrackOptions, TrackSet, TrackStats
 use crate::geometry::triangulation::{
     check_point, triangulate_multi_view, triangulate_two_view, triangulation_angle, Observation, TriangulationChecks,
 };
-use crate::optim::bundle_adjustment::{BaError, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement};
+use crate::optim::bundle_adjustment::{BaError, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement, VirtualTrack};
 use crate::optim::lm::SolverOptions;
 use crate::optim::loss::{BuiltinLoss, LossKind};
 use crate::optim::point_refinement::bundle_adjust_and_place_short_tracks;
@@ -151,6 +151,11 @@ pub struct GlobalRefinementOptions {
     pub num_threads: Option<usize>,
     /// Seed of the per-track RANSAC (combined with the track index).
     pub seed: u64,
+    /// Robust loss of virtual observations (GLUEMAP: Ceres' `ArctanLoss(5)`, i.e. `a = √5` px
+    /// here, see `optim::loss`).
+    pub virtual_loss: BuiltinLoss,
+    /// Virtual observations whose ray is within this angle of the image plane are skipped (5°).
+    pub virtual_min_angle_deg: f64,
 }
 
 impl Default for GlobalRefinementOptions {
@@ -178,6 +183,8 @@ impl Default for GlobalRefinementOptions {
             min_num_observations_per_image: 10,
             num_threads: None,
             seed: 0,
+            virtual_loss: BuiltinLoss { kind: LossKind::Arctan, scale: 5f64.sqrt() },
+            virtual_min_angle_deg: 5.0,
         }
     }
 }
@@ -211,6 +218,9 @@ pub struct RoundSummary {
     /// Time in the bundle adjustment (seconds; the rest of `wall_time_s` is triangulation,
     /// filtering, completion and merging).
     pub ba_time_s: f64,
+    /// Virtual observations after the round, and those its filter removed.
+    pub num_virtual_observations: usize,
+    pub num_filtered_virtual_observations: usize,
     pub wall_time_s: f64,
 }
 
@@ -245,6 +255,9 @@ pub struct RefinementSummary {
     pub mean_reprojection_error_px: f64,
     /// Tracks with a 3D point at the end / all tracks.
     pub fraction_tracks_triangulated: f64,
+    /// Virtual tracks and observations at the end (augmented bundle adjustment).
+    pub num_virtual_tracks: usize,
+    pub num_virtual_observations: usize,
     pub total_time_s: f64,
 }
 
@@ -256,10 +269,11 @@ impl RefinementSummary {
             .iter()
             .map(|r| {
                 format!(
-                    "round={} tau_px={:.2} created={} completed={} merged={} filtered_obs={} small_angle={} points={} obs={} track_len={:.2} mean_err_px={:.3} ba_iter={} ba_rms={:.3}->{:.3} ba_time_s={:.2} time_s={:.2}",
+                    "round={} tau_px={:.2} created={} completed={} merged={} filtered_obs={} small_angle={} points={} obs={} virtual_obs={} filtered_virtual={} track_len={:.2} mean_err_px={:.3} ba_iter={} ba_rms={:.3}->{:.3} ba_time_s={:.2} time_s={:.2}",
                     r.round, r.reprojection_threshold_px, r.num_created_points, r.num_completed_observations,
                     r.num_merged_points, r.num_filtered_observations, r.num_filtered_small_angle_points, r.num_points,
-                    r.num_observations, r.mean_track_length, r.mean_reprojection_error_px, r.ba_iterations,
+                    r.num_observations, r.num_virtual_observations, r.num_filtered_virtual_observations,
+                    r.mean_track_length, r.mean_reprojection_error_px, r.ba_iterations,
                     r.ba_initial_rms_px, r.ba_final_rms_px, r.ba_time_s, r.wall_time_s
                 )
             })
@@ -855,10 +869,18 @@ impl State {
 
     /// De-registers frames all of whose images have fewer than `min_obs` observations, until
     /// stable; returns the images de-registered now.
-    fn deregister_weak(&mut self, rec: &mut Reconstruction, min_obs: usize) -> Vec<DeregisteredImage> {
+    fn deregister_weak(
+        &mut self,
+        rec: &mut Reconstruction,
+        virtual_tracks: &[VirtualTrack],
+        min_obs: usize,
+    ) -> Vec<DeregisteredImage> {
         let mut out = Vec::new();
         loop {
             let mut count: BTreeMap<ImageId, usize> = BTreeMap::new();
+            for o in virtual_tracks.iter().flat_map(|t| &t.observations) {
+                *count.entry(o.image_id).or_insert(0) += 1;
+            }
             for p in rec.points3d.values() {
                 for e in &p.track {
                     *count.entry(e.image_id).or_insert(0) += 1;
@@ -1013,20 +1035,66 @@ pub fn refine_reconstruction(
     graph: &CorrespondenceGraph,
     options: &GlobalRefinementOptions,
 ) -> Result<RefinementSummary, RefinementError> {
+    refine_reconstruction_with_virtual(rec, graph, &mut Vec::new(), options)
+}
+
+/// [`refine_reconstruction`] with virtual tracks (GLUEMAP's augmented bundle adjustment, paper
+/// §3.4, reference-notes.md §17): every bundle adjustment also has `virtual_tracks` (their
+/// points free, loss `virtual_loss`), every filter also removes virtual observations whose
+/// reprojection error (through the signed depth) exceeds the round's threshold or whose image
+/// is no longer registered, and drops virtual tracks left with fewer than 2 observations;
+/// virtual observations count towards `min_num_observations_per_image`. The virtual tracks are
+/// updated in place.
+pub fn refine_reconstruction_with_virtual(
+    rec: &mut Reconstruction,
+    graph: &CorrespondenceGraph,
+    virtual_tracks: &mut Vec<VirtualTrack>,
+    options: &GlobalRefinementOptions,
+) -> Result<RefinementSummary, RefinementError> {
     validate(options)?;
     match options.num_threads {
         Some(n) => rayon::ThreadPoolBuilder::new()
             .num_threads(n.max(1))
             .build()
             .map_err(|e| RefinementError::ThreadPool(e.to_string()))?
-            .install(|| run(rec, graph, options)),
-        None => run(rec, graph, options),
+            .install(|| run(rec, graph, virtual_tracks, options)),
+        None => run(rec, graph, virtual_tracks, options),
     }
+}
+
+/// Removes the virtual observations of unregistered images and those reprojecting farther than
+/// `max_px` (signed-depth projection, as the bundle adjustment sees them); drops tracks left
+/// with fewer than 2. Returns the observations removed.
+fn filter_virtual_tracks(rec: &Reconstruction, tracks: &mut Vec<VirtualTrack>, max_px: f64) -> usize {
+    let poses: BTreeMap<ImageId, (Rigid3, &Camera)> = rec
+        .registered_image_ids()
+        .into_iter()
+        .filter_map(|id| {
+            let camera = rec.cameras.get(&rec.images.get(&id)?.camera_id)?;
+            Some((id, (rec.cam_from_world(id)?, camera)))
+        })
+        .collect();
+    let before = num_virtual_observations(tracks);
+    tracks.par_iter_mut().for_each(|t| {
+        let x = t.xyz;
+        t.observations.retain(|o| {
+            poses.get(&o.image_id).is_some_and(|(pose, camera)| {
+                camera.img_from_cam_unchecked(&pose.transform_point(&x)).is_some_and(|xy| (xy - o.xy).norm() <= max_px)
+            })
+        });
+    });
+    tracks.retain(|t| t.observations.len() >= 2);
+    before - num_virtual_observations(tracks)
+}
+
+fn num_virtual_observations(tracks: &[VirtualTrack]) -> usize {
+    tracks.iter().map(|t| t.observations.len()).sum()
 }
 
 fn run(
     rec: &mut Reconstruction,
     graph: &CorrespondenceGraph,
+    virtual_tracks: &mut Vec<VirtualTrack>,
     options: &GlobalRefinementOptions,
 ) -> Result<RefinementSummary, RefinementError> {
     let t_start = Instant::now();
@@ -1098,6 +1166,8 @@ fn run(
         },
         num_threads: options.num_threads,
         min_track_length: options.ba_min_track_length,
+        virtual_loss: options.virtual_loss,
+        virtual_min_angle_deg: options.virtual_min_angle_deg,
         ..BundleAdjustmentOptions::default()
     };
     let threshold =
@@ -1116,9 +1186,10 @@ fn run(
     for round in 0..options.num_rounds {
         let t_round = Instant::now();
         let tau = threshold(round);
-        let ba = bundle_adjust_and_place_short_tracks(rec, &ba_options)?;
+        let ba = bundle_adjust_and_place_short_tracks(rec, virtual_tracks, &ba_options)?;
         state.refresh_views(rec);
         let filtered = state.filter(rec, tau, min_angle);
+        let filtered_virtual = filter_virtual_tracks(rec, virtual_tracks, tau);
         // Re-triangulate, complete, merge with the better poses.
         let created = state.triangulate_missing(rec, TriangulationResidual::Pixel { max_px: tau }, options);
         let completed = state.complete(rec, tau);
@@ -1142,6 +1213,8 @@ fn run(
             ba_initial_rms_px: ba.initial_rms_px,
             ba_final_rms_px: ba.final_rms_px,
             ba_time_s: ba.time_s,
+            num_virtual_observations: num_virtual_observations(virtual_tracks),
+            num_filtered_virtual_observations: filtered_virtual,
             wall_time_s: t_round.elapsed().as_secs_f64(),
         });
         grow = GrowCounts {
@@ -1164,7 +1237,11 @@ fn run(
     // Final stage.
     let t_final = Instant::now();
     let tau = options.max_reprojection_error_px;
-    summary.deregistered_images.extend(state.deregister_weak(rec, options.min_num_observations_per_image));
+    summary.deregistered_images.extend(state.deregister_weak(
+        rec,
+        virtual_tracks,
+        options.min_num_observations_per_image,
+    ));
     let created = state.triangulate_missing(rec, TriangulationResidual::Pixel { max_px: tau }, options);
     let completed = state.complete(rec, tau);
     let merged = state.merge(rec, options.merge_max_reprojection_error_px.min(tau), min_angle);
@@ -1174,25 +1251,35 @@ fn run(
     // Final BA and filter, repeated while the filter removes something (an outlier pulls the
     // solution even under the robust loss, so the model is re-adjusted without it), at most
     // `MAX_FINAL_BA` solves.
-    let mut ba = bundle_adjust_and_place_short_tracks(rec, &ba_options)?;
+    let mut ba = bundle_adjust_and_place_short_tracks(rec, virtual_tracks, &ba_options)?;
     let (mut ba_iterations, mut ba_time_s, ba_initial_rms_px) = (ba.iterations, ba.time_s, ba.initial_rms_px);
     state.refresh_views(rec);
     let mut filtered = state.filter(rec, tau, min_angle);
+    let mut filtered_virtual = filter_virtual_tracks(rec, virtual_tracks, tau);
     let mut num_filtered_total = filtered;
     for _ in 1..MAX_FINAL_BA {
-        summary.deregistered_images.extend(state.deregister_weak(rec, options.min_num_observations_per_image));
-        if filtered.observations == 0 || rec.points3d.is_empty() {
+        summary.deregistered_images.extend(state.deregister_weak(
+            rec,
+            virtual_tracks,
+            options.min_num_observations_per_image,
+        ));
+        if (filtered.observations == 0 && filtered_virtual == 0) || rec.points3d.is_empty() {
             break;
         }
-        ba = bundle_adjust_and_place_short_tracks(rec, &ba_options)?;
+        ba = bundle_adjust_and_place_short_tracks(rec, virtual_tracks, &ba_options)?;
         ba_iterations += ba.iterations;
         ba_time_s += ba.time_s;
         state.refresh_views(rec);
         filtered = state.filter(rec, tau, min_angle);
+        filtered_virtual += filter_virtual_tracks(rec, virtual_tracks, tau);
         num_filtered_total.observations += filtered.observations;
         num_filtered_total.small_angle_points += filtered.small_angle_points;
     }
-    summary.deregistered_images.extend(state.deregister_weak(rec, options.min_num_observations_per_image));
+    summary.deregistered_images.extend(state.deregister_weak(
+        rec,
+        virtual_tracks,
+        options.min_num_observations_per_image,
+    ));
     let filtered = num_filtered_total;
     let mean_err = update_point_errors(rec);
     let num_obs = rec.num_observations();
@@ -1213,6 +1300,8 @@ fn run(
         ba_initial_rms_px,
         ba_final_rms_px: ba.final_rms_px,
         ba_time_s,
+        num_virtual_observations: num_virtual_observations(virtual_tracks),
+        num_filtered_virtual_observations: filtered_virtual,
         wall_time_s: t_final.elapsed().as_secs_f64(),
     });
     rec.check_consistency().map_err(|errs| {
@@ -1228,6 +1317,8 @@ fn run(
     } else {
         0.0
     };
+    summary.num_virtual_tracks = virtual_tracks.len();
+    summary.num_virtual_observations = num_virtual_observations(virtual_tracks);
     summary.total_time_s = t_start.elapsed().as_secs_f64();
     Ok(summary)
 }

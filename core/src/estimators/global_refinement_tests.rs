@@ -4,6 +4,7 @@ use super::*;
 use crate::eval::pose_error::rotation_angle_deg;
 use crate::eval::umeyama::umeyama;
 use crate::geometry::config::TwoViewGeometryConfig;
+use crate::optim::bundle_adjustment::VirtualObservation;
 use crate::pipeline::stages::ImagePair;
 use crate::scene::{CameraModelId, GraphImage, Image, PairGeometry, Sim3};
 use nalgebra::{Matrix3, UnitQuaternion};
@@ -566,4 +567,54 @@ fn two_view_tracks_do_not_pull_the_poses() {
         short.iter().map(|p| p.error).fold(0.0, f64::max)
     );
     assert!(summary.mean_reprojection_error_px < 1.0);
+}
+
+#[test]
+fn virtual_tracks_hold_an_image_that_sift_cannot() {
+    // Noise-free scene; image 5 keeps only 3 of its inlier matches per pair, so its SIFT points
+    // fall below `min_num_observations_per_image` and the refinement de-registers it. Exact
+    // virtual tracks (true points seen by image 5 and two neighbours) keep it registered at its
+    // true pose, and the refinement leaves them in place.
+    let mut scene = synthetic_scene_with_noise(10, 1000, 0, false, 0.0, 41);
+    for (pair, g) in scene.graph.pairs.iter_mut() {
+        if pair.first == 5 || pair.second == 5 {
+            g.inlier_matches.truncate(3);
+        }
+    }
+    let start = perturbed(&scene.truth, 0.5, 0.01, 0.0, 42);
+    let mut plain = start.clone();
+    let summary = refine_reconstruction(&mut plain, &scene.graph, &GlobalRefinementOptions::default()).unwrap();
+    assert!(summary.deregistered_images.iter().any(|d| d.image_id == 5), "{:?}", summary.deregistered_images);
+
+    let mut rng = ChaCha8Rng::seed_from_u64(43);
+    let mut virtual_tracks = Vec::new();
+    while virtual_tracks.len() < 60 {
+        let x = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-0.5..0.5), rng.random_range(-1.0..1.0));
+        let observations: Vec<VirtualObservation> = [4u32, 5, 6]
+            .iter()
+            .filter_map(|&id| {
+                let cam = &scene.truth.cameras[&scene.truth.images[&id].camera_id];
+                let xy = cam.img_from_world(&scene.truth.cam_from_world(id)?, &x)?;
+                Some(VirtualObservation { image_id: id, xy })
+            })
+            .collect();
+        if observations.len() == 3 {
+            // Start the point 5 % off, as a star's depth would.
+            virtual_tracks.push(VirtualTrack { xyz: x * 1.05, constant: false, observations });
+        }
+    }
+    let mut rec = start.clone();
+    let summary = refine_reconstruction_with_virtual(
+        &mut rec,
+        &scene.graph,
+        &mut virtual_tracks,
+        &GlobalRefinementOptions::default(),
+    )
+    .unwrap();
+    assert!(summary.deregistered_images.is_empty(), "{:?}", summary.deregistered_images);
+    assert!(rec.cam_from_world(5).is_some());
+    let (_, _, rel) = pose_errors(&scene.truth, &rec);
+    assert!(rel < 1e-5, "relative rotation error {rel}°");
+    assert_eq!(summary.num_virtual_tracks, 60);
+    assert_eq!(summary.num_virtual_observations, 180);
 }

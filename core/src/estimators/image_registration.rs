@@ -213,11 +213,22 @@ pub struct RelocalizationOptions {
     /// …and differ from the current pose by at least this rotation (degrees, 1°); a smaller
     /// change is left to the bundle adjustment.
     pub min_rotation_change_deg: f64,
+    /// …and by at most this rotation (degrees, 45°). A larger turn is not a refinement left in a
+    /// wrong basin (measured 1.4–40°) but a symmetry: on a courtyard of four identical facades
+    /// the repeated texture makes a view's matches fit its 90° / 180° twins better once its own
+    /// points are few, and moving the views there folded the model (bench/hybrid: AUC@1 47 →
+    /// 11). The global structure (view graph, pair scores, covisibility) decides those.
+    pub max_rotation_change_deg: f64,
 }
 
 impl Default for RelocalizationOptions {
     fn default() -> Self {
-        Self { registration: ImageRegistrationOptions::default(), min_inlier_gain: 1.25, min_rotation_change_deg: 1.0 }
+        Self {
+            registration: ImageRegistrationOptions::default(),
+            min_inlier_gain: 1.25,
+            min_rotation_change_deg: 1.0,
+            max_rotation_change_deg: 45.0,
+        }
     }
 }
 
@@ -238,7 +249,7 @@ pub struct Relocalization {
 /// Re-estimates the pose of every registered image of `rec` from its 2D–3D correspondences
 /// with the model's points (see the module documentation) and replaces it where the estimate
 /// has at least `min_inlier_gain` × the image's observations as inliers and turns the camera by
-/// at least `min_rotation_change_deg`. All estimates use the model as it was on entry; the
+/// at least `min_rotation_change_deg` and at most `max_rotation_change_deg`. All estimates use the model as it was on entry; the
 /// replaced poses are then set together. The caller re-runs the global refinement, which
 /// re-triangulates every track at the new poses. Returns the replacements, ascending by image.
 pub fn relocalize_images(
@@ -266,7 +277,8 @@ pub fn relocalize_images(
             let rotation_change_deg = pose.cam_from_world.rotation.angle_to(&current.rotation).to_degrees();
             let enough = (pose.num_inliers as f64) >= needed
                 && pose.num_inliers as f64 >= reg.min_inlier_ratio * corr.len() as f64
-                && rotation_change_deg >= options.min_rotation_change_deg;
+                && rotation_change_deg >= options.min_rotation_change_deg
+                && rotation_change_deg <= options.max_rotation_change_deg;
             enough.then(|| {
                 (
                     Relocalization {
@@ -476,6 +488,10 @@ mod tests {
             registration: ImageRegistrationOptions { min_num_inliers: 201, ..ImageRegistrationOptions::default() },
             ..RelocalizationOptions::default()
         };
+        assert!(relocalize_images(&mut rec, &graph, &options).is_empty());
+        // 10° away but beyond a 5° cap (a turn that large is taken for a symmetry).
+        let (mut rec, graph) = scene_with_view_3_turned(10.0);
+        let options = RelocalizationOptions { max_rotation_change_deg: 5.0, ..RelocalizationOptions::default() };
         assert!(relocalize_images(&mut rec, &graph, &options).is_empty());
     }
 }

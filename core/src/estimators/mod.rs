@@ -10,6 +10,8 @@
 //! `c_i` is in world coordinates and `t_i = −R_i c_i`. A relative rotation of the edge `i → j`
 //! is `R_ij = R_j R_iᵀ` (`cam_j_from_cam_i`). Star-local units are `s_l ×` global units.
 
+pub mod covisibility;
+pub mod deep_tracks;
 pub mod global_refinement;
 pub mod graph;
 pub mod image_registration;
@@ -26,6 +28,7 @@ pub mod star_simulation;
 pub mod tracks;
 pub mod view_graph;
 pub mod view_graph_calibration;
+pub mod virtual_tracks;
 
 pub use intrinsics_averaging::{average_intrinsics, AveragedIntrinsics, IntrinsicsMode, IntrinsicsSample};
 pub use motion_averaging::{merge_stars, MergeOptions, MergeResult, MergedComponent};

@@ -187,6 +187,59 @@ impl StarSet {
     pub fn num_edges(&self) -> usize {
         self.stars.iter().map(|s| s.views.len().saturating_sub(1)).sum()
     }
+
+    /// The paper's edge filter (§3.2: "edges with small o are filtered unless removing them
+    /// disconnects the view graph"): every centre → member edge with overlap below
+    /// `min_overlap` gets overlap 0 (the averaging ignores it) unless it is an edge of the
+    /// maximum spanning forest of the overlaps over the images — so the components of the graph
+    /// of all edges stay as they were. An edge of overlap 0 that the forest needs (the only
+    /// link between two parts) is revived at `REVIVED_OVERLAP` (the reference's `+0.01`,
+    /// reference-notes.md §9). Returns the counts.
+    pub fn filter_low_overlap_edges(&mut self, min_overlap: f64) -> OverlapFilterStats {
+        let index: BTreeMap<ImageId, usize> = self.images.keys().enumerate().map(|(i, &id)| (id, i)).collect();
+        let mut edges = Vec::new();
+        for (l, star) in self.stars.iter().enumerate() {
+            let Some(&a) = star.views.first().and_then(|v| index.get(&v.image_id)) else { continue };
+            for (k, v) in star.views.iter().enumerate().skip(1) {
+                if let Some(&b) = index.get(&v.image_id) {
+                    edges.push((l, k, super::graph::WeightedEdge { a, b, weight: v.overlap, id: edges.len() }));
+                }
+            }
+        }
+        let weighted: Vec<_> = edges.iter().map(|e| e.2).collect();
+        let tree: BTreeSet<usize> = super::graph::maximum_spanning_forest(index.len(), &weighted).into_iter().collect();
+        let mut stats = OverlapFilterStats { edges: edges.len(), ..Default::default() };
+        for (l, k, e) in &edges {
+            let v = &mut self.stars[*l].views[*k];
+            if tree.contains(&e.id) {
+                if v.overlap <= 0.0 {
+                    v.overlap = REVIVED_OVERLAP;
+                    stats.revived += 1;
+                } else if v.overlap < min_overlap {
+                    stats.kept_for_connectivity += 1;
+                }
+            } else if v.overlap > 0.0 && v.overlap < min_overlap {
+                v.overlap = 0.0;
+                stats.removed += 1;
+            }
+        }
+        stats
+    }
+}
+
+/// The overlap an edge the graph cannot do without gets when it had none (reference: `+0.01`).
+pub const REVIVED_OVERLAP: f64 = 0.01;
+
+/// Counts of [`StarSet::filter_low_overlap_edges`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct OverlapFilterStats {
+    pub edges: usize,
+    /// Edges below the threshold set to 0.
+    pub removed: usize,
+    /// Edges below the threshold kept because the spanning forest needs them.
+    pub kept_for_connectivity: usize,
+    /// Edges of overlap 0 revived for connectivity.
+    pub revived: usize,
 }
 
 #[cfg(test)]
@@ -213,6 +266,30 @@ mod tests {
         assert!((star.position_in_center_frame(1) - Vector3::x()).norm() < 1e-12);
         assert!((star.triangulation_angle_deg(1).unwrap() - 45.0).abs() < 1e-9);
         assert_eq!(star.center_id(), Some(1));
+    }
+
+    #[test]
+    fn low_overlap_edges_are_filtered_unless_the_graph_needs_them() {
+        let mut set = StarSet::default();
+        set.cameras.insert(1, Camera::new(1, CameraModelId::SimplePinhole, 100.0, 64, 48));
+        for id in 1..=5 {
+            set.images.insert(id, StarImage { image_id: id, name: format!("{id}.jpg"), camera_id: 1 });
+        }
+        let star = |ids: &[(ImageId, f64)]| LocalStar {
+            views: ids.iter().map(|&(id, o)| StarView { overlap: o, ..view(id, Rigid3::identity()) }).collect(),
+            points: vec![],
+        };
+        // 1–2 strong, 1–3 weak but 3 also strongly linked to 2, 2–4 weak and 4's only link,
+        // 4–5 overlap 0 and 5's only link.
+        set.stars.push(star(&[(1, 1.0), (2, 0.6), (3, 0.02)]));
+        set.stars.push(star(&[(2, 1.0), (3, 0.5), (4, 0.03)]));
+        set.stars.push(star(&[(4, 1.0), (5, 0.0)]));
+        let stats = set.filter_low_overlap_edges(0.05);
+        assert_eq!(stats, OverlapFilterStats { edges: 5, removed: 1, kept_for_connectivity: 1, revived: 1 });
+        assert_eq!(set.stars[0].views[2].overlap, 0.0, "1–3 is redundant: removed");
+        assert_eq!(set.stars[1].views[2].overlap, 0.03, "2–4 is 4's only link: kept");
+        assert_eq!(set.stars[2].views[1].overlap, REVIVED_OVERLAP, "4–5 revived");
+        assert_eq!(set.stars[0].views[1].overlap, 0.6);
     }
 
     #[test]

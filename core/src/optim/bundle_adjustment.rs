@@ -373,6 +373,8 @@ fn run(
         rig_from_world: Rigid3,
     }
     let mut infos: BTreeMap<ImageId, ImageInfo> = BTreeMap::new();
+    let images_with_virtual: BTreeSet<ImageId> =
+        virtual_tracks.iter().flat_map(|t| t.observations.iter().map(|o| o.image_id)).collect();
     let mut skipped_images = Vec::new();
     let mut num_skipped_observations = 0;
     for &id in &image_ids {
@@ -413,7 +415,7 @@ fn run(
             num_skipped_observations += n_obs;
             continue;
         }
-        if n_obs == 0 && !virtual_tracks.iter().any(|t| t.observations.iter().any(|o| o.image_id == id)) {
+        if n_obs == 0 && !images_with_virtual.contains(&id) {
             continue;
         }
         infos.insert(

@@ -16,7 +16,7 @@
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
-use super::bundle_adjustment::{bundle_adjust, BaError, BaSummary, BundleAdjustmentOptions};
+use super::bundle_adjustment::{bundle_adjust_with_virtual, BaError, BaSummary, BundleAdjustmentOptions, VirtualTrack};
 use super::loss::BuiltinLoss;
 use crate::scene::{Point3DId, Reconstruction};
 
@@ -142,14 +142,15 @@ pub fn refine_short_track_points(rec: &mut Reconstruction, min_track_length: usi
     refine_points_at_fixed_cameras(rec, &ids, loss)
 }
 
-/// [`bundle_adjust`], then the points it left out (tracks shorter than
+/// [`super::bundle_adjustment::bundle_adjust_with_virtual`], then the points it left out (tracks shorter than
 /// `options.min_track_length`) re-estimated at the adjusted cameras with the same loss: the one
 /// way every caller runs a bundle adjustment that skips short tracks.
 pub fn bundle_adjust_and_place_short_tracks(
     rec: &mut Reconstruction,
+    virtual_tracks: &mut [VirtualTrack],
     options: &BundleAdjustmentOptions,
 ) -> Result<BaSummary, BaError> {
-    let summary = bundle_adjust(rec, options)?;
+    let summary = bundle_adjust_with_virtual(rec, virtual_tracks, options)?;
     refine_short_track_points(rec, options.min_track_length, &options.loss);
     Ok(summary)
 }

@@ -185,6 +185,16 @@ pub struct LocalConfig {
     pub weights: PathBuf,
     pub device: String,
     pub tracker: String,
+    /// Overlap weights of the star edges: `depth` (forward–backward depth consistency,
+    /// `estimators::covisibility`, when the backend returns depth) or `backend` (the
+    /// backend's own weights).
+    pub covisibility: String,
+    pub covisibility_threshold_px: f64,
+    pub covisibility_stride: u32,
+    /// Virtual points kept per star (from the centre's depth; `estimators::virtual_tracks`).
+    pub virtual_points_per_star: u32,
+    /// Tracker-specific options, passed to the tracker plugin unchanged.
+    pub tracker_options: toml::Table,
     /// Backend-specific options, passed through to the plugin unchanged.
     pub options: toml::Table,
 }
@@ -196,6 +206,11 @@ impl Default for LocalConfig {
             weights: PathBuf::new(),
             device: "cpu".into(),
             tracker: "none".into(),
+            covisibility: "depth".into(),
+            covisibility_threshold_px: 4.0,
+            covisibility_stride: 2,
+            virtual_points_per_star: 100,
+            tracker_options: toml::Table::new(),
             options: toml::Table::new(),
         }
     }
@@ -211,6 +226,7 @@ pub struct MotionAveragingConfig {
     pub similarity_loss: String,
     pub similarity_loss_scale: f64,
     pub min_triangulation_angle_deg: f64,
+    pub min_overlap: f64,
 }
 
 impl Default for MotionAveragingConfig {
@@ -222,6 +238,7 @@ impl Default for MotionAveragingConfig {
             similarity_loss: "huber".into(),
             similarity_loss_scale: 0.01,
             min_triangulation_angle_deg: 1.0,
+            min_overlap: 0.0,
         }
     }
 }
@@ -232,7 +249,6 @@ impl Default for MotionAveragingConfig {
 pub struct BundleAdjustmentConfig {
     pub loss: String,
     pub loss_scale: f64,
-    pub virtual_tracks: bool,
     pub virtual_loss: String,
     pub virtual_loss_scale: f64,
     pub virtual_min_angle_deg: f64,
@@ -254,9 +270,8 @@ impl Default for BundleAdjustmentConfig {
         Self {
             loss: "huber".into(),
             loss_scale: 1.0,
-            virtual_tracks: true,
             virtual_loss: "arctan".into(),
-            virtual_loss_scale: 5.0,
+            virtual_loss_scale: 5f64.sqrt(),
             virtual_min_angle_deg: 5.0,
             max_iterations: 50,
             min_track_length: 3,
@@ -270,6 +285,46 @@ impl Default for BundleAdjustmentConfig {
             register_missing_images: true,
             relocalize_images: true,
         }
+    }
+}
+
+/// `[tracks]`: which tracks the augmented bundle adjustment uses, and how they are mixed
+/// (paper §3.4, reference-notes.md §18).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TracksConfig {
+    /// Any of `sift`, `deep`, `virtual` (`sift` is required).
+    #[serde(rename = "use")]
+    pub use_tracks: Vec<String>,
+    pub deep_snap_radius_px: f64,
+    pub min_sift_support: u32,
+    pub virtual_global_fraction: f64,
+    pub virtual_max_angle_error_deg: f64,
+    pub max_virtual_tracks: u32,
+    pub virtual_per_pair: bool,
+}
+
+impl Default for TracksConfig {
+    fn default() -> Self {
+        Self {
+            use_tracks: vec!["sift".into(), "deep".into(), "virtual".into()],
+            deep_snap_radius_px: 1.0,
+            min_sift_support: 512,
+            virtual_global_fraction: 0.1,
+            virtual_max_angle_error_deg: 0.5,
+            max_virtual_tracks: 0,
+            virtual_per_pair: false,
+        }
+    }
+}
+
+/// The track kinds `[tracks] use` accepts.
+pub const TRACK_KINDS: [&str; 3] = ["sift", "deep", "virtual"];
+
+impl TracksConfig {
+    /// Whether `kind` is in `use`.
+    pub fn uses(&self, kind: &str) -> bool {
+        self.use_tracks.iter().any(|k| k == kind)
     }
 }
 
@@ -293,6 +348,7 @@ pub struct PipelineConfig {
     pub local: LocalConfig,
     pub motion_averaging: MotionAveragingConfig,
     pub bundle_adjustment: BundleAdjustmentConfig,
+    pub tracks: TracksConfig,
     pub plugins: PluginsConfig,
     /// Directory of the config file (for relative paths); not part of the file.
     #[serde(skip)]
@@ -351,7 +407,12 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("local", "backend", "Local-reconstructor plugin: classical (CPU, no weights), pi3, vggt, mapanything, synthetic, or a plugin name."),
     ("local", "weights", "Weights file of a learned backend (local path)."),
     ("local", "device", "Device for learned backends: cpu, cuda, cuda:N."),
-    ("local", "tracker", "Deep-track plugin: none (SIFT tracks only) or e.g. vggsfm."),
+    ("local", "tracker", "Deep-track plugin: none (SIFT tracks only), synthetic (simulated from the ground truth of [local.options] scene, a stand-in for VGGSfM) or a plugin name. Its tracks are snapped to SIFT keypoints and merged with the SIFT tracks when [tracks] use has deep."),
+    ("local", "covisibility", "Overlap weights of the star edges in motion averaging: depth (forward-backward depth consistency of the backend's depth maps, paper Sec. 3.2; used when the backend returns depth) or backend (the backend's own weights)."),
+    ("local", "covisibility_threshold_px", "Round-trip threshold of the depth-consistency test, in pixels of the depth map (paper: 4 at 518 px)."),
+    ("local", "covisibility_stride", "The depth-consistency test of non-centre views runs on every n-th pixel in x and y (1: all; the centre's always runs on all)."),
+    ("local", "virtual_points_per_star", "Virtual points kept per star from the centre's depth (paper: about 100); 0: none."),
+    ("local", "tracker_options", "Tracker-specific options, passed to the tracker unchanged (synthetic: num_queries, noise_px, dropout, outlier_fraction, occlusion_rel, depth_max_side, seed)."),
     ("local", "options", "Backend-specific options, passed to the plugin unchanged."),
     ("motion_averaging", "", "Intrinsics, rotation and similarity averaging (paper Sec. 3.3)."),
     ("motion_averaging", "rotation_loss", "Robust loss of rotation averaging (paper eq. 8: huber)."),
@@ -360,12 +421,12 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("motion_averaging", "similarity_loss", "Robust loss of similarity averaging (paper eq. 9)."),
     ("motion_averaging", "similarity_loss_scale", "Scale of the similarity loss."),
     ("motion_averaging", "min_triangulation_angle_deg", "Edges whose median triangulation angle is below this are skipped in similarity averaging."),
+    ("motion_averaging", "min_overlap", "Star edges with a smaller overlap are dropped unless the graph needs them to stay connected (the paper's filter; an overlap-0 edge it needs is revived at 0.01). 0: off, every edge keeps its weight (the reference's behaviour)."),
     ("bundle_adjustment", "", "Augmented bundle adjustment (paper Sec. 3.4)."),
     ("bundle_adjustment", "loss", "Robust loss of real (SIFT / deep) observations: a built-in or a loaded plugin's name."),
     ("bundle_adjustment", "loss_scale", "Scale of that loss (pixels)."),
-    ("bundle_adjustment", "virtual_tracks", "Add virtual-track observations from the local reconstructions."),
     ("bundle_adjustment", "virtual_loss", "Robust loss of virtual observations."),
-    ("bundle_adjustment", "virtual_loss_scale", "Scale of the virtual loss (pixels)."),
+    ("bundle_adjustment", "virtual_loss_scale", "Scale a of the virtual loss in pixels (Arctan: rho(s) = a^2 atan(s / a^2); the paper's Ceres ArctanLoss(5) is a = sqrt(5))."),
     ("bundle_adjustment", "virtual_min_angle_deg", "Virtual observations whose ray is within this angle of the image plane are skipped."),
     ("bundle_adjustment", "max_iterations", "Levenberg-Marquardt iterations per solve (stock Ceres tolerances stop most solves well before; COLMAP's cap is 100, the paper's 200; the refinement runs several solves, so 50 each)."),
     ("bundle_adjustment", "min_track_length", "Points seen in fewer images stay out of the bundle adjustments and are re-estimated at the adjusted cameras afterwards (GLOMAP's min_num_view_per_track = 3): a two-view track has no third view to expose a wrong match. 0 or 2: every track adjusts the poses."),
@@ -376,8 +437,16 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("bundle_adjustment", "principal_point_min_fov_deg", "... and whose field of view (longer side) is at least this wide: a narrow field of view does not separate the principal point from the rotation (templeSparseRing, 24°, drifts 30 px)."),
     ("bundle_adjustment", "principal_point_min_gain", "... and only if freeing it lowers the RMS reprojection error by at least this fraction (otherwise it stays at the image centre, COLMAP's default)."),
     ("bundle_adjustment", "register_missing_images", "After the refinement, register the images no model holds (dropped by the view graph or the averaging) against the model's points (P3P + RANSAC, ≥ 30 inliers and ≥ 25%), then refine again with them."),
-    ("bundle_adjustment", "relocalize_images", "After the refinement, re-estimate every registered image's pose by P3P + RANSAC from its matches to the model's points; where that pose has at least 1.25x the image's observations as inliers and turns the camera by at least 1 degree (a view the refinement left in a wrong basin), move the image there and refine again (at most 2 passes; report.json lists them under refinement[k].relocalized)."),
+    ("bundle_adjustment", "relocalize_images", "After the refinement, re-estimate every registered image's pose by P3P + RANSAC from its matches to the model's points; where that pose has at least 1.25x the image's observations as inliers and turns the camera by at least 1 and at most 45 degrees (a view the refinement left in a wrong basin; a larger turn is taken for a symmetry and left alone), move the image there and refine again (at most 2 passes; report.json lists them under refinement[k].relocalized)."),
     ("bundle_adjustment", "refine_known_intrinsics", "Also refine cameras whose intrinsics are known (imported database priors, features.camera_params)."),
+    ("tracks", "", "Tracks of the augmented bundle adjustment (paper Sec. 3.4)."),
+    ("tracks", "use", "Track kinds: any of sift, deep (from [local] tracker), virtual (from the backend's depth); sift is required. A kind whose source is missing (classical backend: no depth; tracker none: no deep tracks) adds nothing."),
+    ("tracks", "deep_snap_radius_px", "Deep-track observations within this distance of a SIFT keypoint are snapped to it (paper: 1 px); the others become new keypoints."),
+    ("tracks", "min_sift_support", "Deep and virtual tracks are added only for image pairs with at most this many supporting tracks (paper: 512)."),
+    ("tracks", "virtual_global_fraction", "Fraction of each star's virtual points observed through the global poses instead of the star's own (paper: 10%)."),
+    ("tracks", "virtual_max_angle_error_deg", "A virtual observation whose ray is farther than this from the ray through the global poses is dropped (reference: 0.5)."),
+    ("tracks", "max_virtual_tracks", "At most this many virtual tracks per model (0: no cap)."),
+    ("tracks", "virtual_per_pair", "Also mix per pair: a virtual observation in a member is kept only when the member's pair with the star centre has at most min_sift_support SIFT matches (the reference mixes per track only: a track stays when any of its pairs is under-supported)."),
     ("plugins", "", "Dynamic plugins."),
     ("plugins", "load", "Plugin libraries (.so) to load; their names can then be used wherever a plugin is chosen."),
 ];

@@ -21,6 +21,7 @@ pub mod metrics;
 pub mod options;
 pub mod registration;
 pub mod source;
+pub mod tracker;
 
 use std::path::PathBuf;
 

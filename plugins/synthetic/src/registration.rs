@@ -36,6 +36,7 @@ pub fn register_builtin() {
             "simulated feedforward backend on exact ground truth (presets exact, pi3-like, vggt-like, mapanything-like)",
         create,
     });
+    crate::tracker::register_builtin_tracker();
 }
 
 fn refuse(e: SyntheticError) -> PluginError {

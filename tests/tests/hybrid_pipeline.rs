@@ -1,0 +1,106 @@
+//! The hybrid path end to end: `gluemap --config` with the `synthetic` backend (stars with depth)
+//! on the bundled turntable. The stars' depth becomes covisibility weights and virtual points in
+//! the local stage, and virtual tracks in the augmented bundle adjustment; with exact stars the
+//! virtual tracks agree with the SIFT model (a wrong star scale, frame or pixel convention would
+//! put them pixels off and the filters would remove them, or they would pull the poses).
+
+use std::path::{Path, PathBuf};
+
+use gluemap_tests::run_gluemap;
+
+fn turntable() -> PathBuf {
+    gluemap_tests::repo_root().join("examples").join("turntable")
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+fn eval_auc1(gt: &Path, model: &Path) -> f64 {
+    let out = run_gluemap(&["eval", "--gt", gt.to_str().unwrap(), "--model", model.to_str().unwrap(), "--json"]);
+    assert_eq!(out.status.code(), Some(0), "eval failed");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    v["auc"]["1"].as_f64().unwrap()
+}
+
+#[test]
+fn exact_stars_give_virtual_tracks_that_agree_with_the_sift_model() {
+    let scene = turntable();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let cfg = tmp.path().join("pipeline.toml");
+    // The analytic twin of the example (`gluemap synth --scene turntable --images 24 --size
+    // 640x480 --seed 0`), depth ray-cast at 128 px to keep the test short. Every pair of the
+    // turntable has hundreds of SIFT matches, so `min_sift_support` is raised to let every
+    // virtual track in.
+    std::fs::write(
+        &cfg,
+        format!(
+            "[run]\nimages = \"{}\"\noutput = \"{}\"\nthreads = 2\nseed = 0\n\
+             [local]\nbackend = \"synthetic\"\n[local.options]\npreset = \"exact\"\nkind = \"turntable\"\n\
+             num_images = 24\nwidth = 640\nheight = 480\ndepth_max_side = 128\n\
+             [tracks]\nuse = [\"sift\", \"virtual\"]\nmin_sift_support = 1000000\n",
+            scene.join("images").display(),
+            out.display()
+        ),
+    )
+    .unwrap();
+    let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = json(&out.join("report.json"));
+    // Every star had depth: its overlaps are the depth covisibility, and it has virtual points.
+    let stars = report["local"]["stars"].as_u64().unwrap();
+    assert_eq!(stars, 24, "{}", report["local"]);
+    assert_eq!(report["local"]["depth_covisibility"].as_u64(), Some(stars));
+    assert!(report["local"]["virtual_points"].as_u64().unwrap() >= 24 * 90, "{}", report["local"]);
+    let v = &report["refinement"][0]["virtual_tracks"];
+    let built = v["built_observations"].as_u64().unwrap();
+    assert!(v["built"].as_u64().unwrap() >= 24 * 90, "{v}");
+    // Exact stars and exact averaged poses: no observation is off the global rays, and the
+    // refinement's filters keep nearly all of them.
+    assert_eq!(v["angle_rejected_observations"].as_u64(), Some(0), "{v}");
+    let kept = v["final_observations"].as_u64().unwrap();
+    assert!(kept as f64 >= 0.95 * built as f64, "kept {kept} of {built}: {v}");
+    let with_virtual = eval_auc1(&scene.join("gt"), &out.join("sparse"));
+
+    // The same run with SIFT tracks only (the bundle-adjustment stage alone is redone).
+    let o = run_gluemap(&["--config", cfg.to_str().unwrap(), "--set", "tracks.use=[\"sift\"]"]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = json(&out.join("report.json"));
+    assert_eq!(report["refinement"][0]["virtual_tracks"]["final"].as_u64(), Some(0));
+    let stages = report["stages"].as_array().unwrap();
+    assert!(stages.iter().any(|s| s["name"] == "local" && s["cached"] == true), "{report}");
+    let sift_only = eval_auc1(&scene.join("gt"), &out.join("sparse"));
+    // Measured: see the assertion message; exact virtual tracks must not cost accuracy.
+    assert!(
+        with_virtual > 90.0 && with_virtual >= sift_only - 1.0,
+        "AUC@1 with virtual {with_virtual}, SIFT only {sift_only}"
+    );
+}
+
+#[test]
+fn unknown_track_kinds_and_a_run_without_sift_are_refused() {
+    let scene = turntable();
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("pipeline.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[run]\nimages = \"{}\"\noutput = \"{}\"\n",
+            scene.join("images").display(),
+            tmp.path().join("o").display()
+        ),
+    )
+    .unwrap();
+    for (set, needle) in [
+        ("tracks.use=[\"sift\",\"lines\"]", "unknown track kind \"lines\""),
+        ("tracks.use=[\"virtual\"]", "must include \"sift\""),
+        ("local.covisibility=maybe", "covisibility = \"maybe\""),
+    ] {
+        let o = run_gluemap(&["--config", cfg.to_str().unwrap(), "--set", set]);
+        assert_eq!(o.status.code(), Some(2), "{set}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(needle), "{set}: {err}");
+    }
+    assert!(!tmp.path().join("o").exists(), "a refused config writes nothing");
+}
