@@ -13,6 +13,7 @@ use gluemap_core::estimators::global_refinement::{
 use gluemap_core::estimators::image_registration::{
     register_missing_images, relocalize_images, ImageRegistrationOptions, RegistrationAttempt, RelocalizationOptions,
 };
+use gluemap_core::estimators::track_mixing::PairSupport;
 use gluemap_core::estimators::virtual_tracks::{build_virtual_tracks, VirtualTrackOptions, VirtualTrackStats};
 use gluemap_core::optim::bundle_adjustment::{
     update_point_errors, BundleAdjustmentOptions, Gauge, IntrinsicsRefinement, VirtualTrack,
@@ -84,8 +85,7 @@ pub fn virtual_tracks_of_components(
     if !cfg.tracks.uses("virtual") || star_points.is_empty() {
         return coarse.iter().map(|_| Default::default()).collect();
     }
-    let support: BTreeMap<(ImageId, ImageId), usize> =
-        graph.pairs.iter().map(|(p, g)| ((p.first, p.second), g.inlier_matches.len())).collect();
+    let support = PairSupport::from_graph(graph);
     let options = VirtualTrackOptions {
         global_fraction: cfg.tracks.virtual_global_fraction,
         max_angle_error_deg: cfg.tracks.virtual_max_angle_error_deg,

@@ -8,9 +8,9 @@
 //! 1. **Snapping** (§15): each observation moves to the nearest SIFT keypoint of its image within
 //!    `snap_radius_px` (β = 1 px); an observation with none becomes a new keypoint of the image,
 //!    appended after the SIFT keypoints (the merged database of §16 has the same layout).
-//! 2. **Mixing** (§18): tracks in a seeded random order; a track is kept when one of its image
-//!    pairs has at most `min_sift_support` (512) supporting tracks so far (starting from the
-//!    pair's SIFT inlier matches), and then counts for all its pairs.
+//! 2. **Mixing** (§18, [`super::track_mixing`]): tracks in a seeded random order; a track is
+//!    kept when one of its image pairs has at most `min_sift_support` (512) supporting tracks so
+//!    far (starting from the pair's SIFT inlier matches), and then counts for all its pairs.
 //! 3. **Merge**: a kept track adds the match (query keypoint, member keypoint) to the pair
 //!    (centre, member) — a new pair if SIFT verified none. A deep track and a SIFT track that
 //!    share a keypoint thus become one track. The reference never merges them (deep tracks go
@@ -24,6 +24,7 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use super::track_mixing::PairSupport;
 use crate::geometry::config::TwoViewGeometryConfig;
 use crate::pipeline::stages::{ImagePair, Track2D};
 use crate::scene::correspondence_graph::PairGeometry;
@@ -105,8 +106,7 @@ pub fn merge_deep_tracks(
     let cell = radius.max(1e-6);
     let grids: BTreeMap<ImageId, KeypointGrid> =
         graph.images.iter().map(|(&id, im)| (id, KeypointGrid::new(&im.keypoints, cell))).collect();
-    let mut support: HashMap<ImagePair, usize> =
-        graph.pairs.iter().map(|(&p, g)| (p, g.inlier_matches.len())).collect();
+    let mut support = PairSupport::from_graph(graph);
     let mut order: Vec<usize> = (0..tracks.len()).collect();
     order.shuffle(&mut ChaCha8Rng::seed_from_u64(options.seed));
     for &t in &order {
@@ -125,19 +125,10 @@ pub fn merge_deep_tracks(
         if obs.len() < 2 {
             continue;
         }
-        let pairs: Vec<ImagePair> = obs
-            .iter()
-            .enumerate()
-            .flat_map(|(a, oa)| obs[a + 1..].iter().map(move |ob| (oa.0, ob.0)))
-            .filter(|(a, b)| a != b)
-            .map(|(a, b)| ImagePair::new(a, b))
-            .collect();
-        if !pairs.iter().any(|p| support.get(p).copied().unwrap_or(0) <= options.min_sift_support) {
+        let images: Vec<ImageId> = obs.iter().map(|(id, _)| *id).collect();
+        if !support.admit(&images, options.min_sift_support) {
             stats.supported_elsewhere += 1;
             continue;
-        }
-        for p in &pairs {
-            *support.entry(*p).or_insert(0) += 1;
         }
         stats.kept += 1;
         // Snap (or add) every observation.

@@ -25,6 +25,7 @@ pub mod similarity_averaging;
 pub mod sparse_spd;
 pub mod star;
 pub mod star_simulation;
+pub mod track_mixing;
 pub mod tracks;
 pub mod view_graph;
 pub mod view_graph_calibration;

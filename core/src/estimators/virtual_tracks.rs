@@ -30,15 +30,15 @@
 //!    `max_angle_error_deg` (0.5°) from the global ray `T_m X` is dropped (the reference's
 //!    inlier test: local observations survive where local and global relative poses agree);
 //!    a track keeps at least 2 observations.
-//! 4. **Mixing** (§18): tracks are visited in a seeded random order; a track is kept when some
-//!    pair of its images has at most `min_sift_support` (512) supporting tracks so far, and then
-//!    counts for all its pairs. The count starts from the SIFT support of each pair (the
-//!    caller's `pair_support`: its verified inlier matches, one per SIFT track the pair shares).
+//! 4. **Mixing** (§18, [`super::track_mixing`]): tracks are visited in a seeded random order; a
+//!    track is kept when some pair of its images has at most `min_sift_support` (512) supporting
+//!    tracks so far, and then counts for all its pairs. The count starts from the caller's
+//!    `pair_support` (the SIFT support, [`PairSupport::from_graph`]).
 //!    So virtual tracks go only where SIFT does not already tie two views together.
 
 #![allow(clippy::neg_cmp_op_on_partial_ord)] // `!(x > 0)` also rejects NaN
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 
 use nalgebra::Vector3;
 use rand::seq::SliceRandom;
@@ -47,6 +47,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::covisibility::DepthView;
 use super::star_simulation::gaussian;
+use super::track_mixing::PairSupport;
 use crate::optim::bundle_adjustment::{VirtualObservation, VirtualTrack};
 use crate::scene::{ImageId, Reconstruction, Rigid3};
 
@@ -246,18 +247,14 @@ pub struct VirtualTrackStats {
     pub observations: usize,
 }
 
-fn pair_key(a: ImageId, b: ImageId) -> (ImageId, ImageId) {
-    (a.min(b), a.max(b))
-}
-
-/// Steps 3 and 4 (module docs). `star_scales[centre] = s_l`; `pair_support[(i, j)]` (i < j) the
-/// SIFT support of a pair. Stars whose centre is not registered in `rec` or has no scale are
+/// Steps 3 and 4 (module docs). `star_scales[centre] = s_l`; `pair_support` the SIFT support of
+/// the pairs ([`PairSupport::from_graph`]). Stars whose centre is not registered in `rec` or has no scale are
 /// skipped, as are members not registered in `rec`.
 pub fn build_virtual_tracks(
     rec: &Reconstruction,
     stars: &[StarVirtualPoints],
     star_scales: &BTreeMap<ImageId, f64>,
-    pair_support: &BTreeMap<(ImageId, ImageId), usize>,
+    pair_support: &PairSupport,
     options: &VirtualTrackOptions,
 ) -> (Vec<VirtualTrack>, VirtualTrackStats) {
     let mut stats = VirtualTrackStats::default();
@@ -299,9 +296,7 @@ pub fn build_virtual_tracks(
                 observations.push(VirtualObservation { image_id: star.center, xy });
             }
             for (id, camera, local, global) in &members {
-                if options.per_pair
-                    && pair_support.get(&pair_key(star.center, *id)).copied().unwrap_or(0) > options.min_sift_support
-                {
+                if options.per_pair && pair_support.get(star.center, *id) > options.min_sift_support {
                     stats.pair_supported_observations += 1;
                     continue;
                 }
@@ -330,24 +325,16 @@ pub fn build_virtual_tracks(
     // Mixing: seeded order, keep a track while one of its pairs is under-supported.
     let mut order: Vec<usize> = (0..candidates.len()).collect();
     order.shuffle(&mut ChaCha8Rng::seed_from_u64(options.seed));
-    let mut support: HashMap<(ImageId, ImageId), usize> = pair_support.iter().map(|(&k, &v)| (k, v)).collect();
+    let mut support = pair_support.clone();
     let mut keep = vec![false; candidates.len()];
     let mut kept = 0usize;
     for &t in &order {
         if options.max_tracks > 0 && kept >= options.max_tracks {
             break;
         }
-        let obs = &candidates[t].observations;
-        let pairs: Vec<(ImageId, ImageId)> = (0..obs.len())
-            .flat_map(|a| (a + 1..obs.len()).map(move |b| (a, b)))
-            .filter(|&(a, b)| obs[a].image_id != obs[b].image_id)
-            .map(|(a, b)| pair_key(obs[a].image_id, obs[b].image_id))
-            .collect();
-        if !pairs.iter().any(|k| support.get(k).copied().unwrap_or(0) <= options.min_sift_support) {
+        let images: Vec<ImageId> = candidates[t].observations.iter().map(|o| o.image_id).collect();
+        if !support.admit(&images, options.min_sift_support) {
             continue;
-        }
-        for k in pairs {
-            *support.entry(k).or_insert(0) += 1;
         }
         keep[t] = true;
         kept += 1;
@@ -447,7 +434,7 @@ mod tests {
         let star = StarVirtualPoints { center: 1, members: members.clone(), points: pts.clone() };
         let scales: BTreeMap<ImageId, f64> = [(1, scale)].into_iter().collect();
         let options = VirtualTrackOptions::default();
-        let (tracks, stats) = build_virtual_tracks(&rec, &[star], &scales, &BTreeMap::new(), &options);
+        let (tracks, stats) = build_virtual_tracks(&rec, &[star], &scales, &PairSupport::default(), &options);
         assert_eq!(stats.tracks, 50);
         assert_eq!(stats.angle_rejected, 0);
         for t in &tracks {
@@ -465,7 +452,7 @@ mod tests {
             wrong[2].1.translation,
         );
         let star = StarVirtualPoints { center: 1, members: wrong, points: pts };
-        let (tracks, stats) = build_virtual_tracks(&rec, &[star], &scales, &BTreeMap::new(), &options);
+        let (tracks, stats) = build_virtual_tracks(&rec, &[star], &scales, &PairSupport::default(), &options);
         assert_eq!(stats.angle_rejected, 45);
         assert_eq!(tracks.iter().filter(|t| t.observations.iter().any(|o| o.image_id == 3)).count(), 5);
     }
@@ -476,22 +463,21 @@ mod tests {
         let pts: Vec<Vector3<f64>> = (0..40).map(|k| Vector3::new(0.05 * k as f64 - 1.0, 0.0, 10.0)).collect();
         let star = StarVirtualPoints { center: 1, members, points: pts };
         let scales: BTreeMap<ImageId, f64> = [(1, 1.0)].into_iter().collect();
+        let build = |support: &PairSupport, options: &VirtualTrackOptions| {
+            build_virtual_tracks(&rec, std::slice::from_ref(&star), &scales, support, options)
+        };
         // Every pair well supported: no track is needed.
-        let all: BTreeMap<(ImageId, ImageId), usize> =
-            [((1, 2), 600), ((1, 3), 600), ((2, 3), 600)].into_iter().collect();
-        let (tracks, stats) =
-            build_virtual_tracks(&rec, std::slice::from_ref(&star), &scales, &all, &VirtualTrackOptions::default());
+        let all = PairSupport::new([((1, 2), 600), ((1, 3), 600), ((2, 3), 600)]);
+        let (tracks, stats) = build(&all, &VirtualTrackOptions::default());
         assert!(tracks.is_empty());
         assert_eq!(stats.supported_elsewhere, 40);
         // Pair (1, 3) at 500: tracks are added until it passes 512 (13 tracks).
-        let weak: BTreeMap<(ImageId, ImageId), usize> =
-            [((1, 2), 600), ((1, 3), 500), ((2, 3), 600)].into_iter().collect();
-        let (tracks, _) =
-            build_virtual_tracks(&rec, std::slice::from_ref(&star), &scales, &weak, &VirtualTrackOptions::default());
+        let weak = PairSupport::new([((1, 2), 600), ((1, 3), 500), ((2, 3), 600)]);
+        let (tracks, _) = build(&weak, &VirtualTrackOptions::default());
         assert_eq!(tracks.len(), 13);
         // The cap.
         let capped = VirtualTrackOptions { max_tracks: 7, ..VirtualTrackOptions::default() };
-        let (tracks, _) = build_virtual_tracks(&rec, &[star], &scales, &BTreeMap::new(), &capped);
+        let (tracks, _) = build(&PairSupport::default(), &capped);
         assert_eq!(tracks.len(), 7);
     }
 

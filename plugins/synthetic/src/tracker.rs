@@ -23,6 +23,7 @@
 
 use std::sync::Arc;
 
+use gluemap_core::estimators::star_simulation::gaussian;
 use gluemap_core::pipeline::config::PipelineConfig;
 use gluemap_core::pipeline::stages::{StageError, Star, Track2D, Tracker};
 use gluemap_core::plugin::{register_builtin, BuiltinFactory, BuiltinPlugin, PluginError};
@@ -113,10 +114,6 @@ impl TrackerOptions {
 pub struct SyntheticTracker {
     source: Arc<dyn GroundTruthSource>,
     options: TrackerOptions,
-}
-
-fn gaussian(rng: &mut ChaCha8Rng) -> f64 {
-    gluemap_core::estimators::star_simulation::gaussian(rng)
 }
 
 impl SyntheticTracker {
