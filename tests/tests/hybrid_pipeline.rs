@@ -76,6 +76,31 @@ fn exact_stars_give_virtual_tracks_that_agree_with_the_sift_model() {
         with_virtual > 90.0 && with_virtual >= sift_only - 1.0,
         "AUC@1 with virtual {with_virtual}, SIFT only {sift_only}"
     );
+
+    // Deep tracks from the synthetic tracker (noise-free), snapped and merged with SIFT tracks.
+    let o = run_gluemap(&[
+        "--config",
+        cfg.to_str().unwrap(),
+        "--set",
+        "tracks.use=[\"sift\",\"deep\"]",
+        "--set",
+        "local.tracker=synthetic",
+        "--set",
+        "local.tracker_options={noise_px = 0.0, outlier_fraction = 0.0, depth_max_side = 128}",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = json(&out.join("report.json"));
+    let deep = &report["deep_tracks"];
+    assert!(report["local"]["deep_tracks"].as_u64().unwrap() >= 24 * 200, "{}", report["local"]);
+    assert!(deep["kept"].as_u64().unwrap() > 0 && deep["snapped"].as_u64().unwrap() > 0, "{deep}");
+    assert!(deep["matches_added"].as_u64().unwrap() > 0, "{deep}");
+    let with_deep = eval_auc1(&scene.join("gt"), &out.join("sparse"));
+    assert!(with_deep >= sift_only - 1.0, "AUC@1 with deep tracks {with_deep}, SIFT only {sift_only}");
+
+    // covisibility = backend keeps the backend's own overlaps.
+    let o = run_gluemap(&["--config", cfg.to_str().unwrap(), "--set", "local.covisibility=backend"]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(json(&out.join("report.json"))["local"]["depth_covisibility"].as_u64(), Some(0));
 }
 
 #[test]
@@ -96,6 +121,9 @@ fn unknown_track_kinds_and_a_run_without_sift_are_refused() {
         ("tracks.use=[\"sift\",\"lines\"]", "unknown track kind \"lines\""),
         ("tracks.use=[\"virtual\"]", "must include \"sift\""),
         ("local.covisibility=maybe", "covisibility = \"maybe\""),
+        ("local.tracker=nosuch", "nosuch"),
+        ("motion_averaging.min_overlap=2", "min_overlap"),
+        ("tracks.virtual_global_fraction=1.5", "virtual_global_fraction"),
     ] {
         let o = run_gluemap(&["--config", cfg.to_str().unwrap(), "--set", set]);
         assert_eq!(o.status.code(), Some(2), "{set}");

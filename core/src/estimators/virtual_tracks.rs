@@ -475,6 +475,14 @@ mod tests {
         let weak = PairSupport::new([((1, 2), 600), ((1, 3), 500), ((2, 3), 600)]);
         let (tracks, _) = build(&weak, &VirtualTrackOptions::default());
         assert_eq!(tracks.len(), 13);
+        // Per pair: the observations in member 2 (pair (1, 2) at 600) are left out, those in
+        // member 3 (pair (1, 3) at 500) kept; the track-level rule then admits every track.
+        let per_pair = VirtualTrackOptions { per_pair: true, ..VirtualTrackOptions::default() };
+        let support = PairSupport::new([((1, 2), 600), ((1, 3), 500), ((2, 3), 0)]);
+        let (tracks, stats) = build(&support, &per_pair);
+        assert_eq!(stats.pair_supported_observations, 40);
+        assert_eq!(tracks.len(), 13);
+        assert!(tracks.iter().all(|t| t.observations.iter().all(|o| o.image_id != 2)));
         // The cap.
         let capped = VirtualTrackOptions { max_tracks: 7, ..VirtualTrackOptions::default() };
         let (tracks, _) = build(&PairSupport::default(), &capped);
