@@ -63,6 +63,40 @@ pub fn connected_components(n: usize, edges: impl IntoIterator<Item = (usize, us
     comps
 }
 
+/// Groups of parts joined one pair at a time, each with the links that joined it: the
+/// bookkeeping of the stitching steps of rotation and similarity averaging.
+#[derive(Debug, Clone)]
+pub(crate) struct PartGroups<L> {
+    groups: Vec<(Vec<usize>, Vec<L>)>,
+}
+
+impl<L> PartGroups<L> {
+    /// One group per part.
+    pub(crate) fn new(num_parts: usize) -> Self {
+        Self { groups: (0..num_parts).map(|p| (vec![p], Vec::new())).collect() }
+    }
+
+    /// Moves group `y` (its parts and links) into group `x`, with the `links` that joined them.
+    pub(crate) fn merge(&mut self, x: usize, y: usize, links: impl IntoIterator<Item = L>) {
+        let (parts, moved) = std::mem::take(&mut self.groups[y]);
+        self.groups[x].0.extend(parts);
+        self.groups[x].1.extend(moved);
+        self.groups[x].1.extend(links);
+    }
+
+    /// The non-empty groups: part indices ascending, with their links.
+    pub(crate) fn into_groups(self) -> Vec<(Vec<usize>, Vec<L>)> {
+        self.groups
+            .into_iter()
+            .filter(|(g, _)| !g.is_empty())
+            .map(|(mut g, l)| {
+                g.sort_unstable();
+                (g, l)
+            })
+            .collect()
+    }
+}
+
 /// A weighted undirected edge `(a, b, weight)`; `id` is returned with the chosen tree edges.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WeightedEdge {

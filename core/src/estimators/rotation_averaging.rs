@@ -28,6 +28,14 @@
 //!    pulls the solution towards its many wrong edges); the remaining edges are split into connected
 //!    components again, and each component with at least `min_component_size` images is solved
 //!    once more (stage 3, warm-started) in its own frame.
+//! 5. **Stitching** (our addition): parts that the filter cut apart are joined again where the
+//!    removed edges between them agree (≥ 2 within the outlier threshold) on the rotation that
+//!    aligns one part's frame to the other's; the joined parts are solved once more (stage 3)
+//!    with their inlier edges and those agreeing links, then filtered again. Found on the
+//!    10,000-image street (bench/synthetic, `pi3-like`, seed 0): two adjacent failed stars left
+//!    a corridor linked only through their centres, the first solve twisted one side by ≈ 55°
+//!    against the other, every link then exceeded 5° and the model split 5,958 / 4,042. The
+//!    removed edges themselves stay out: re-solving with them twists the corridor back.
 //!
 //! Each IRLS step linearises the world-frame error `E = R_iᵀ R_ijᵀ R_j` under the right
 //! perturbation `R_k ← R_k Exp(δ_k)` as `log E + δ_j − δ_i` (Govindu, "Lie-algebraic averaging
@@ -42,9 +50,11 @@
 //! path uses `o · Huber(‖r‖²)`. [`RotationAveragingOptions::overlap_inside_loss`]` = false`
 //! selects that weighting.
 
+use std::collections::BTreeMap;
+
 use nalgebra::{UnitQuaternion, Vector3};
 
-use super::graph::connected_components;
+use super::graph::{connected_components, PartGroups};
 use super::mst::rotation_initialization;
 use super::sparse_spd::{SpdPattern, SpdSolver, SpdSolverOptions};
 use super::EstimatorError;
@@ -245,48 +255,174 @@ pub fn average_rotations(
         result.iterations += irls(&all_local, &ledges, &mut rot, Stage::L1, options)?;
         result.iterations += irls(&all_local, &ledges, &mut rot, Stage::Robust, options)?;
 
-        // Outlier filter, then re-solve every surviving component in its own frame.
+        // Outlier filter, then re-solve every surviving part in its own frame; parts that the
+        // filter cut apart are stitched back where their cross edges agree on the alignment.
         let thr = options.max_rotation_error_deg;
         let filter = thr.is_finite() && thr > 0.0;
-        if filter {
-            reregister_lost_nodes(comp.len(), &ledges, &mut rot, thr);
+        let mut parts =
+            filter_and_resolve(&all_local, &ledges, &mut rot, filter, min_size, options, &mut result.iterations)?;
+        if filter && parts.len() > 1 {
+            let groups = stitch_parts(&parts, &ledges, &mut rot, thr);
+            let mut next = Vec::new();
+            for (group, links) in groups {
+                if group.len() == 1 {
+                    next.push(parts[group[0]].clone());
+                    continue;
+                }
+                // The parts' inlier edges and the links that agreed on the alignment; the
+                // edges the filter removed stay out (re-solving with them twists it back).
+                let mut nodes: Vec<usize> = group.iter().flat_map(|&p| parts[p].nodes.iter().copied()).collect();
+                nodes.sort_unstable();
+                let mut gedges: Vec<LocalEdge> = group.iter().flat_map(|&p| parts[p].edges.iter().copied()).collect();
+                gedges.extend(links.iter().map(|&k| ledges[k]));
+                result.iterations += irls(&nodes, &gedges, &mut rot, Stage::Robust, options)?;
+                next.extend(filter_and_resolve(
+                    &nodes,
+                    &gedges,
+                    &mut rot,
+                    true,
+                    min_size,
+                    options,
+                    &mut result.iterations,
+                )?);
+            }
+            parts = next;
         }
-        let inl: Vec<LocalEdge> = ledges
-            .iter()
-            .copied()
-            .filter(|e| !filter || relative_rotation_error_deg(&rot[e.i], &rot[e.j], &e.rel) <= thr)
-            .collect();
-        let sub = connected_components(comp.len(), inl.iter().map(|e| (e.i, e.j)));
-        let mut sub_of = vec![0usize; comp.len()];
-        for (s, nodes) in sub.iter().enumerate() {
-            for &v in nodes {
-                sub_of[v] = s;
+        let mut part_of = vec![usize::MAX; comp.len()];
+        for (p, part) in parts.iter().enumerate() {
+            for &v in &part.nodes {
+                part_of[v] = p;
             }
         }
-        for (s, nodes) in sub.iter().enumerate() {
-            if nodes.len() < min_size {
-                result.dropped_nodes.extend(nodes.iter().map(|&v| comp[v]));
-                continue;
-            }
-            let sedges: Vec<LocalEdge> = inl.iter().copied().filter(|e| sub_of[e.i] == s).collect();
-            if filter && sedges.len() < ledges.len() {
-                result.iterations += irls(nodes, &sedges, &mut rot, Stage::Robust, options)?;
-            }
-            for e in &sedges {
+        result.dropped_nodes.extend((0..comp.len()).filter(|&v| part_of[v] == usize::MAX).map(|v| comp[v]));
+        for (p, part) in parts.iter().enumerate() {
+            for e in &part.edges {
                 result.inlier[e.input] = true;
             }
-            for e in ledges.iter().filter(|e| sub_of[e.i] == s && sub_of[e.j] == s) {
+            for e in ledges.iter().filter(|e| part_of[e.i] == p && part_of[e.j] == p) {
                 result.error_deg[e.input] = relative_rotation_error_deg(&rot[e.i], &rot[e.j], &e.rel);
             }
             result.components.push(RotationComponent {
-                nodes: nodes.iter().map(|&v| comp[v]).collect(),
-                rotations: nodes.iter().map(|&v| rot[v]).collect(),
+                nodes: part.nodes.iter().map(|&v| comp[v]).collect(),
+                rotations: part.nodes.iter().map(|&v| rot[v]).collect(),
             });
         }
     }
     result.components.sort_by(|a, b| b.nodes.len().cmp(&a.nodes.len()).then(a.nodes[0].cmp(&b.nodes[0])));
     result.dropped_nodes.sort_unstable();
     Ok(result)
+}
+
+/// A connected set of nodes (local indices, ascending) with its inlier edges.
+#[derive(Debug, Clone)]
+struct Part {
+    nodes: Vec<usize>,
+    edges: Vec<LocalEdge>,
+}
+
+/// The outlier filter of step 4 on the node set `nodes` (with `edges` among them): lost nodes
+/// re-registered, edges over the threshold removed, the survivors split into connected parts,
+/// and each part with ≥ `min_size` nodes re-solved when it lost edges. Smaller parts are left out.
+fn filter_and_resolve(
+    nodes: &[usize],
+    edges: &[LocalEdge],
+    rot: &mut [UnitQuaternion<f64>],
+    filter: bool,
+    min_size: usize,
+    options: &RotationAveragingOptions,
+    iterations: &mut usize,
+) -> Result<Vec<Part>, EstimatorError> {
+    let thr = options.max_rotation_error_deg;
+    if filter {
+        reregister_lost_nodes(rot.len(), edges, rot, thr);
+    }
+    let inl: Vec<LocalEdge> = edges
+        .iter()
+        .copied()
+        .filter(|e| !filter || relative_rotation_error_deg(&rot[e.i], &rot[e.j], &e.rel) <= thr)
+        .collect();
+    let mut member = vec![false; rot.len()];
+    for &v in nodes {
+        member[v] = true;
+    }
+    let mut parts = Vec::new();
+    for sub in connected_components(rot.len(), inl.iter().map(|e| (e.i, e.j))) {
+        if !member[sub[0]] || sub.len() < min_size {
+            continue;
+        }
+        let mut in_sub = vec![false; rot.len()];
+        for &v in &sub {
+            in_sub[v] = true;
+        }
+        let sedges: Vec<LocalEdge> = inl.iter().copied().filter(|e| in_sub[e.i]).collect();
+        if filter && sedges.len() < edges.len() {
+            *iterations += irls(&sub, &sedges, rot, Stage::Robust, options)?;
+        }
+        parts.push(Part { nodes: sub, edges: sedges });
+    }
+    Ok(parts)
+}
+
+/// Stitches parts that the outlier filter cut apart (e.g. a corridor whose only links run
+/// through two failed stars: the first solve twists one side against the other, every link
+/// then looks like an outlier). Each edge between parts `x < y` implies the rotation `G` that
+/// takes `y` into `x`'s frame (`R_v ← R_v G` for `v ∈ y`): `G = R_jᵀ R_ij R_i` for `i ∈ x, j ∈ y`,
+/// `G = R_iᵀ R_ijᵀ R_j` for `i ∈ y, j ∈ x`. The pair of groups whose candidates agree most
+/// (within the outlier threshold, at least 2 edges — the consensus rule of
+/// [`reregister_lost_nodes`]) is merged first, its rotations aligned; repeated until no pair
+/// has a consensus. Returns the groups of part indices (each ascending) with the edges that
+/// linked them (the agreeing ones).
+fn stitch_parts(
+    parts: &[Part],
+    edges: &[LocalEdge],
+    rot: &mut [UnitQuaternion<f64>],
+    thr_deg: f64,
+) -> Vec<(Vec<usize>, Vec<usize>)> {
+    let thr = thr_deg.to_radians();
+    let mut group_of = vec![usize::MAX; rot.len()];
+    for (p, part) in parts.iter().enumerate() {
+        for &v in &part.nodes {
+            group_of[v] = p;
+        }
+    }
+    // Per group: its parts and the edges (indices into `edges`) that linked it.
+    let mut groups = PartGroups::new(parts.len());
+    loop {
+        // (group x, group y) → (edge index, candidate G) for every edge between them.
+        let mut candidates: BTreeMap<(usize, usize), Vec<(usize, UnitQuaternion<f64>)>> = BTreeMap::new();
+        for (k, e) in edges.iter().enumerate() {
+            let (gi, gj) = (group_of[e.i], group_of[e.j]);
+            if gi == usize::MAX || gj == usize::MAX || gi == gj {
+                continue;
+            }
+            let (ri, rj) = (rot[e.i], rot[e.j]);
+            let (key, g) = if gi < gj {
+                ((gi, gj), rj.inverse() * e.rel * ri)
+            } else {
+                ((gj, gi), ri.inverse() * e.rel.inverse() * rj)
+            };
+            candidates.entry(key).or_default().push((k, g));
+        }
+        let mut best: Option<(Vec<usize>, (usize, usize), UnitQuaternion<f64>)> = None;
+        for (&key, cands) in &candidates {
+            for (_, cand) in cands {
+                let support: Vec<usize> =
+                    cands.iter().filter(|(_, c)| c.angle_to(cand) <= thr).map(|(k, _)| *k).collect();
+                if support.len() >= 2 && best.as_ref().is_none_or(|(s, _, _)| support.len() > s.len()) {
+                    best = Some((support, key, *cand));
+                }
+            }
+        }
+        let Some((links, (x, y), g)) = best else { break };
+        for v in 0..rot.len() {
+            if group_of[v] == y {
+                rot[v] *= g;
+                group_of[v] = x;
+            }
+        }
+        groups.merge(x, y, links);
+    }
+    groups.into_groups()
 }
 
 /// Nodes with no edge within `thr_deg` after the robust stage ("lost": the solution was pulled
@@ -645,6 +781,42 @@ mod tests {
         assert!(err < 1e-6, "max error {err}°");
         let k = edges.len() - 10;
         assert!(res.inlier[k] && res.inlier[k + 1] && !res.inlier[k + 2]);
+    }
+
+    #[test]
+    fn parts_cut_apart_are_stitched_where_their_links_agree() {
+        // Two parts solved in different frames (B rotated by H), linked by three exact edges and
+        // one wrong one: the stitch aligns B, merges the parts and keeps only the exact links.
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let gt: Vec<_> = (0..8).map(|_| random_rotation(&mut rng, 3.0)).collect();
+        let h = random_rotation(&mut rng, 3.0);
+        let mut rot: Vec<_> = (0..8).map(|v| if v < 4 { gt[v] } else { gt[v] * h }).collect();
+        let edge = |i: usize, j: usize, rel: UnitQuaternion<f64>, input: usize| LocalEdge { i, j, rel, o: 1.0, input };
+        let exact = |i: usize, j: usize, input: usize| edge(i, j, gt[j] * gt[i].inverse(), input);
+        let parts = vec![
+            Part { nodes: vec![0, 1, 2, 3], edges: vec![exact(0, 1, 0), exact(1, 2, 1), exact(2, 3, 2)] },
+            Part { nodes: vec![4, 5, 6, 7], edges: vec![exact(4, 5, 3), exact(5, 6, 4), exact(6, 7, 5)] },
+        ];
+        let wrong = edge(0, 7, random_rotation(&mut rng, 3.0), 9);
+        let links = [exact(2, 4, 6), exact(5, 3, 7), exact(1, 6, 8), wrong];
+        let groups = stitch_parts(&parts, &links, &mut rot, 5.0);
+        assert_eq!(groups.len(), 1);
+        assert_eq!(groups[0].0, vec![0, 1]);
+        let mut linked = groups[0].1.clone();
+        linked.sort_unstable();
+        assert_eq!(linked, vec![0, 1, 2], "the wrong link is not used");
+        for i in 0..8 {
+            for j in 0..8 {
+                let err = (rot[j] * rot[i].inverse()).angle_to(&(gt[j] * gt[i].inverse()));
+                assert!(err < 1e-9, "{i}→{j}: {err}");
+            }
+        }
+        // One link is no consensus: the parts stay apart, untouched.
+        let mut rot2: Vec<_> = (0..8).map(|v| if v < 4 { gt[v] } else { gt[v] * h }).collect();
+        let before = rot2.clone();
+        let groups = stitch_parts(&parts, &[exact(2, 4, 6)], &mut rot2, 5.0);
+        assert_eq!(groups.len(), 2);
+        assert_eq!(rot2, before);
     }
 
     #[test]

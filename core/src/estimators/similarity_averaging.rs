@@ -34,14 +34,22 @@
 //!   baseline length (normalised; 0.2 ≈ an 11° direction error) are removed, the remaining
 //!   edges are split into components again (images and stars linked by edges), and each
 //!   component with ≥ `min_component_size` images is solved again.
+//! * Stitching (our addition): parts the filter cut apart differ by a scale and a shift (they
+//!   share the rotations); the removed edges between two parts are point correspondences, and
+//!   where ≥ 2 of them agree on one `(λ, t)` (within the filter's own threshold) the parts are
+//!   aligned, joined and solved once more with those links ([`stitch_parts`]). On the
+//!   10,000-image street (`pi3-like`, seed 2) the filter removed all six edges of a corridor
+//!   stretch next to a failed star, splitting the model 5,238 / 4,762; stitched, it is one.
 //!
 //! Connectivity is necessary, not sufficient: a component joined only through edges whose star
 //! scale nothing else fixes (a non-"parallel-rigid" graph) keeps a free relative scale; LM
 //! damping then leaves that direction at its initial value.
 
+use std::collections::BTreeMap;
+
 use nalgebra::Vector3;
 
-use super::graph::UnionFind;
+use super::graph::{PartGroups, UnionFind};
 use super::mst::similarity_initialization;
 use super::sparse_spd::{SpdPattern, SpdSolver, SpdSolverOptions};
 use super::EstimatorError;
@@ -185,48 +193,181 @@ pub fn average_similarities(
         iterations: 0,
     };
     let min_size = options.min_component_size.max(1);
-    let mut work: Vec<(Vec<Edge>, Option<std::rc::Rc<Solution>>)> =
-        split(num_nodes, num_stars, &edges).into_iter().map(|e| (e, None)).collect();
-    let mut first_pass = true;
+    let thr = options.max_relative_residual;
+    let filter = thr.is_finite() && thr > 0.0;
     let mut dropped = Vec::new();
-    while !work.is_empty() {
-        let mut next = Vec::new();
-        for (comp_edges, warm) in work {
-            let nodes = nodes_of(&comp_edges);
-            if nodes.len() < min_size {
-                dropped.extend(nodes);
-                continue;
-            }
-            let (sol, iters) = solve_component(num_nodes, num_stars, &comp_edges, warm.as_deref(), options)?;
-            result.iterations += iters;
-            let thr = options.max_relative_residual;
-            let filter = first_pass && thr.is_finite() && thr > 0.0;
-            let rel: Vec<f64> = comp_edges.iter().map(|e| sol.relative_residual(e, options.formulation)).collect();
-            let keep: Vec<Edge> =
-                comp_edges.iter().zip(&rel).filter(|(_, &r)| !filter || r <= thr).map(|(e, _)| *e).collect();
-            if keep.len() < comp_edges.len() {
-                // Re-solve the survivors, warm-started from this solution.
-                let sol = std::rc::Rc::new(sol);
-                next.extend(split(num_nodes, num_stars, &keep).into_iter().map(|e| (e, Some(sol.clone()))));
-                // Nodes that lost all their edges.
-                let kept_nodes = nodes_of(&keep);
-                dropped.extend(nodes.iter().copied().filter(|v| kept_nodes.binary_search(v).is_err()));
-                continue;
-            }
-            for (e, r) in comp_edges.iter().zip(&rel) {
-                result.inlier[e.input] = true;
-                result.relative_residual[e.input] = *r;
-            }
-            result.components.push(sol.to_component(&nodes, &comp_edges, &norm));
+    let output = |edges: &[Edge], sol: &Solution, result: &mut SimilarityAveragingResult| {
+        for e in edges {
+            result.inlier[e.input] = true;
+            result.relative_residual[e.input] = sol.relative_residual(e, options.formulation);
         }
-        work = next;
-        first_pass = false;
+        result.components.push(sol.to_component(&nodes_of(edges), edges, &norm));
+    };
+    for comp_edges in split(num_nodes, num_stars, &edges) {
+        let nodes = nodes_of(&comp_edges);
+        if nodes.len() < min_size {
+            dropped.extend(nodes);
+            continue;
+        }
+        let (sol, iters) = solve_component(num_nodes, num_stars, &comp_edges, None, options)?;
+        result.iterations += iters;
+        let (keep, removed): (Vec<Edge>, Vec<Edge>) =
+            comp_edges.iter().partition(|e| !filter || sol.relative_residual(e, options.formulation) <= thr);
+        if removed.is_empty() {
+            output(&comp_edges, &sol, &mut result);
+            continue;
+        }
+        // Nodes that lost all their edges.
+        let kept_nodes = nodes_of(&keep);
+        dropped.extend(nodes.iter().copied().filter(|v| kept_nodes.binary_search(v).is_err()));
+        // Re-solve the survivors per part, warm-started from this solution, in one dense
+        // solution (parts share no node and no star).
+        let mut parts: Vec<Vec<Edge>> = Vec::new();
+        let mut joint = Solution { c: sol.c.clone(), sigma: sol.sigma.clone(), ..sol };
+        for part in split(num_nodes, num_stars, &keep) {
+            let part_nodes = nodes_of(&part);
+            if part_nodes.len() < min_size {
+                dropped.extend(part_nodes);
+                continue;
+            }
+            let (psol, iters) = solve_component(num_nodes, num_stars, &part, Some(&sol), options)?;
+            result.iterations += iters;
+            for &v in &part_nodes {
+                joint.c[v] = psol.c[v];
+            }
+            for e in &part {
+                joint.sigma[e.l] = psol.sigma[e.l];
+            }
+            parts.push(part);
+        }
+        if parts.len() == 1 {
+            output(&parts[0], &joint, &mut result);
+            continue;
+        }
+        // Parts the filter cut apart are stitched back where the removed edges between them
+        // agree on an alignment; each stitched group is solved once more, without the filter.
+        for (group, links) in stitch_parts(num_nodes, &parts, &removed, &mut joint, thr, options.formulation) {
+            let mut group_edges: Vec<Edge> = group.iter().flat_map(|&p| parts[p].iter().copied()).collect();
+            if group.len() == 1 {
+                output(&group_edges, &joint, &mut result);
+                continue;
+            }
+            group_edges.extend(links);
+            let (gsol, iters) = solve_component(num_nodes, num_stars, &group_edges, Some(&joint), options)?;
+            result.iterations += iters;
+            output(&group_edges, &gsol, &mut result);
+        }
     }
     dropped.sort_unstable();
     dropped.dedup();
     result.dropped_nodes = dropped;
     result.components.sort_by(|a, b| b.nodes.len().cmp(&a.nodes.len()).then(a.nodes[0].cmp(&b.nodes[0])));
     Ok(result)
+}
+
+/// Stitches the parts that the outlier filter cut apart (the second half of the filter step in
+/// the module docs). Parts share the rotations, so two parts differ by a scale and a shift:
+/// `c^x = λ c^y + t`. A removed edge of star `l` (centre `i`, member `j`) between them is a
+/// point correspondence: `j` measured from `i` in the part of `i` (and of `l`),
+/// `c_i + b / s_l` (Scaled; `c_i + s̃_l b` Convex), against `c_j` in the part of `j`. Each pair
+/// of correspondences gives `(λ > 0, t)`; an edge agrees when its position error is at most
+/// `thr` × its baseline length (the filter's own test). The pair of groups whose best
+/// hypothesis has the most agreeing edges (≥ 2) is merged first (`c ← λ c + t`, `s ← s / λ`
+/// on the moved group), repeated until no pair has a consensus. Returns the groups of part
+/// indices with the agreeing edges that linked them.
+fn stitch_parts(
+    num_nodes: usize,
+    parts: &[Vec<Edge>],
+    removed: &[Edge],
+    joint: &mut Solution,
+    thr: f64,
+    f: Formulation,
+) -> Vec<(Vec<usize>, Vec<Edge>)> {
+    let mut group_of = vec![usize::MAX; num_nodes];
+    for (p, part) in parts.iter().enumerate() {
+        for e in part {
+            group_of[e.i] = p;
+            group_of[e.j] = p;
+        }
+    }
+    let mut star_group: Vec<(usize, usize)> = Vec::new(); // (star, group) of every part star
+    for (p, part) in parts.iter().enumerate() {
+        star_group.extend(part.iter().map(|e| (e.l, p)));
+    }
+    star_group.sort_unstable();
+    star_group.dedup();
+    let mut groups = PartGroups::new(parts.len());
+    loop {
+        // (x, y) with x < y → correspondences (edge, P in x's frame, Q in y's frame, baseline length
+        // in its centre's frame, centre in x).
+        let mut corr: BTreeMap<(usize, usize), Vec<(Edge, Vector3<f64>, Vector3<f64>, f64, bool)>> = BTreeMap::new();
+        for e in removed {
+            let (gi, gj) = (group_of[e.i], group_of[e.j]);
+            if gi == usize::MAX || gj == usize::MAX || gi == gj {
+                continue;
+            }
+            // A removed star with no part edge left has no scale of its own.
+            if star_group.binary_search(&(e.l, gi)).is_err() {
+                continue;
+            }
+            let step = match f {
+                Formulation::Scaled => e.b / joint.sigma[e.l],
+                Formulation::Convex => e.b * joint.sigma[e.l],
+            };
+            let predicted = joint.c[e.i] + step;
+            if gi < gj {
+                corr.entry((gi, gj)).or_default().push((*e, predicted, joint.c[e.j], step.norm(), true));
+            } else {
+                corr.entry((gj, gi)).or_default().push((*e, joint.c[e.j], predicted, step.norm(), false));
+            }
+        }
+        let mut best: Option<(Vec<Edge>, (usize, usize), f64, Vector3<f64>)> = None;
+        for (&key, cs) in &corr {
+            for a in 0..cs.len() {
+                for b in a + 1..cs.len() {
+                    let dq = cs[a].2 - cs[b].2;
+                    if dq.norm_squared() <= 0.0 {
+                        continue;
+                    }
+                    let lambda = (cs[a].1 - cs[b].1).dot(&dq) / dq.norm_squared();
+                    if !(lambda > 0.0 && lambda.is_finite()) {
+                        continue;
+                    }
+                    let t = (cs[a].1 + cs[b].1 - (cs[a].2 + cs[b].2) * lambda) * 0.5;
+                    let support: Vec<Edge> = cs
+                        .iter()
+                        .filter(|(_, p, q, len, in_x)| {
+                            let len_x = if *in_x { *len } else { lambda * len };
+                            (p - (q * lambda + t)).norm() <= thr * len_x
+                        })
+                        .map(|c| c.0)
+                        .collect();
+                    if support.len() >= 2 && best.as_ref().is_none_or(|(s, ..)| support.len() > s.len()) {
+                        best = Some((support, key, lambda, t));
+                    }
+                }
+            }
+        }
+        let Some((links, (x, y), lambda, t)) = best else { break };
+        for v in 0..num_nodes {
+            if group_of[v] == y {
+                joint.c[v] = joint.c[v] * lambda + t;
+                group_of[v] = x;
+            }
+        }
+        for sg in star_group.iter_mut() {
+            if sg.1 == y {
+                joint.sigma[sg.0] = match f {
+                    Formulation::Scaled => joint.sigma[sg.0] / lambda,
+                    Formulation::Convex => joint.sigma[sg.0] * lambda,
+                };
+                sg.1 = x;
+            }
+        }
+        star_group.sort_unstable();
+        groups.merge(x, y, links);
+    }
+    groups.into_groups()
 }
 
 fn nodes_of(edges: &[Edge]) -> Vec<usize> {
@@ -550,6 +691,49 @@ mod tests {
             serr = serr.max((comp.scales[k] - s[l] / s[g]).abs() / (s[l] / s[g]));
         }
         (cerr, serr)
+    }
+
+    #[test]
+    fn parts_cut_apart_are_stitched_by_scale_and_shift() {
+        // Nodes 0..8, stars centred at 0..8 with true scale 2. Part A (nodes 0–3) is solved in
+        // the true frame, part B (4–7) in c_B = (c − t0) / λ0 with its star scales 2 λ0. Three
+        // removed edges between them are exact, one is wrong.
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let c: Vec<Vector3<f64>> =
+            (0..8).map(|k| Vector3::new(k as f64, rng.random::<f64>(), 0.3 * rng.random::<f64>())).collect();
+        let (lambda0, t0) = (3.0, Vector3::new(5.0, -2.0, 1.0));
+        let edge = |l: usize, j: usize, input: usize| Edge { l, i: l, j, b: (c[j] - c[l]) * 2.0, o: 1.0, input };
+        let mut joint = Solution {
+            c: (0..8).map(|v| if v < 4 { c[v] } else { (c[v] - t0) / lambda0 }).collect(),
+            sigma: (0..8).map(|l| if l < 4 { 2.0 } else { 2.0 * lambda0 }).collect(),
+            gauge_star: 0,
+            formulation: Formulation::Scaled,
+        };
+        let parts = vec![
+            vec![edge(0, 1, 0), edge(1, 2, 1), edge(2, 3, 2), edge(3, 0, 3)],
+            vec![edge(4, 5, 4), edge(5, 6, 5), edge(6, 7, 6), edge(7, 4, 7)],
+        ];
+        let mut wrong = edge(0, 7, 11);
+        wrong.b = Vector3::new(-3.0, 4.0, 2.0);
+        let removed = [edge(2, 5, 8), edge(3, 6, 9), edge(4, 1, 10), wrong];
+        let groups = stitch_parts(8, &parts, &removed, &mut joint, 0.2, Formulation::Scaled);
+        assert_eq!(groups.len(), 1);
+        assert_eq!(groups[0].0, vec![0, 1]);
+        let mut linked: Vec<usize> = groups[0].1.iter().map(|e| e.input).collect();
+        linked.sort_unstable();
+        assert_eq!(linked, vec![8, 9, 10], "the wrong edge is not a link");
+        for v in 0..8 {
+            assert!((joint.c[v] - c[v]).norm() < 1e-9, "centre {v}");
+            assert!((joint.sigma[v] - 2.0).abs() < 1e-9, "scale {v}");
+        }
+        // A single removed edge fixes no scale: no stitch.
+        let mut joint2 = Solution {
+            c: (0..8).map(|v| if v < 4 { c[v] } else { (c[v] - t0) / lambda0 }).collect(),
+            sigma: (0..8).map(|l| if l < 4 { 2.0 } else { 2.0 * lambda0 }).collect(),
+            gauge_star: 0,
+            formulation: Formulation::Scaled,
+        };
+        assert_eq!(stitch_parts(8, &parts, &[edge(2, 5, 8)], &mut joint2, 0.2, Formulation::Scaled).len(), 2);
     }
 
     #[test]
