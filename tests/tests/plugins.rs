@@ -86,7 +86,8 @@ fn plugin_refusing_its_config_is_an_error() {
 fn abi_mismatch_is_refused() {
     let err = load_plugin(&cdylib("gluemap_plugin_test_abi_mismatch")).unwrap_err();
     match &err {
-        PluginError::AbiMismatch { found: 999, expected: 1, .. } => {}
+        PluginError::AbiMismatch { found: 999, expected, .. }
+            if *expected == gluemap_core::plugin::abi::ABI_VERSION => {}
         other => panic!("expected an ABI mismatch, got {other}"),
     }
     assert!(err.to_string().contains("rebuild"), "{err}");
@@ -101,7 +102,10 @@ fn library_without_entry_symbol_is_refused() {
         .unwrap()
         .flatten()
         .map(|e| e.path())
-        .find(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("libthiserror_impl")) && p.extension().is_some_and(|e| e == "so"))
+        .find(|p| {
+            p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("libthiserror_impl"))
+                && p.extension().is_some_and(|e| e == "so")
+        })
         .expect("a non-plugin .so in deps");
     let err = load_plugin(&other).unwrap_err();
     assert!(matches!(err, PluginError::MissingSymbol { .. }), "{err}");
@@ -113,11 +117,73 @@ fn wrong_kind_is_refused() {
     let p = load_plugin(&cdylib("gluemap_plugin_geman_mcclure")).unwrap();
     assert_eq!(p.kind, PluginKind::RobustLoss);
     let err = p.expect_kind(PluginKind::Retriever).unwrap_err();
-    assert!(matches!(err, PluginError::WrongKind { found: PluginKind::RobustLoss, expected: PluginKind::Retriever, .. }));
+    assert!(matches!(
+        err,
+        PluginError::WrongKind { found: PluginKind::RobustLoss, expected: PluginKind::Retriever, .. }
+    ));
     assert!(err.to_string().contains("robust-loss plugin, but a retriever was asked for"), "{err}");
     // Asking the registry for this name as a loss works; a name clash with a built-in does not.
     let mut reg = PluginRegistry::new();
     reg.load(&cdylib("gluemap_plugin_geman_mcclure")).unwrap();
     let err = reg.load(&cdylib("gluemap_plugin_geman_mcclure")).unwrap_err();
     assert!(matches!(err, PluginError::DuplicateName { .. }), "{err}");
+}
+
+/// A `.so` retriever replaces the built-in by config alone: `[retrieval] retriever = "id_window"`
+/// with `[retrieval.options] window = 3` on 10 images of the bundled turntable gives exactly the
+/// 9 + 8 + 7 = 24 candidate pairs whose ids are at most 3 apart (the built-in `auto` matches all
+/// 45), and every verified pair in the output database is one of them.
+#[test]
+fn retriever_plugin_replaces_the_builtin_by_config_alone() {
+    let so = cdylib("gluemap_plugin_id_window_retriever");
+    let p = load_plugin(&so).unwrap();
+    assert_eq!((p.kind, p.name.as_str()), (PluginKind::Retriever, "id_window"));
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let cfg = tmp.path().join("pipeline.toml");
+    let images = tmp.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    let source = gluemap_tests::repo_root().join("examples").join("turntable").join("images");
+    let mut names: Vec<_> = std::fs::read_dir(&source).unwrap().map(|e| e.unwrap().file_name()).collect();
+    names.sort();
+    for name in names.iter().take(10) {
+        std::fs::copy(source.join(name), images.join(name)).unwrap();
+    }
+    std::fs::write(
+        &cfg,
+        format!(
+            "[run]\nimages = \"{}\"\noutput = \"{}\"\nthreads = 2\nseed = 0\n\
+             [plugins]\nload = [\"{}\"]\n\
+             [retrieval]\nretriever = \"id_window\"\n[retrieval.options]\nwindow = 3\n",
+            images.display(),
+            out.display(),
+            so.display()
+        ),
+    )
+    .unwrap();
+    let o = gluemap_tests::run_gluemap(&["--config", cfg.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["counts"]["candidate_pairs"].as_u64(), Some(24), "{}", report["counts"]);
+    let db = rusqlite::Connection::open(out.join("database.db")).unwrap();
+    let mut stmt = db.prepare("SELECT pair_id FROM two_view_geometries WHERE rows > 0").unwrap();
+    let pairs: Vec<i64> = stmt.query_map([], |r| r.get(0)).unwrap().map(|r| r.unwrap()).collect();
+    assert!(pairs.len() >= 15, "only {} verified pairs", pairs.len());
+    for pair_id in pairs {
+        let (id1, id2) = (pair_id / 2147483647, pair_id % 2147483647);
+        assert!((id2 - id1).abs() <= 3 && id1 != id2, "pair ({id1}, {id2}) is outside the window");
+    }
+
+    // A bad option is refused before any work, naming the plugin and the option.
+    let out2 = tmp.path().join("out2");
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("window = 3", "radius = 3")
+        .replace(&out.display().to_string(), &out2.display().to_string());
+    std::fs::write(&cfg, text).unwrap();
+    let o = gluemap_tests::run_gluemap(&["--config", cfg.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("id_window") && err.contains("unknown option 'radius'"), "{err}");
+    assert!(!out2.join("database.db").exists(), "nothing is written for a refused config");
 }

@@ -110,6 +110,8 @@ pub struct RetrievalConfig {
     pub num_neighbors: u32,
     pub sequential: bool,
     pub sequential_window: u32,
+    /// Options of a plugin retriever (passed to it as its config table).
+    pub options: toml::Table,
 }
 
 impl Default for RetrievalConfig {
@@ -120,6 +122,7 @@ impl Default for RetrievalConfig {
             num_neighbors: 100,
             sequential: false,
             sequential_window: 30,
+            options: toml::Table::new(),
         }
     }
 }
@@ -133,6 +136,8 @@ pub struct PairScoringConfig {
     pub initial_threshold: f64,
     pub min_threshold: f64,
     pub threshold_step: f64,
+    /// Options of a plugin pair scorer (passed to it as its config table).
+    pub options: toml::Table,
 }
 
 impl Default for PairScoringConfig {
@@ -143,6 +148,7 @@ impl Default for PairScoringConfig {
             initial_threshold: 0.8,
             min_threshold: 0.2,
             threshold_step: 0.1,
+            options: toml::Table::new(),
         }
     }
 }
@@ -391,12 +397,14 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("retrieval", "num_neighbors", "Nearest neighbours per image when retrieving."),
     ("retrieval", "sequential", "Input is a video / sequence: add a sliding window of neighbours."),
     ("retrieval", "sequential_window", "Sliding-window size for sequential input."),
+    ("retrieval", "options", "Options table of a plugin retriever (from [plugins] load), passed to it as TOML."),
     ("pair_scoring", "", "Doppelganger filter and the view graph's dynamic threshold (paper Sec. 3.1)."),
     ("pair_scoring", "scorer", "Pair-scorer plugin: geometric (CPU, no weights) or a learned one (e.g. doppelgangers++)."),
     ("pair_scoring", "weights", "Weights file of a learned scorer (local path; nothing is downloaded)."),
     ("pair_scoring", "initial_threshold", "Edges with a score above this form the initial view graph."),
     ("pair_scoring", "min_threshold", "The threshold is lowered down to this to connect components."),
     ("pair_scoring", "threshold_step", "Step by which the threshold is lowered."),
+    ("pair_scoring", "options", "Options table of a plugin pair scorer (from [plugins] load), passed to it as TOML."),
     ("view_graph", "", "Stars: each image with its best neighbours."),
     ("view_graph", "max_neighbors", "Neighbours per star (paper: 25)."),
     ("view_graph", "calibrate_focal_lengths", "Estimate the focal length of cameras without a prior from the verified fundamental matrices and re-estimate the relative poses with it (GLOMAP's view-graph calibration)."),

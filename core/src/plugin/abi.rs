@@ -1,10 +1,11 @@
-//! The C ABI between gluemap and dynamic (`.so`) plugins — version 1.
+//! The C ABI between gluemap and dynamic (`.so`) plugins — version 2.
 //!
 //! A plugin is a `cdylib` exporting one symbol, [`ENTRY_SYMBOL`] (`gluemap_plugin_entry`),
 //! an `extern "C" fn() -> *const PluginDescriptor`. The descriptor says which ABI version it was
 //! built for, its size (so later versions may append fields), its kind, its name, and
 //! `create`/`destroy` functions for its state; `vtable` points at the kind-specific table
-//! (v1 defines [`LossVTable`] for robust losses). Rules:
+//! (v2 defines [`LossVTable`] for robust losses, [`RetrieverVTable`] for retrievers and
+//! [`PairScorerVTable`] for pair scorers; v1 had the loss only). Rules:
 //!
 //! * Everything crossing the boundary is `#[repr(C)]`; strings are NUL-terminated UTF-8;
 //!   the plugin's configuration crosses as a TOML string.
@@ -12,7 +13,12 @@
 //!   written into the host's [`ErrorBuffer`].
 //! * **No panic may unwind across the boundary**: every entry point catches panics and turns
 //!   them into an error. Plugins written in Rust get this for free from
-//!   [`export_loss_plugin!`](crate::export_loss_plugin).
+//!   [`export_loss_plugin!`](crate::export_loss_plugin),
+//!   [`export_retriever_plugin!`](crate::export_retriever_plugin) and
+//!   [`export_pair_scorer_plugin!`](crate::export_pair_scorer_plugin).
+//! * Inputs are host-owned views valid for the call only. Outputs: a pair scorer writes into a
+//!   host-allocated array; a retriever returns a plugin-allocated [`PairList`] that the host
+//!   hands back to the plugin's `free_pairs` (memory is freed by whoever allocated it).
 //! * The plugin owns and frees its state (`destroy`); the host never unloads a library.
 //!
 //! The full contract, with a C header equivalent, is in `docs/plugins.md`.
@@ -21,13 +27,13 @@ use std::ffi::{c_char, c_void, CStr};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 /// The ABI version this host speaks. Bumped on any incompatible change.
-pub const ABI_VERSION: u32 = 1;
+pub const ABI_VERSION: u32 = 2;
 
 /// The one symbol every plugin exports (NUL-terminated for `dlsym`).
 pub const ENTRY_SYMBOL: &[u8] = b"gluemap_plugin_entry\0";
 
-/// Plugin kinds: one per pipeline slot. v1 defines a vtable for `ROBUST_LOSS` only; the other
-/// kinds are reserved numbers whose vtables are added together with their stages.
+/// Plugin kinds: one per pipeline slot. v2 defines vtables for `ROBUST_LOSS`, `RETRIEVER` and
+/// `PAIR_SCORER`; the other kinds are reserved numbers whose vtables come in later versions.
 pub mod kind {
     pub const ROBUST_LOSS: u32 = 1;
     pub const FEATURE_EXTRACTOR: u32 = 2;
@@ -105,13 +111,117 @@ pub struct LossVTable {
 
 unsafe impl Sync for LossVTable {}
 
+/// One image as a retriever sees it (host-owned, valid during the call). Keypoints are
+/// `num_keypoints × 4` floats `x, y, scale, orientation` (pixels, COLMAP's convention: the
+/// centre of the top-left pixel is (0.5, 0.5); radians); descriptors `num_keypoints ×
+/// descriptor_dim` bytes, row-major.
+#[repr(C)]
+pub struct RetrievalImageView {
+    pub image_id: u32,
+    pub name: *const c_char,
+    pub num_keypoints: usize,
+    pub keypoints: *const f32,
+    pub descriptor_dim: usize,
+    pub descriptors: *const u8,
+}
+
+/// An image pair by ids.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImagePairView {
+    pub image_id1: u32,
+    pub image_id2: u32,
+}
+
+/// Pairs returned by a retriever: allocated by the plugin, freed by its `free_pairs`.
+#[repr(C)]
+pub struct PairList {
+    pub pairs: *mut ImagePairView,
+    pub len: usize,
+}
+
+/// Function table of a retriever plugin (kind 3).
+#[repr(C)]
+pub struct RetrieverVTable {
+    pub struct_size: u32,
+    /// Candidate pairs among `images` (`num_images` views) into `out`.
+    pub candidate_pairs: unsafe extern "C" fn(
+        state: *const c_void,
+        images: *const RetrievalImageView,
+        num_images: usize,
+        out: *mut PairList,
+        error: *mut ErrorBuffer,
+    ) -> i32,
+    /// Frees a list filled by `candidate_pairs`.
+    pub free_pairs: unsafe extern "C" fn(state: *const c_void, list: *mut PairList),
+}
+
+unsafe impl Sync for RetrieverVTable {}
+
+/// A verified pair as a pair scorer sees it. `has_pose = 1` when `cam2_from_cam1` is known:
+/// rotation as a unit quaternion `w, x, y, z`, translation `x, y, z`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairEvidenceView {
+    pub image_id1: u32,
+    pub image_id2: u32,
+    pub num_matches: u64,
+    pub num_inliers: u64,
+    pub has_pose: u32,
+    pub rotation_wxyz: [f64; 4],
+    pub translation: [f64; 3],
+}
+
+/// Function table of a pair-scorer plugin (kind 4).
+#[repr(C)]
+pub struct PairScorerVTable {
+    pub struct_size: u32,
+    /// Writes one score in `[0, 1]` per evidence into `scores` (host-allocated, `num` doubles).
+    pub score: unsafe extern "C" fn(
+        state: *const c_void,
+        evidence: *const PairEvidenceView,
+        num: usize,
+        scores: *mut f64,
+        error: *mut ErrorBuffer,
+    ) -> i32,
+}
+
+unsafe impl Sync for PairScorerVTable {}
+
+/// The state of a Rust plugin of any kind: built from its config table.
+pub trait PluginState: Send + Sync + Sized + 'static {
+    /// Builds the plugin from its config table (e.g. `{ scale = 2.0 }`).
+    fn create(config: &toml::Table) -> Result<Self, String>;
+}
+
 /// What a Rust robust-loss plugin implements; [`export_loss_plugin!`](crate::export_loss_plugin)
 /// generates the C ABI around it.
-pub trait LossPlugin: Send + Sync + Sized + 'static {
-    /// Builds the loss from its config table (e.g. `{ scale = 2.0 }`).
-    fn create(config: &toml::Table) -> Result<Self, String>;
+pub trait LossPlugin: PluginState {
     /// `[ρ(s), ρ'(s), ρ''(s)]`.
     fn evaluate(&self, s: f64) -> Result<[f64; 3], String>;
+}
+
+/// One image of [`RetrieverPlugin::candidate_pairs`]: the safe view of a [`RetrievalImageView`].
+#[derive(Debug, Clone, Copy)]
+pub struct RetrievalImage<'a> {
+    pub image_id: u32,
+    pub name: &'a str,
+    /// `x, y, scale, orientation` per keypoint.
+    pub keypoints: &'a [[f32; 4]],
+    pub descriptor_dim: usize,
+    pub descriptors: &'a [u8],
+}
+
+/// What a Rust retriever plugin implements ([`export_retriever_plugin!`](crate::export_retriever_plugin)).
+pub trait RetrieverPlugin: PluginState {
+    /// Candidate pairs `(id1, id2)` among the images.
+    fn candidate_pairs(&self, images: &[RetrievalImage<'_>]) -> Result<Vec<(u32, u32)>, String>;
+}
+
+/// What a Rust pair-scorer plugin implements ([`export_pair_scorer_plugin!`](crate::export_pair_scorer_plugin)).
+pub trait PairScorerPlugin: PluginState {
+    /// One score in `[0, 1]` per evidence.
+    fn score(&self, evidence: &[PairEvidenceView]) -> Result<Vec<f64>, String>;
 }
 
 fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
@@ -124,11 +234,11 @@ fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
     }
 }
 
-/// `create` for a [`LossPlugin`]; used by the export macro.
+/// `create` for any [`PluginState`]; used by the export macros.
 ///
 /// # Safety
 /// `config_toml` is null or a valid NUL-terminated string; `error` as in [`ErrorBuffer::write`].
-pub unsafe extern "C" fn loss_create<T: LossPlugin>(
+pub unsafe extern "C" fn plugin_create<T: PluginState>(
     config_toml: *const c_char,
     error: *mut ErrorBuffer,
 ) -> *mut c_void {
@@ -154,11 +264,11 @@ pub unsafe extern "C" fn loss_create<T: LossPlugin>(
     }
 }
 
-/// `destroy` for a [`LossPlugin`].
+/// `destroy` for any [`PluginState`].
 ///
 /// # Safety
-/// `state` is null or was returned by [`loss_create::<T>`] and not yet destroyed.
-pub unsafe extern "C" fn loss_destroy<T: LossPlugin>(state: *mut c_void) {
+/// `state` is null or was returned by [`plugin_create::<T>`] and not yet destroyed.
+pub unsafe extern "C" fn plugin_destroy<T: PluginState>(state: *mut c_void) {
     if !state.is_null() {
         let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(state as *mut T) })));
     }
@@ -167,7 +277,7 @@ pub unsafe extern "C" fn loss_destroy<T: LossPlugin>(state: *mut c_void) {
 /// `evaluate` for a [`LossPlugin`].
 ///
 /// # Safety
-/// `state` was returned by [`loss_create::<T>`]; `out` points to 3 writable doubles.
+/// `state` was returned by [`plugin_create::<T>`]; `out` points to 3 writable doubles.
 pub unsafe extern "C" fn loss_evaluate<T: LossPlugin>(
     state: *const c_void,
     s: f64,
@@ -179,11 +289,18 @@ pub unsafe extern "C" fn loss_evaluate<T: LossPlugin>(
         return status::ERROR;
     }
     let plugin = unsafe { &*(state as *const T) };
-    match catch_unwind(AssertUnwindSafe(|| plugin.evaluate(s))) {
-        Ok(Ok(v)) => {
-            unsafe { std::ptr::copy_nonoverlapping(v.as_ptr(), out, 3) };
-            status::OK
-        }
+    guarded(error, || {
+        let v = plugin.evaluate(s)?;
+        unsafe { std::ptr::copy_nonoverlapping(v.as_ptr(), out, 3) };
+        Ok(())
+    })
+}
+
+/// Runs `f`, turning an error into [`status::ERROR`] and a panic into [`status::PANIC`], with the
+/// message in `error`.
+fn guarded(error: *mut ErrorBuffer, f: impl FnOnce() -> Result<(), String>) -> i32 {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(Ok(())) => status::OK,
         Ok(Err(msg)) => {
             unsafe { ErrorBuffer::write(error, &msg) };
             status::ERROR
@@ -195,6 +312,110 @@ pub unsafe extern "C" fn loss_evaluate<T: LossPlugin>(
     }
 }
 
+/// `candidate_pairs` for a [`RetrieverPlugin`].
+///
+/// # Safety
+/// `state` was returned by [`plugin_create::<T>`]; `images` points to `num_images` valid views
+/// (each `name` NUL-terminated, arrays of the stated lengths); `out` is writable.
+pub unsafe extern "C" fn retriever_candidate_pairs<T: RetrieverPlugin>(
+    state: *const c_void,
+    images: *const RetrievalImageView,
+    num_images: usize,
+    out: *mut PairList,
+    error: *mut ErrorBuffer,
+) -> i32 {
+    if state.is_null() || out.is_null() || (images.is_null() && num_images > 0) {
+        unsafe { ErrorBuffer::write(error, "null state, images or output pointer") };
+        return status::ERROR;
+    }
+    let plugin = unsafe { &*(state as *const T) };
+    guarded(error, || {
+        let views: &[RetrievalImageView] =
+            if num_images == 0 { &[] } else { unsafe { std::slice::from_raw_parts(images, num_images) } };
+        let mut inputs = Vec::with_capacity(views.len());
+        for v in views {
+            let name = if v.name.is_null() {
+                ""
+            } else {
+                unsafe { CStr::from_ptr(v.name) }
+                    .to_str()
+                    .map_err(|_| format!("image {}: name is not UTF-8", v.image_id))?
+            };
+            let keypoints: &[[f32; 4]] = if v.num_keypoints == 0 || v.keypoints.is_null() {
+                &[]
+            } else {
+                unsafe { std::slice::from_raw_parts(v.keypoints as *const [f32; 4], v.num_keypoints) }
+            };
+            let nd = v.num_keypoints * v.descriptor_dim;
+            let descriptors: &[u8] = if nd == 0 || v.descriptors.is_null() {
+                &[]
+            } else {
+                unsafe { std::slice::from_raw_parts(v.descriptors, nd) }
+            };
+            inputs.push(RetrievalImage {
+                image_id: v.image_id,
+                name,
+                keypoints,
+                descriptor_dim: v.descriptor_dim,
+                descriptors,
+            });
+        }
+        let pairs: Vec<ImagePairView> = plugin
+            .candidate_pairs(&inputs)?
+            .into_iter()
+            .map(|(a, b)| ImagePairView { image_id1: a, image_id2: b })
+            .collect();
+        let mut boxed = pairs.into_boxed_slice();
+        let list = PairList { pairs: boxed.as_mut_ptr(), len: boxed.len() };
+        std::mem::forget(boxed);
+        unsafe { out.write(list) };
+        Ok(())
+    })
+}
+
+/// `free_pairs` for a [`RetrieverPlugin`]: frees what [`retriever_candidate_pairs`] allocated.
+///
+/// # Safety
+/// `list` is null or was filled by [`retriever_candidate_pairs::<T>`] and not yet freed.
+pub unsafe extern "C" fn retriever_free_pairs<T: RetrieverPlugin>(_state: *const c_void, list: *mut PairList) {
+    let Some(list) = (unsafe { list.as_mut() }) else { return };
+    if !list.pairs.is_null() {
+        let slice = std::ptr::slice_from_raw_parts_mut(list.pairs, list.len);
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(slice) })));
+    }
+    list.pairs = std::ptr::null_mut();
+    list.len = 0;
+}
+
+/// `score` for a [`PairScorerPlugin`].
+///
+/// # Safety
+/// `state` was returned by [`plugin_create::<T>`]; `evidence` points to `num` views and
+/// `scores` to `num` writable doubles.
+pub unsafe extern "C" fn pair_scorer_score<T: PairScorerPlugin>(
+    state: *const c_void,
+    evidence: *const PairEvidenceView,
+    num: usize,
+    scores: *mut f64,
+    error: *mut ErrorBuffer,
+) -> i32 {
+    if state.is_null() || (num > 0 && (evidence.is_null() || scores.is_null())) {
+        unsafe { ErrorBuffer::write(error, "null state, evidence or output pointer") };
+        return status::ERROR;
+    }
+    let plugin = unsafe { &*(state as *const T) };
+    guarded(error, || {
+        let views: &[PairEvidenceView] =
+            if num == 0 { &[] } else { unsafe { std::slice::from_raw_parts(evidence, num) } };
+        let out = plugin.score(views)?;
+        if out.len() != num {
+            return Err(format!("{} scores for {num} pairs", out.len()));
+        }
+        unsafe { std::ptr::copy_nonoverlapping(out.as_ptr(), scores, num) };
+        Ok(())
+    })
+}
+
 /// Exports a [`LossPlugin`] type as a gluemap plugin: generates the descriptor, the vtable and the
 /// `gluemap_plugin_entry` symbol. Use once per `cdylib`:
 ///
@@ -204,21 +425,75 @@ pub unsafe extern "C" fn loss_evaluate<T: LossPlugin>(
 #[macro_export]
 macro_rules! export_loss_plugin {
     ($ty:ty, $name:expr, $description:expr) => {
-        const _: () = {
-            static GLUEMAP_LOSS_VTABLE: $crate::plugin::abi::LossVTable = $crate::plugin::abi::LossVTable {
+        $crate::__export_plugin!(
+            $ty,
+            $name,
+            $description,
+            ROBUST_LOSS,
+            $crate::plugin::abi::LossVTable,
+            $crate::plugin::abi::LossVTable {
                 struct_size: ::std::mem::size_of::<$crate::plugin::abi::LossVTable>() as u32,
                 evaluate: $crate::plugin::abi::loss_evaluate::<$ty>,
-            };
+            }
+        );
+    };
+}
+
+/// Exports a [`RetrieverPlugin`] type as a gluemap plugin (kind 3); see [`export_loss_plugin!`].
+#[macro_export]
+macro_rules! export_retriever_plugin {
+    ($ty:ty, $name:expr, $description:expr) => {
+        $crate::__export_plugin!(
+            $ty,
+            $name,
+            $description,
+            RETRIEVER,
+            $crate::plugin::abi::RetrieverVTable,
+            $crate::plugin::abi::RetrieverVTable {
+                struct_size: ::std::mem::size_of::<$crate::plugin::abi::RetrieverVTable>() as u32,
+                candidate_pairs: $crate::plugin::abi::retriever_candidate_pairs::<$ty>,
+                free_pairs: $crate::plugin::abi::retriever_free_pairs::<$ty>,
+            }
+        );
+    };
+}
+
+/// Exports a [`PairScorerPlugin`] type as a gluemap plugin (kind 4); see [`export_loss_plugin!`].
+#[macro_export]
+macro_rules! export_pair_scorer_plugin {
+    ($ty:ty, $name:expr, $description:expr) => {
+        $crate::__export_plugin!(
+            $ty,
+            $name,
+            $description,
+            PAIR_SCORER,
+            $crate::plugin::abi::PairScorerVTable,
+            $crate::plugin::abi::PairScorerVTable {
+                struct_size: ::std::mem::size_of::<$crate::plugin::abi::PairScorerVTable>() as u32,
+                score: $crate::plugin::abi::pair_scorer_score::<$ty>,
+            }
+        );
+    };
+}
+
+/// The descriptor and `gluemap_plugin_entry` around one kind's vtable (used by the
+/// `export_*_plugin!` macros).
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __export_plugin {
+    ($ty:ty, $name:expr, $description:expr, $kind:ident, $vtable_ty:ty, $vtable:expr) => {
+        const _: () = {
+            static GLUEMAP_VTABLE: $vtable_ty = $vtable;
             static GLUEMAP_PLUGIN_DESCRIPTOR: $crate::plugin::abi::PluginDescriptor =
                 $crate::plugin::abi::PluginDescriptor {
                     abi_version: $crate::plugin::abi::ABI_VERSION,
                     struct_size: ::std::mem::size_of::<$crate::plugin::abi::PluginDescriptor>() as u32,
-                    kind: $crate::plugin::abi::kind::ROBUST_LOSS,
+                    kind: $crate::plugin::abi::kind::$kind,
                     name: ($name as &'static ::std::ffi::CStr).as_ptr(),
                     description: ($description as &'static ::std::ffi::CStr).as_ptr(),
-                    create: $crate::plugin::abi::loss_create::<$ty>,
-                    destroy: $crate::plugin::abi::loss_destroy::<$ty>,
-                    vtable: &GLUEMAP_LOSS_VTABLE as *const $crate::plugin::abi::LossVTable as *const ::std::ffi::c_void,
+                    create: $crate::plugin::abi::plugin_create::<$ty>,
+                    destroy: $crate::plugin::abi::plugin_destroy::<$ty>,
+                    vtable: &GLUEMAP_VTABLE as *const $vtable_ty as *const ::std::ffi::c_void,
                 };
             #[unsafe(no_mangle)]
             pub extern "C" fn gluemap_plugin_entry() -> *const $crate::plugin::abi::PluginDescriptor {
@@ -226,4 +501,140 @@ macro_rules! export_loss_plugin {
             }
         };
     };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::ffi::CString;
+
+    /// One test plugin of both kinds; `mode` picks its behaviour.
+    struct Probe {
+        mode: String,
+    }
+
+    impl PluginState for Probe {
+        fn create(config: &toml::Table) -> Result<Self, String> {
+            Ok(Self { mode: config.get("mode").and_then(|v| v.as_str()).unwrap_or("ok").to_string() })
+        }
+    }
+
+    impl RetrieverPlugin for Probe {
+        fn candidate_pairs(&self, images: &[RetrievalImage<'_>]) -> Result<Vec<(u32, u32)>, String> {
+            match self.mode.as_str() {
+                "err" => Err("no pairs today".into()),
+                "panic" => panic!("retriever bug"),
+                // Pairs each image with the next; the keypoint count and name must arrive intact.
+                _ => Ok(images
+                    .windows(2)
+                    .filter(|w| w[0].keypoints.len() == 2 && w[0].name.starts_with("im"))
+                    .map(|w| (w[0].image_id, w[1].image_id))
+                    .collect()),
+            }
+        }
+    }
+
+    impl PairScorerPlugin for Probe {
+        fn score(&self, evidence: &[PairEvidenceView]) -> Result<Vec<f64>, String> {
+            match self.mode.as_str() {
+                "short" => Ok(vec![0.5]),
+                "panic" => panic!("scorer bug"),
+                _ => Ok(evidence.iter().map(|e| e.num_inliers as f64 / e.num_matches.max(1) as f64).collect()),
+            }
+        }
+    }
+
+    fn create(mode: &str) -> *mut c_void {
+        let cfg = CString::new(format!("mode = \"{mode}\"")).unwrap();
+        let state = unsafe { plugin_create::<Probe>(cfg.as_ptr(), std::ptr::null_mut()) };
+        assert!(!state.is_null());
+        state
+    }
+
+    fn with_error<R>(f: impl FnOnce(*mut ErrorBuffer) -> R) -> (R, String) {
+        let mut storage = vec![0 as c_char; 256];
+        let mut buf = ErrorBuffer { data: storage.as_mut_ptr(), capacity: storage.len() };
+        let r = f(&mut buf);
+        (r, unsafe { CStr::from_ptr(storage.as_ptr()) }.to_string_lossy().into_owned())
+    }
+
+    fn images(names: &[CString], keypoints: &[[f32; 4]]) -> Vec<RetrievalImageView> {
+        names
+            .iter()
+            .enumerate()
+            .map(|(k, n)| RetrievalImageView {
+                image_id: 10 + k as u32,
+                name: n.as_ptr(),
+                num_keypoints: keypoints.len(),
+                keypoints: keypoints.as_ptr() as *const f32,
+                descriptor_dim: 0,
+                descriptors: std::ptr::null(),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn retriever_entry_points_round_trip_errors_and_panics() {
+        let names: Vec<CString> = ["im0", "im1", "im2"].iter().map(|n| CString::new(*n).unwrap()).collect();
+        let kp = [[1.5f32, 2.5, 1.0, 0.0], [3.5, 4.5, 2.0, 0.5]];
+        let views = images(&names, &kp);
+        let state = create("ok");
+        let mut list = PairList { pairs: std::ptr::null_mut(), len: 0 };
+        let (code, _) = with_error(|e| unsafe {
+            retriever_candidate_pairs::<Probe>(state, views.as_ptr(), views.len(), &mut list, e)
+        });
+        assert_eq!(code, status::OK);
+        let got: Vec<ImagePairView> = unsafe { std::slice::from_raw_parts(list.pairs, list.len) }.to_vec();
+        assert_eq!(
+            got,
+            vec![ImagePairView { image_id1: 10, image_id2: 11 }, ImagePairView { image_id1: 11, image_id2: 12 }]
+        );
+        unsafe { retriever_free_pairs::<Probe>(state, &mut list) };
+        assert!(list.pairs.is_null() && list.len == 0);
+        unsafe { plugin_destroy::<Probe>(state) };
+
+        for (mode, want_code, want_msg) in
+            [("err", status::ERROR, "no pairs today"), ("panic", status::PANIC, "retriever bug")]
+        {
+            let state = create(mode);
+            let mut list = PairList { pairs: std::ptr::null_mut(), len: 0 };
+            let (code, msg) = with_error(|e| unsafe {
+                retriever_candidate_pairs::<Probe>(state, views.as_ptr(), views.len(), &mut list, e)
+            });
+            assert_eq!(code, want_code, "{mode}");
+            assert!(msg.contains(want_msg), "{mode}: {msg}");
+            assert!(list.pairs.is_null(), "{mode}: nothing to free");
+            unsafe { plugin_destroy::<Probe>(state) };
+        }
+    }
+
+    #[test]
+    fn pair_scorer_entry_points_check_counts_and_catch_panics() {
+        let evidence = [PairEvidenceView {
+            image_id1: 1,
+            image_id2: 2,
+            num_matches: 100,
+            num_inliers: 50,
+            has_pose: 0,
+            rotation_wxyz: [1.0, 0.0, 0.0, 0.0],
+            translation: [0.0; 3],
+        }; 3];
+        let mut scores = [f64::NAN; 3];
+        let state = create("ok");
+        let (code, _) =
+            with_error(|e| unsafe { pair_scorer_score::<Probe>(state, evidence.as_ptr(), 3, scores.as_mut_ptr(), e) });
+        assert_eq!(code, status::OK);
+        assert_eq!(scores, [0.5; 3]);
+        unsafe { plugin_destroy::<Probe>(state) };
+        for (mode, want_code, want_msg) in
+            [("short", status::ERROR, "1 scores for 3 pairs"), ("panic", status::PANIC, "scorer bug")]
+        {
+            let state = create(mode);
+            let (code, msg) = with_error(|e| unsafe {
+                pair_scorer_score::<Probe>(state, evidence.as_ptr(), 3, scores.as_mut_ptr(), e)
+            });
+            assert_eq!((code, msg.contains(want_msg)), (want_code, true), "{mode}: {msg}");
+            unsafe { plugin_destroy::<Probe>(state) };
+        }
+    }
 }

@@ -8,9 +8,13 @@
 use std::ffi::{c_char, c_void, CStr, CString};
 use std::path::{Path, PathBuf};
 
-use super::abi::{self, ErrorBuffer, LossVTable, PluginDescriptor};
+use super::abi::{
+    self, ErrorBuffer, LossVTable, PairEvidenceView, PairList, PairScorerVTable, PluginDescriptor, RetrievalImageView,
+    RetrieverVTable,
+};
 use super::{PluginError, PluginKind};
 use crate::optim::loss::{LossError, RobustLoss};
+use crate::pipeline::stages::{ImagePair, PairEvidence, PairScorer, RetrievalInput, Retriever, StageError};
 
 /// A loaded, validated plugin library.
 pub struct LoadedPlugin {
@@ -74,8 +78,9 @@ pub fn load_plugin(path: &Path) -> Result<LoadedPlugin, PluginError> {
         return Err(PluginError::Invalid {
             path: path.to_path_buf(),
             message: format!(
-                "descriptor is {} bytes, ABI v1 needs {}",
+                "descriptor is {} bytes, ABI v{} needs {}",
                 descriptor.struct_size,
+                abi::ABI_VERSION,
                 std::mem::size_of::<PluginDescriptor>()
             ),
         });
@@ -116,15 +121,25 @@ impl LoadedPlugin {
     }
 
     /// Instantiates a robust loss from this plugin with its config table.
-    pub fn create_loss(&self, config: &toml::Table) -> Result<DynamicLoss, PluginError> {
-        self.expect_kind(PluginKind::RobustLoss)?;
-        let vtable = unsafe { &*(self.descriptor.vtable as *const LossVTable) };
-        if (vtable.struct_size as usize) < std::mem::size_of::<LossVTable>() {
+    /// The kind-specific vtable, checked to be at least as large as this ABI's.
+    fn vtable<V>(&self, kind: PluginKind, what: &str) -> Result<&'static V, PluginError> {
+        self.expect_kind(kind)?;
+        let size = unsafe { *(self.descriptor.vtable as *const u32) } as usize;
+        if size < std::mem::size_of::<V>() {
             return Err(PluginError::Invalid {
                 path: self.path.clone(),
-                message: "loss vtable too small for ABI v1".into(),
+                message: format!(
+                    "{what} vtable is {size} bytes, ABI v{} needs {}",
+                    abi::ABI_VERSION,
+                    std::mem::size_of::<V>()
+                ),
             });
         }
+        Ok(unsafe { &*(self.descriptor.vtable as *const V) })
+    }
+
+    /// A new plugin state from its config table.
+    fn instantiate(&self, config: &toml::Table) -> Result<PluginInstance, PluginError> {
         let text = CString::new(toml::to_string(config).unwrap_or_default()).map_err(|_| PluginError::Invalid {
             path: self.path.clone(),
             message: "config contains a NUL byte".into(),
@@ -133,50 +148,201 @@ impl LoadedPlugin {
         if state.is_null() {
             return Err(PluginError::Create { name: self.name.clone(), message: msg });
         }
-        Ok(DynamicLoss { name: self.name.clone(), state, vtable, destroy: self.descriptor.destroy })
+        Ok(PluginInstance { name: self.name.clone(), state, destroy: self.descriptor.destroy })
+    }
+
+    pub fn create_loss(&self, config: &toml::Table) -> Result<DynamicLoss, PluginError> {
+        let vtable = self.vtable::<LossVTable>(PluginKind::RobustLoss, "loss")?;
+        Ok(DynamicLoss { instance: self.instantiate(config)?, vtable })
+    }
+
+    pub fn create_retriever(&self, config: &toml::Table) -> Result<DynamicRetriever, PluginError> {
+        let vtable = self.vtable::<RetrieverVTable>(PluginKind::Retriever, "retriever")?;
+        Ok(DynamicRetriever { instance: self.instantiate(config)?, vtable })
+    }
+
+    pub fn create_pair_scorer(&self, config: &toml::Table) -> Result<DynamicPairScorer, PluginError> {
+        let vtable = self.vtable::<PairScorerVTable>(PluginKind::PairScorer, "pair scorer")?;
+        Ok(DynamicPairScorer { instance: self.instantiate(config)?, vtable })
     }
 }
 
-/// A robust loss implemented by a dynamic plugin, behind the [`RobustLoss`] trait.
-pub struct DynamicLoss {
+/// A plugin state, destroyed by the plugin when dropped.
+struct PluginInstance {
     name: String,
     state: *mut c_void,
-    vtable: &'static LossVTable,
     destroy: unsafe extern "C" fn(*mut c_void),
 }
 
-// SAFETY: the ABI requires `evaluate` to be thread-safe on one state (see abi::LossVTable).
-unsafe impl Send for DynamicLoss {}
-unsafe impl Sync for DynamicLoss {}
+// The ABI requires entry points to be thread-safe for one state.
+unsafe impl Send for PluginInstance {}
+unsafe impl Sync for PluginInstance {}
+
+impl PluginInstance {
+    /// The error of a failed call: the plugin's message, or the status code.
+    fn error(&self, code: i32, msg: String) -> String {
+        let what = if code == abi::status::PANIC { "panicked" } else { "failed" };
+        if msg.is_empty() {
+            format!("plugin {} {what} (status {code})", self.name)
+        } else {
+            format!("plugin {} {what}: {msg}", self.name)
+        }
+    }
+}
+
+impl Drop for PluginInstance {
+    fn drop(&mut self) {
+        unsafe { (self.destroy)(self.state) };
+    }
+}
+
+pub struct DynamicLoss {
+    instance: PluginInstance,
+    vtable: &'static LossVTable,
+}
 
 impl RobustLoss for DynamicLoss {
     fn evaluate(&self, s: f64) -> Result<[f64; 3], LossError> {
         let mut out = [0.0f64; 3];
-        let (code, msg) =
-            call_with_error_buffer(|err| unsafe { (self.vtable.evaluate)(self.state, s, out.as_mut_ptr(), err) });
+        let (code, msg) = call_with_error_buffer(|err| unsafe {
+            (self.vtable.evaluate)(self.instance.state, s, out.as_mut_ptr(), err)
+        });
         if code == abi::status::OK {
             Ok(out)
         } else {
             Err(LossError {
-                loss: self.name.clone(),
+                loss: self.instance.name.clone(),
                 message: if msg.is_empty() { format!("status {code}") } else { msg },
             })
         }
     }
 
     fn describe(&self) -> String {
-        format!("{} (plugin)", self.name)
-    }
-}
-
-impl Drop for DynamicLoss {
-    fn drop(&mut self) {
-        unsafe { (self.destroy)(self.state) };
+        format!("{} (plugin)", self.instance.name)
     }
 }
 
 impl std::fmt::Debug for DynamicLoss {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("DynamicLoss").field("name", &self.name).finish()
+        f.debug_struct("DynamicLoss").field("name", &self.instance.name).finish()
+    }
+}
+
+/// A retriever from a `.so` (ABI kind 3) behind the [`Retriever`] trait.
+pub struct DynamicRetriever {
+    instance: PluginInstance,
+    vtable: &'static RetrieverVTable,
+}
+
+impl Retriever for DynamicRetriever {
+    fn name(&self) -> &str {
+        &self.instance.name
+    }
+
+    fn candidate_pairs(&self, images: &[RetrievalInput<'_>]) -> Result<Vec<ImagePair>, StageError> {
+        let failed = |message: String| StageError::Failed { stage: "retrieval", message };
+        let names: Vec<CString> = images
+            .iter()
+            .map(|im| {
+                CString::new(im.name).map_err(|_| failed(format!("image name {:?} contains a NUL byte", im.name)))
+            })
+            .collect::<Result<_, _>>()?;
+        let keypoints: Vec<Vec<[f32; 4]>> = images
+            .iter()
+            .map(|im| im.features.keypoints.iter().map(|k| [k.xy.x, k.xy.y, k.scale, k.orientation]).collect())
+            .collect();
+        let views: Vec<RetrievalImageView> = images
+            .iter()
+            .zip(&names)
+            .zip(&keypoints)
+            .map(|((im, name), kp)| RetrievalImageView {
+                image_id: im.image_id,
+                name: name.as_ptr(),
+                num_keypoints: kp.len(),
+                keypoints: kp.as_ptr() as *const f32,
+                descriptor_dim: im.features.descriptor_dim,
+                descriptors: im.features.descriptors.as_ptr(),
+            })
+            .collect();
+        let mut list = PairList { pairs: std::ptr::null_mut(), len: 0 };
+        let (code, msg) = call_with_error_buffer(|err| unsafe {
+            (self.vtable.candidate_pairs)(self.instance.state, views.as_ptr(), views.len(), &mut list, err)
+        });
+        if code != abi::status::OK {
+            return Err(failed(self.instance.error(code, msg)));
+        }
+        let known: std::collections::BTreeSet<u32> = images.iter().map(|im| im.image_id).collect();
+        let result: Result<Vec<ImagePair>, StageError> = if list.len == 0 || list.pairs.is_null() {
+            Ok(Vec::new())
+        } else {
+            unsafe { std::slice::from_raw_parts(list.pairs, list.len) }
+                .iter()
+                .map(|p| {
+                    if p.image_id1 == p.image_id2 || !known.contains(&p.image_id1) || !known.contains(&p.image_id2) {
+                        Err(failed(format!(
+                            "plugin {} returned the pair ({}, {}): not two distinct input images",
+                            self.instance.name, p.image_id1, p.image_id2
+                        )))
+                    } else {
+                        Ok(ImagePair::new(p.image_id1, p.image_id2))
+                    }
+                })
+                .collect()
+        };
+        unsafe { (self.vtable.free_pairs)(self.instance.state, &mut list) };
+        let mut pairs = result?;
+        pairs.sort();
+        pairs.dedup();
+        Ok(pairs)
+    }
+}
+
+/// A pair scorer from a `.so` (ABI kind 4) behind the [`PairScorer`] trait.
+pub struct DynamicPairScorer {
+    instance: PluginInstance,
+    vtable: &'static PairScorerVTable,
+}
+
+impl PairScorer for DynamicPairScorer {
+    fn name(&self) -> &str {
+        &self.instance.name
+    }
+
+    fn score(&self, evidence: &[PairEvidence]) -> Result<Vec<f64>, StageError> {
+        let views: Vec<PairEvidenceView> = evidence
+            .iter()
+            .map(|e| {
+                let (has_pose, q, t) = match &e.cam2_from_cam1 {
+                    Some(p) => {
+                        let q = p.rotation.quaternion();
+                        (1, [q.w, q.i, q.j, q.k], [p.translation.x, p.translation.y, p.translation.z])
+                    }
+                    None => (0, [1.0, 0.0, 0.0, 0.0], [0.0; 3]),
+                };
+                PairEvidenceView {
+                    image_id1: e.pair.first,
+                    image_id2: e.pair.second,
+                    num_matches: e.num_matches as u64,
+                    num_inliers: e.num_inliers as u64,
+                    has_pose,
+                    rotation_wxyz: q,
+                    translation: t,
+                }
+            })
+            .collect();
+        let mut scores = vec![f64::NAN; views.len()];
+        let (code, msg) = call_with_error_buffer(|err| unsafe {
+            (self.vtable.score)(self.instance.state, views.as_ptr(), views.len(), scores.as_mut_ptr(), err)
+        });
+        if code != abi::status::OK {
+            return Err(StageError::Failed { stage: "pair scoring", message: self.instance.error(code, msg) });
+        }
+        if let Some((k, v)) = scores.iter().enumerate().find(|(_, v)| !(v.is_finite() && (0.0..=1.0).contains(*v))) {
+            return Err(StageError::Failed {
+                stage: "pair scoring",
+                message: format!("plugin {} gave pair {k} the score {v}, not in [0, 1]", self.instance.name),
+            });
+        }
+        Ok(scores)
     }
 }

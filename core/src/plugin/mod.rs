@@ -175,20 +175,33 @@ impl PluginRegistry {
         }
     }
 
-    /// A retriever by name (built-ins registered with [`register_builtin`]).
+    /// A retriever by name: a built-in registered with [`register_builtin`], or a loaded plugin
+    /// (created from `[retrieval] options`).
     pub fn create_retriever(&self, name: &str, cfg: &PipelineConfig) -> Result<Box<dyn Retriever>, PluginError> {
+        if let Some(p) = self.find_dynamic(PluginKind::Retriever, name) {
+            return p.create_retriever(&cfg.retrieval.options).map(|r| Box::new(r) as Box<dyn Retriever>);
+        }
         match self.find_builtin(PluginKind::Retriever, name)? {
             BuiltinFactory::Retriever(create) => create(cfg),
             _ => unreachable!("find_builtin returns the asked kind"),
         }
     }
 
-    /// A pair scorer by name (built-ins registered with [`register_builtin`]).
+    /// A pair scorer by name: a built-in registered with [`register_builtin`], or a loaded
+    /// plugin (created from `[pair_scoring] options`).
     pub fn create_pair_scorer(&self, name: &str, cfg: &PipelineConfig) -> Result<Box<dyn PairScorer>, PluginError> {
+        if let Some(p) = self.find_dynamic(PluginKind::PairScorer, name) {
+            return p.create_pair_scorer(&cfg.pair_scoring.options).map(|r| Box::new(r) as Box<dyn PairScorer>);
+        }
         match self.find_builtin(PluginKind::PairScorer, name)? {
             BuiltinFactory::PairScorer(create) => create(cfg),
             _ => unreachable!("find_builtin returns the asked kind"),
         }
+    }
+
+    /// A loaded plugin of this kind and name (names never clash with built-ins, see [`Self::load`]).
+    fn find_dynamic(&self, kind: PluginKind, name: &str) -> Option<&LoadedPlugin> {
+        self.dynamic.iter().find(|p| p.kind == kind && p.name == name)
     }
 
     /// A tracker by name (built-ins registered with [`register_builtin`]); `none` is not a
@@ -231,7 +244,7 @@ impl PluginRegistry {
                 .map(|l| Box::new(l) as Box<dyn RobustLoss>)
                 .map_err(PluginError::BadOption);
         }
-        if let Some(p) = self.dynamic.iter().find(|p| p.name == name) {
+        if let Some(p) = self.find_dynamic(PluginKind::RobustLoss, name) {
             let mut cfg = options.clone();
             cfg.entry("scale").or_insert(toml::Value::Float(scale));
             return p.create_loss(&cfg).map(|l| Box::new(l) as Box<dyn RobustLoss>);

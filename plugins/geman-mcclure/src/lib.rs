@@ -10,13 +10,13 @@
 //! This crate is also the worked example of the plugin ABI (docs/plugins.md): the loss is plain
 //! Rust behind [`gluemap_core::plugin::abi::LossPlugin`]; `export_loss_plugin!` makes the C ABI.
 
-use gluemap_core::plugin::abi::LossPlugin;
+use gluemap_core::plugin::abi::{LossPlugin, PluginState};
 
 pub struct GemanMcClure {
     b: f64,
 }
 
-impl LossPlugin for GemanMcClure {
+impl PluginState for GemanMcClure {
     fn create(config: &toml::Table) -> Result<Self, String> {
         for key in config.keys() {
             if key != "scale" {
@@ -34,7 +34,9 @@ impl LossPlugin for GemanMcClure {
         }
         Ok(Self { b: scale * scale })
     }
+}
 
+impl LossPlugin for GemanMcClure {
     fn evaluate(&self, s: f64) -> Result<[f64; 3], String> {
         // A squared norm is never NaN or negative in a correct caller; treat it as a bug
         // (this is also how the host's panic handling is exercised in the tests).
@@ -45,7 +47,11 @@ impl LossPlugin for GemanMcClure {
     }
 }
 
-gluemap_core::export_loss_plugin!(GemanMcClure, c"geman_mcclure", c"Geman-McClure robust loss (example external plugin)");
+gluemap_core::export_loss_plugin!(
+    GemanMcClure,
+    c"geman_mcclure",
+    c"Geman-McClure robust loss (example external plugin)"
+);
 
 #[cfg(test)]
 mod tests {
