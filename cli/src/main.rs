@@ -61,6 +61,8 @@ enum Command {
     Match(commands::matching::MatchArgs),
     /// Score a model against ground truth (relative-pose AUC, ATE).
     Eval(commands::eval::EvalArgs),
+    /// Export a model for the next tool: nerfstudio/gsplat `transforms.json`, points PLY.
+    Export(commands::export::ExportArgs),
     /// Print or check pipeline configuration files.
     Config(commands::config::ConfigArgs),
     /// List built-in and loaded plugins.
@@ -125,6 +127,7 @@ fn main() -> ExitCode {
         Some(Command::Model(c)) => commands::model::run(c),
         Some(Command::Db(c)) => commands::db::run(c),
         Some(Command::Eval(a)) => commands::eval::run(a),
+        Some(Command::Export(a)) => commands::export::run(a),
         Some(Command::Features(a)) => commands::features::run(a),
         Some(Command::Match(a)) => commands::matching::run(a),
         Some(Command::BundleAdjust(a)) => commands::bundle_adjust::run(a),

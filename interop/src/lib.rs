@@ -4,6 +4,7 @@
 pub mod database;
 pub mod images;
 pub mod model;
+pub mod nerfstudio;
 pub mod ply;
 pub mod replace_dir;
 pub use replace_dir::replace_dir;

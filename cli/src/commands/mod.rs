@@ -2,6 +2,7 @@ pub mod bundle_adjust;
 pub mod config;
 pub mod db;
 pub mod eval;
+pub mod export;
 pub mod features;
 pub mod matching;
 pub mod merge_stars;
