@@ -174,6 +174,36 @@ fn retriever_plugin_replaces_the_builtin_by_config_alone() {
         assert!((id2 - id1).abs() <= 3 && id1 != id2, "pair ({id1}, {id2}) is outside the window");
     }
 
+    // The standalone matcher takes the same plugin: on the run's features (matches removed),
+    // `gluemap match --retriever id_window --load SO` (default window 2) verifies only the
+    // 9 + 8 = 17 window pairs.
+    let db_path = tmp.path().join("features.db");
+    std::fs::copy(out.join("database.db"), &db_path).unwrap();
+    {
+        let db = rusqlite::Connection::open(&db_path).unwrap();
+        db.execute_batch("DELETE FROM matches; DELETE FROM two_view_geometries;").unwrap();
+    }
+    let o = gluemap_tests::run_gluemap(&[
+        "match",
+        "--database",
+        db_path.to_str().unwrap(),
+        "--retriever",
+        "id_window",
+        "--load",
+        so.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let db = rusqlite::Connection::open(&db_path).unwrap();
+    let ids: Vec<i64> = db
+        .prepare("SELECT pair_id FROM two_view_geometries")
+        .unwrap()
+        .query_map([], |r| r.get(0))
+        .unwrap()
+        .map(|r| r.unwrap())
+        .collect();
+    assert_eq!(ids.len(), 17);
+    assert!(ids.iter().all(|p| (p % 2147483647 - p / 2147483647).abs() <= 2));
+
     // A bad option is refused before any work, naming the plugin and the option.
     let out2 = tmp.path().join("out2");
     let text = std::fs::read_to_string(&cfg)
@@ -186,4 +216,43 @@ fn retriever_plugin_replaces_the_builtin_by_config_alone() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("id_window") && err.contains("unknown option 'radius'"), "{err}");
     assert!(!out2.join("database.db").exists(), "nothing is written for a refused config");
+}
+
+/// The example `.so` pair scorer, created through the registry by the name a config uses: its
+/// scores cross the ABI intact (inlier ratio, 0 below `min_inliers`), a pose is optional, a
+/// refused option names the plugin.
+#[test]
+fn pair_scorer_plugin_scores_through_the_registry() {
+    use gluemap_core::pipeline::stages::{ImagePair, PairEvidence};
+    use gluemap_core::scene::Rigid3;
+    let so = cdylib("gluemap_plugin_inlier_ratio_scorer");
+    let reg = PluginRegistry::with_dynamic(&[so.clone()], std::path::Path::new("/")).unwrap();
+    assert!(reg.has(PluginKind::PairScorer, "inlier_ratio"));
+    let mut cfg = PipelineConfig::default();
+    cfg.pair_scoring.options.insert("min_inliers".into(), toml::Value::Integer(20));
+    let scorer = reg.create_pair_scorer("inlier_ratio", &cfg).unwrap();
+    assert_eq!(scorer.name(), "inlier_ratio");
+    let evidence = |a, b, m, i, pose: Option<Rigid3>| PairEvidence {
+        pair: ImagePair::new(a, b),
+        num_matches: m,
+        num_inliers: i,
+        cam2_from_cam1: pose,
+        fundamental: None,
+    };
+    let scores = scorer
+        .score(&[
+            evidence(1, 2, 200, 150, Some(Rigid3::identity())),
+            evidence(2, 3, 100, 19, None),
+            evidence(3, 4, 40, 40, None),
+        ])
+        .unwrap();
+    assert_eq!(scores, vec![0.75, 0.0, 1.0]);
+    assert_eq!(scorer.score(&[]).unwrap(), Vec::<f64>::new());
+
+    cfg.pair_scoring.options.insert("threshold".into(), toml::Value::Float(0.5));
+    let err = reg.create_pair_scorer("inlier_ratio", &cfg).err().expect("refused option");
+    assert!(
+        err.to_string().contains("inlier_ratio") && err.to_string().contains("unknown option 'threshold'"),
+        "{err}"
+    );
 }

@@ -3,7 +3,8 @@
 //! `match_exhaustive` / `match_sequential` write them) — a thin wrapper over the pipeline's
 //! `matching` stage (`gluemap_pipeline::matching`).
 //!
-//! * Pairs come from a retriever plugin (`--pairs exhaustive | sequential | retrieval`).
+//! * Pairs come from a retriever plugin (`--pairs exhaustive | sequential | retrieval`, or any
+//!   retriever by name with `--retriever`, including a `.so` from `--load`: the pipeline's registry).
 //! * Descriptors are prepared once per image ([`PreparedDescriptors`]) and matched with COLMAP's
 //!   `SiftMatchingOptions` defaults (ratio 0.8, distance 0.7, cross check, ≤ 32768 matches).
 //! * Verification: [`estimate_two_view_geometry`] with pycolmap's `TwoViewGeometryOptions()`
@@ -42,6 +43,13 @@ pub struct MatchArgs {
     /// Retrieval (exhaustive up to 100 images, VLAD kNN above): neighbours per image.
     #[arg(long, default_value_t = 100)]
     num_neighbors: usize,
+    /// A retriever by name instead of `--pairs`: any built-in (`gluemap plugins list`) or one from
+    /// `--load` (created with its default options).
+    #[arg(long, value_name = "NAME")]
+    retriever: Option<String>,
+    /// Plugin libraries (.so) to load, as `[plugins] load` in a pipeline config (repeatable).
+    #[arg(long, value_name = "SO")]
+    load: Vec<PathBuf>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -96,7 +104,9 @@ pub fn run(args: MatchArgs) -> Result<(), CliError> {
             "auto"
         }
     };
-    let retriever = PluginRegistry::new().create_retriever(name, &cfg).bad_input()?;
+    let registry = PluginRegistry::with_dynamic(&args.load, std::path::Path::new(".")).bad_input()?;
+    let name = args.retriever.as_deref().unwrap_or(name);
+    let retriever = registry.create_retriever(name, &cfg).bad_input()?;
     let threads =
         args.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().failed()?;
