@@ -7,4 +7,5 @@ pub mod model;
 pub mod nerfstudio;
 pub mod ply;
 pub mod replace_dir;
+pub mod undistort;
 pub use replace_dir::replace_dir;

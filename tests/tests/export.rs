@@ -90,3 +90,43 @@ fn nerfstudio_export_projects_like_colmap() {
     assert_eq!(o.status.code(), Some(2));
     assert!(!out2.exists());
 }
+
+/// `--format undistorted` on the turntable GT (PINHOLE: sizes and parameters unchanged, every
+/// registered image written); without `--images` it is a usage error (exit 2).
+#[test]
+fn undistorted_export_writes_images_and_model() {
+    let gt = repo_root().join("examples").join("turntable").join("gt");
+    let images = repo_root().join("examples").join("turntable").join("images");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("und");
+    let args = |with_images: bool| {
+        let mut v = vec![
+            "export".to_string(),
+            "--input".into(),
+            gt.display().to_string(),
+            "--format".into(),
+            "undistorted".into(),
+            "--output".into(),
+            out.display().to_string(),
+        ];
+        if with_images {
+            v.extend(["--images".to_string(), images.display().to_string()]);
+        }
+        v
+    };
+    let refused = args(false);
+    let o = run_gluemap(&refused.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("needs --images"));
+    assert!(!out.exists());
+    let ok = args(true);
+    let o = run_gluemap(&ok.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let rec = read_model(&gt).unwrap();
+    let und = read_model(&out.join("sparse")).unwrap();
+    let (c, u) = (rec.cameras.values().next().unwrap(), und.cameras.values().next().unwrap());
+    assert_eq!((u.model, u.width, u.height, &u.params), (CameraModelId::Pinhole, c.width, c.height, &c.params));
+    for id in rec.registered_image_ids() {
+        assert!(out.join("images").join(&rec.images[&id].name).is_file());
+    }
+}

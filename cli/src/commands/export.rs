@@ -1,11 +1,12 @@
 //! `gluemap export`: a model in the formats the next tools read (nerfstudio / gsplat /
-//! splatfacto `transforms.json`, a points PLY). A thin wrapper over `gluemap_interop`.
+//! splatfacto `transforms.json`, undistorted PINHOLE images + model, a points PLY). A thin wrapper over `gluemap_interop`.
 
 use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use gluemap_interop::nerfstudio::{write_nerfstudio, NerfstudioError};
 use gluemap_interop::ply::write_points_ply;
+use gluemap_interop::undistort::{write_undistorted, UndistortError, UndistortOptions};
 
 use super::model::read_model_arg;
 use crate::exit::{CliError, InputContext};
@@ -14,6 +15,9 @@ use crate::exit::{CliError, InputContext};
 pub enum ExportFormat {
     /// `<output>/transforms.json` + `sparse_pc.ply` in nerfstudio's convention (docs/export.md).
     Nerfstudio,
+    /// `<output>/images/` undistorted to PINHOLE cameras and `<output>/sparse/` the matching
+    /// model, as COLMAP's image_undistorter (what 3DGS / gsplat read; needs --images).
+    Undistorted,
     /// The 3D points as a binary PLY file `<output>` (COLMAP's model_converter --output_type PLY).
     Ply,
 }
@@ -28,7 +32,8 @@ pub struct ExportArgs {
     /// Output folder (nerfstudio) or file (ply).
     #[arg(long, value_name = "PATH")]
     pub output: PathBuf,
-    /// The images the model was made from: linked as `<output>/images` (nerfstudio).
+    /// The images the model was made from: linked as `<output>/images` (nerfstudio), read and
+    /// undistorted (undistorted).
     #[arg(long, value_name = "DIR")]
     pub images: Option<PathBuf>,
 }
@@ -56,6 +61,36 @@ pub fn run(args: ExportArgs) -> Result<(), CliError> {
                 args.output.join("transforms.json").display(),
                 rec.registered_image_ids().len(),
                 rec.points3d.len()
+            );
+        }
+        ExportFormat::Undistorted => {
+            let Some(images) = &args.images else {
+                return Err(CliError::usage(
+                    "--format undistorted needs --images DIR (the images the model was made from)",
+                ));
+            };
+            if !images.is_dir() {
+                return Err(CliError::input(anyhow::anyhow!("--images {}: not a folder", images.display())));
+            }
+            let und =
+                write_undistorted(&rec, images, &args.output, &UndistortOptions::default()).map_err(|e| match &e {
+                    UndistortError::Io { .. } => CliError::failure(e),
+                    _ => CliError::input(e),
+                })?;
+            for cam in und.cameras.values() {
+                tracing::info!(
+                    "camera {}: PINHOLE {}×{}, {}",
+                    cam.camera_id,
+                    cam.width,
+                    cam.height,
+                    cam.params_to_string()
+                );
+            }
+            println!(
+                "wrote {} undistorted images to {} and the model to {}",
+                und.registered_image_ids().len(),
+                args.output.join("images").display(),
+                args.output.join("sparse").display()
             );
         }
         ExportFormat::Ply => {

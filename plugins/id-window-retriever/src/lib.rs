@@ -9,6 +9,7 @@
 
 use gluemap_core::plugin::abi::{PluginState, RetrievalImage, RetrieverPlugin};
 
+#[derive(Debug)]
 pub struct IdWindowRetriever {
     window: u32,
     min_keypoints: usize,

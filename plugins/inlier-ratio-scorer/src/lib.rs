@@ -7,6 +7,7 @@
 
 use gluemap_core::plugin::abi::{PairEvidenceView, PairScorerPlugin, PluginState};
 
+#[derive(Debug)]
 pub struct InlierRatioScorer {
     min_inliers: u64,
 }
