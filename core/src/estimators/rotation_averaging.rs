@@ -783,6 +783,57 @@ mod tests {
         assert!(res.inlier[k] && res.inlier[k + 1] && !res.inlier[k + 2]);
     }
 
+    /// The seed-0 street in miniature: two clean corridors joined through two failed nodes (every
+    /// edge of theirs random and heavy) and two light exact links. Whatever the first solve does
+    /// at the joint, the result is one component with every node right.
+    #[test]
+    fn a_corridor_joined_through_failed_nodes_stays_one_component() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let n = 22;
+        let gt: Vec<_> = (0..n).map(|_| random_rotation(&mut rng, 3.0)).collect();
+        let exact =
+            |i: usize, j: usize, w: f64| RelativeRotation { i, j, rotation: gt[j] * gt[i].inverse(), weight: w };
+        let mut edges = Vec::new();
+        for (lo, hi) in [(0, 10), (12, 22)] {
+            for i in lo..hi {
+                for j in i + 1..(i + 4).min(hi) {
+                    edges.push(exact(i, j, 1.0));
+                    edges.push(exact(j, i, 1.0));
+                }
+            }
+        }
+        for bad in [10, 11] {
+            for other in [6, 7, 8, 9, 12, 13, 14, 15] {
+                edges.push(RelativeRotation {
+                    i: bad,
+                    j: other,
+                    rotation: random_rotation(&mut rng, 3.0),
+                    weight: 1.0,
+                });
+                edges.push(RelativeRotation {
+                    i: other,
+                    j: bad,
+                    rotation: random_rotation(&mut rng, 3.0),
+                    weight: 1.0,
+                });
+            }
+        }
+        edges.push(exact(9, 12, 0.1));
+        edges.push(exact(12, 9, 0.1));
+        let res = average_rotations(n, &edges, &RotationAveragingOptions::default()).unwrap();
+        let big: Vec<&RotationComponent> =
+            res.components.iter().filter(|c| c.nodes.contains(&0) || c.nodes.contains(&21)).collect();
+        assert_eq!(big.len(), 1, "components: {:?}", res.components.iter().map(|c| c.nodes.len()).collect::<Vec<_>>());
+        let good: Vec<usize> = (0..10).chain(12..22).collect();
+        let comp = big[0];
+        let pos = |v: usize| comp.nodes.iter().position(|&x| x == v).unwrap();
+        let g0 = gt[0].inverse() * comp.rotations[pos(0)];
+        for &v in &good {
+            let err = (gt[v] * g0).angle_to(&comp.rotations[pos(v)]).to_degrees();
+            assert!(err < 1e-6, "node {v}: {err}°");
+        }
+    }
+
     #[test]
     fn parts_cut_apart_are_stitched_where_their_links_agree() {
         // Two parts solved in different frames (B rotated by H), linked by three exact edges and
