@@ -199,8 +199,9 @@ pub fn undistort_image(img: &DynamicImage, distorted: &Camera, undistorted: &Cam
 
 /// Writes `<out>/images/<name>` (undistorted, same file names and formats) and `<out>/sparse/`
 /// (the undistorted model, COLMAP binary) for the registered images, COLMAP's
-/// `image_undistorter --output_type COLMAP` layout without the dense-stereo config files. Each
-/// folder is written beside and swapped in whole ([`replace_dir`]): an error leaves the old one.
+/// `image_undistorter --output_type COLMAP` layout without the dense-stereo config files. `out`
+/// is written beside and swapped in whole ([`replace_dir`], other entries of `out` carried
+/// over): an error leaves the old images and model, never new images beside an old model.
 /// Returns the undistorted model.
 pub fn write_undistorted(
     rec: &Reconstruction,
@@ -210,9 +211,10 @@ pub fn write_undistorted(
 ) -> Result<Reconstruction, UndistortError> {
     let undistorted = undistort_reconstruction(rec, options)?;
     let io = |path: &Path, error: std::io::Error| UndistortError::Io { path: path.to_path_buf(), error };
-    std::fs::create_dir_all(out).map_err(|e| io(out, e))?;
     let ids = rec.registered_image_ids();
-    replace_dir(&out.join("images"), Carry::Nothing, io, |dir| {
+    replace_dir(out, Carry::OtherEntries, io, |out_tmp| {
+        let dir = &out_tmp.join("images");
+        std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
         ids.par_iter().try_for_each(|id| {
             let image = &rec.images[id];
             let src = images.join(&image.name);
@@ -239,10 +241,8 @@ pub fn write_undistorted(
             undistort_image(&img, cam, &undistorted.cameras[&image.camera_id])
                 .save(&dst)
                 .map_err(|e| UndistortError::Image { path: dst.clone(), message: e.to_string() })
-        })
-    })?;
-    replace_dir(&out.join("sparse"), Carry::Nothing, io, |dir| {
-        write_model(&undistorted, dir, ModelFormat::Binary).map_err(UndistortError::from)
+        })?;
+        write_model(&undistorted, &out_tmp.join("sparse"), ModelFormat::Binary).map_err(UndistortError::from)
     })?;
     Ok(undistorted)
 }
@@ -385,5 +385,19 @@ mod tests {
         let err = write_undistorted(&rec, &images, &out2, &UndistortOptions::default()).unwrap_err().to_string();
         assert!(err.contains("10×10 pixels"), "{err}");
         assert!(!out2.join("images").exists() && !out2.join("sparse").exists());
+        // A failed export over an earlier one leaves the earlier images and model, and the
+        // user's own files in the folder survive a successful one.
+        std::fs::write(out.join("notes.txt"), "mine").unwrap();
+        assert!(write_undistorted(&rec, &images, &out, &UndistortOptions::default()).is_err());
+        let kept = image::open(out.join("images/sub/dots.png")).unwrap();
+        assert_eq!((kept.width() as u64, kept.height() as u64), (ucam.width, ucam.height));
+        assert_eq!(crate::model::read_model(&out.join("sparse")).unwrap().cameras[&1], *ucam);
+        dots(&cam, &pts).save(images.join("sub/dots.png")).unwrap();
+        write_undistorted(&rec, &images, &out, &UndistortOptions::default()).unwrap();
+        assert_eq!(std::fs::read_to_string(out.join("notes.txt")).unwrap(), "mine");
+        let mut names: Vec<_> =
+            std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+        names.sort();
+        assert_eq!(names, ["in", "out"], "no temporary folders left, out2 never created");
     }
 }

@@ -11,7 +11,8 @@
 //! ```
 //!
 //! Outputs: `<out>/database.db`, `<out>/sparse/<k>/` (one COLMAP model per component, largest
-//! first; `<out>/sparse/coarse/<k>/` the motion-averaging result), `<out>/report.json`.
+//! first; `<out>/sparse/coarse/<k>/` the motion-averaging result), `<out>/report.json`, and
+//! with `[export] formats` `<out>/export/<k>/` ([`crate::export`], rewritten every run).
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -21,7 +22,7 @@ use std::time::Instant;
 use gluemap_core::estimators::motion_averaging::{merge_stars, MergeOptions};
 use gluemap_core::estimators::star::{LocalStar, StarImage, StarSet};
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
-use gluemap_core::pipeline::config::{PipelineConfig, TRACK_KINDS};
+use gluemap_core::pipeline::config::{PipelineConfig, EXPORT_FORMATS, TRACK_KINDS};
 use gluemap_core::pipeline::stages::{PairEvidence, Star};
 use gluemap_core::plugin::{LocalReconstructorArgs, PluginKind, PluginRegistry};
 use gluemap_core::scene::{CameraId, CameraModelId, CorrespondenceGraph, ImageId, Reconstruction};
@@ -154,6 +155,15 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
             "[local] covisibility_threshold_px must be a positive number of pixels and covisibility_stride at least 1 (got {}, {})",
             local.covisibility_threshold_px, local.covisibility_stride
         )));
+    }
+    if let Some(bad) = cfg.export.formats.iter().find(|f| !EXPORT_FORMATS.contains(&f.as_str())) {
+        return Err(PipelineError::bad(format!(
+            "[export] formats: unknown format \"{bad}\"; known formats are {}",
+            EXPORT_FORMATS.join(", ")
+        )));
+    }
+    if cfg.export.formats.iter().any(|f| f == "undistorted") && cfg.run.images.as_os_str().is_empty() {
+        return Err(PipelineError::bad("[export] formats has undistorted, which reads the images: set [run] images"));
     }
     let tracks = &cfg.tracks;
     if let Some(bad) = tracks.use_tracks.iter().find(|k| !TRACK_KINDS.contains(&k.as_str())) {
@@ -554,6 +564,20 @@ impl Run<'_> {
             report.evaluation = eval.to_json();
         }
         report.stage(StageReport::new("bundle_adjustment", t, cached));
+
+        if !cfg.export.formats.is_empty() {
+            let t = Instant::now();
+            let images = (!cfg.run.images.as_os_str().is_empty()).then(|| cfg.resolve(&cfg.run.images));
+            let models: Vec<&Reconstruction> = refined.iter().map(|c| &c.reconstruction).collect();
+            for e in crate::export::export_models(cfg, &models, &out, images.as_deref())? {
+                report.exports.push(serde_json::json!({
+                    "model": format!("sparse/{}", e.index),
+                    "formats": e.formats,
+                    "folder": e.dir.strip_prefix(&out).unwrap_or(&e.dir).to_string_lossy(),
+                }));
+            }
+            report.stage(StageReport::new("export", t, false));
+        }
         report.total_seconds = start.elapsed().as_secs_f64();
         report.left_out.sort_by(|a, b| a.name.cmp(&b.name));
         cache::write_json(&out.join("report.json"), &report.to_json())?;

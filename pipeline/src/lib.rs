@@ -13,6 +13,7 @@ pub mod calibration;
 pub mod controller;
 pub mod correspondences;
 pub mod error;
+pub mod export;
 pub mod features;
 pub mod image_list;
 pub mod matching;

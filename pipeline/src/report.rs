@@ -72,6 +72,8 @@ pub struct RunReport {
     pub refinement: Vec<Value>,
     /// `gluemap eval`'s report against `[run] ground_truth` (Null without one).
     pub evaluation: Value,
+    /// `[export]`: the folders written per model.
+    pub exports: Vec<Value>,
     pub total_seconds: f64,
 }
 
@@ -93,6 +95,7 @@ impl RunReport {
             motion_averaging: Value::Null,
             refinement: Vec::new(),
             evaluation: Value::Null,
+            exports: Vec::new(),
             total_seconds: 0.0,
         }
     }
@@ -159,6 +162,7 @@ impl RunReport {
             "motion_averaging": self.motion_averaging,
             "refinement": self.refinement,
             "evaluation": self.evaluation,
+            "exports": self.exports,
         })
     }
 }

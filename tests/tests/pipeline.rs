@@ -84,6 +84,30 @@ fn turntable_reconstructs_accurately_and_deterministically() {
         }
     }
     assert!(tree_bytes(&out_a.join("sparse")) == tree_bytes(&out_b.join("sparse")));
+    // [export] writes the final model in every format at the end of the run (the models
+    // themselves are cached: exports are not part of any stage's key).
+    let o = run_gluemap(&[
+        "--config",
+        cfg_b.to_str().unwrap(),
+        "--set",
+        r#"export.formats=["undistorted", "nerfstudio", "ply"]"#,
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let export = out_b.join("export/0");
+    let undistorted = gluemap_interop::model::read_model(&export.join("undistorted/sparse")).unwrap();
+    assert_eq!(undistorted.registered_image_ids().len(), 24);
+    assert!(undistorted.cameras.values().all(|c| c.model == gluemap_core::scene::CameraModelId::Pinhole));
+    for image in undistorted.images.values() {
+        assert!(export.join("undistorted/images").join(&image.name).is_file(), "{}", image.name);
+    }
+    let transforms: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(export.join("nerfstudio/transforms.json")).unwrap()).unwrap();
+    assert_eq!(transforms["frames"].as_array().map(Vec::len), Some(24));
+    assert!(export.join("nerfstudio/images/000000.png").exists() && export.join("points3D.ply").is_file());
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out_b.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["exports"][0]["folder"], "export/0", "{report}");
+    assert!(report["stages"].as_array().unwrap().iter().any(|s| s["name"] == "export"), "{report}");
+    assert!(tree_bytes(&out_a.join("sparse")) == tree_bytes(&out_b.join("sparse")));
     // --from local recomputes from the stars on and still gives the same model.
     assert_eq!(run_gluemap(&["--config", cfg_b.to_str().unwrap(), "--from", "local"]).status.code(), Some(0));
     assert!(tree_bytes(&out_a.join("sparse")) == tree_bytes(&out_b.join("sparse")));
@@ -196,6 +220,11 @@ fn bad_input_exits_2_and_keeps_the_users_files() {
     assert_eq!(code, Some(2));
     assert!(err.contains("relative_pose_max_error_px"), "{err}");
     assert!(!tmp.path().join("o4").exists());
+    // An unknown export format names the known ones before anything runs.
+    let (code, err) = run(&turntable().join("images"), &tmp.path().join("o5"), "[export]\nformats = [\"gltf\"]\n");
+    assert_eq!(code, Some(2));
+    assert!(err.contains("gltf") && err.contains("undistorted, nerfstudio, ply"), "{err}");
+    assert!(!tmp.path().join("o5").exists());
     // A database that is not a COLMAP database.
     let bogus = tmp.path().join("bogus.db");
     std::fs::write(&bogus, b"SQLite format 3\0garbage").unwrap();

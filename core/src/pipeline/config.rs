@@ -341,6 +341,26 @@ pub struct PluginsConfig {
     pub load: Vec<PathBuf>,
 }
 
+/// `[export]`: the final models in the formats the next tools read, written at the end of the
+/// run (the same code as `gluemap export`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExportConfig {
+    /// Any of `undistorted`, `nerfstudio`, `ply` (see [`EXPORT_FORMATS`]).
+    pub formats: Vec<String>,
+    /// Export the largest this many models (`sparse/0`, `sparse/1`, …); 0: every model.
+    pub max_models: u32,
+}
+
+impl Default for ExportConfig {
+    fn default() -> Self {
+        Self { formats: vec![], max_models: 1 }
+    }
+}
+
+/// The formats `[export] formats` accepts.
+pub const EXPORT_FORMATS: [&str; 3] = ["undistorted", "nerfstudio", "ply"];
+
 /// The whole configuration file.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -355,6 +375,7 @@ pub struct PipelineConfig {
     pub motion_averaging: MotionAveragingConfig,
     pub bundle_adjustment: BundleAdjustmentConfig,
     pub tracks: TracksConfig,
+    pub export: ExportConfig,
     pub plugins: PluginsConfig,
     /// Directory of the config file (for relative paths); not part of the file.
     #[serde(skip)]
@@ -455,6 +476,9 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("tracks", "virtual_max_angle_error_deg", "A virtual observation whose ray is farther than this from the ray through the global poses is dropped (reference: 0.5)."),
     ("tracks", "max_virtual_tracks", "At most this many virtual tracks per model (0: no cap)."),
     ("tracks", "virtual_per_pair", "Also mix per pair: a virtual observation in a member is kept only when the member's pair with the star centre has at most min_sift_support SIFT matches (the reference mixes per track only: a track stays when any of its pairs is under-supported)."),
+    ("export", "", "Exports of the final models, written at the end of the run to <output>/export/<k>/ (k: the model's index in sparse/)."),
+    ("export", "formats", "Any of undistorted (images/ undistorted to PINHOLE cameras + sparse/, COLMAP's image_undistorter: what 3DGS / gsplat read; needs [run] images), nerfstudio (transforms.json + sparse_pc.ply, images linked), ply (points3D.ply). Empty: none."),
+    ("export", "max_models", "Export the largest this many models; 0: all."),
     ("plugins", "", "Dynamic plugins."),
     ("plugins", "load", "Plugin libraries (.so) to load; their names can then be used wherever a plugin is chosen."),
 ];
