@@ -96,14 +96,10 @@ fn init_logging(verbose: u8, quiet: bool, json: bool) {
     let _ = if json { fmt.json().flatten_event(true).try_init() } else { fmt.try_init() };
 }
 
-/// Built-in plugin crates register their slots here: the core and the pipeline cannot depend on
-/// them, and no stage knows which plugin fills its slot.
+/// Built-in plugin crates register their slots here (`gluemap_builtin_plugins`, shared with the
+/// Python package): the core and the pipeline cannot depend on them.
 pub fn register_builtin_plugins() {
-    gluemap_sift::register_builtin();
-    gluemap_retrieval::register_builtin();
-    gluemap_pair_scorer::register_builtin();
-    gluemap_classical::register();
-    gluemap_synthetic::register_builtin();
+    gluemap_builtin_plugins::register_builtin_plugins();
 }
 
 fn main() -> ExitCode {

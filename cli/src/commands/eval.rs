@@ -40,48 +40,8 @@ pub struct EvalArgs {
 }
 
 /// True if `dir` holds a COLMAP model itself (what `read_model` reads).
-fn is_model_dir(dir: &Path) -> bool {
-    dir.join("cameras.bin").is_file() || dir.join("cameras.txt").is_file()
-}
-
-/// The component folders of a mapper output: the sub-folders named by a non-negative integer
-/// (COLMAP's `0`, `1`, …), in numeric order. `Ok(None)` if `dir` has other entries but no such
-/// sub-folder (not a mapper output); `Ok(Some(vec![]))` for an empty folder.
-fn component_dirs(dir: &Path) -> Result<Option<Vec<PathBuf>>, CliError> {
-    let entries = std::fs::read_dir(dir).map_err(|e| CliError::input(anyhow!("--model {}: {e}", dir.display())))?;
-    let mut any_entry = false;
-    let mut numbered: Vec<(u64, PathBuf)> = Vec::new();
-    for entry in entries {
-        let entry = entry.map_err(|e| CliError::input(anyhow!("--model {}: {e}", dir.display())))?;
-        any_entry = true;
-        let path = entry.path();
-        if !path.is_dir() {
-            continue;
-        }
-        if let Some(index) = entry.file_name().to_str().and_then(|name| name.parse::<u64>().ok()) {
-            numbered.push((index, path));
-        }
-    }
-    if numbered.is_empty() && any_entry {
-        return Ok(None);
-    }
-    numbered.sort();
-    Ok(Some(numbered.into_iter().map(|(_, path)| path).collect()))
-}
-
-/// The estimate behind `--model`: one model, or every numbered component.
 fn read_components(dir: &Path) -> Result<Vec<Reconstruction>, CliError> {
-    if !dir.is_dir() || is_model_dir(dir) {
-        // read_model reports a missing folder or a broken model.
-        return Ok(vec![read_model_arg(dir, "--model")?]);
-    }
-    match component_dirs(dir)? {
-        Some(dirs) => dirs.iter().map(|d| read_model_arg(d, "--model")).collect(),
-        None => Err(CliError::input(anyhow!(
-            "--model {}: neither a COLMAP model (cameras.bin / cameras.txt) nor a folder of components 0, 1, …",
-            dir.display()
-        ))),
-    }
+    gluemap_interop::model::read_components(dir).map_err(|e| CliError::input(anyhow!("--model {}: {e}", dir.display())))
 }
 
 pub fn run(args: EvalArgs) -> Result<(), CliError> {
@@ -98,31 +58,4 @@ pub fn run(args: EvalArgs) -> Result<(), CliError> {
         println!("{report}");
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn component_folders_are_the_numbered_subfolders_in_numeric_order() {
-        let root = std::env::temp_dir().join(format!("gluemap_eval_components_{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&root);
-        std::fs::create_dir_all(&root).unwrap();
-        assert_eq!(component_dirs(&root).ok(), Some(Some(vec![])));
-        for name in ["10", "2", "0", "notes"] {
-            std::fs::create_dir_all(root.join(name)).unwrap();
-        }
-        std::fs::write(root.join("3"), b"a file, not a component").unwrap();
-        let dirs = component_dirs(&root).ok().flatten().unwrap_or_default();
-        assert_eq!(dirs, vec![root.join("0"), root.join("2"), root.join("10")]);
-        std::fs::remove_dir_all(root.join("0")).unwrap();
-        std::fs::remove_dir_all(root.join("2")).unwrap();
-        std::fs::remove_dir_all(root.join("10")).unwrap();
-        assert_eq!(component_dirs(&root).ok(), Some(None));
-        assert!(!is_model_dir(&root));
-        std::fs::write(root.join("cameras.txt"), b"").unwrap();
-        assert!(is_model_dir(&root));
-        let _ = std::fs::remove_dir_all(&root);
-    }
 }

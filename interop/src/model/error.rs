@@ -78,6 +78,8 @@ pub enum ModelError {
     MissingFile(PathBuf),
     #[error("{0}: no sparse model here (neither cameras.bin nor cameras.txt)")]
     NoModel(PathBuf),
+    #[error("{0}: neither a COLMAP model (cameras.bin / cameras.txt) nor a folder of components 0, 1, …")]
+    NoModelOrComponents(PathBuf),
     /// A worker thread died while handling the file (a bug, never caused by input data).
     #[error("{0}: internal error: the worker thread for this file panicked")]
     WorkerPanicked(PathBuf),

@@ -139,6 +139,35 @@ pub fn read_model(dir: &Path) -> Result<Reconstruction, ModelError> {
     }
 }
 
+/// Reads one model or a mapper's output folder of components: `dir` itself when it holds
+/// `cameras.bin` / `cameras.txt`, else its numbered sub-folders `0, 1, …` in numeric order
+/// (COLMAP's and gluemap's `<out>/sparse`; other entries are ignored). An empty folder is an
+/// output with no component (an empty list); a folder with other entries but no numbered
+/// folder is [`ModelError::NoModelOrComponents`].
+pub fn read_components(dir: &Path) -> Result<Vec<Reconstruction>, ModelError> {
+    check_dir(dir)?;
+    if dir.join("cameras.bin").is_file() || dir.join("cameras.txt").is_file() {
+        return Ok(vec![read_model(dir)?]);
+    }
+    let mut any_entry = false;
+    let mut numbered: Vec<(u64, std::path::PathBuf)> = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(|e| ModelError::io(dir, e))? {
+        let entry = entry.map_err(|e| ModelError::io(dir, e))?;
+        any_entry = true;
+        let path = entry.path();
+        if let Some(index) = entry.file_name().to_str().and_then(|name| name.parse::<u64>().ok()) {
+            if path.is_dir() {
+                numbered.push((index, path));
+            }
+        }
+    }
+    if numbered.is_empty() && any_entry {
+        return Err(ModelError::NoModelOrComponents(dir.to_path_buf()));
+    }
+    numbered.sort();
+    numbered.iter().map(|(_, path)| read_model(path)).collect()
+}
+
 fn read_file(path: &Path, required: bool) -> Result<Option<Vec<u8>>, ModelError> {
     match std::fs::read(path) {
         Ok(b) => Ok(Some(b)),

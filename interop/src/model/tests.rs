@@ -395,3 +395,34 @@ fn consistency_check_fast_path_and_diagnosis() {
         assert!(rec.check_consistency().is_err(), "{what}");
     }
 }
+
+#[test]
+fn components_are_read_in_numeric_order() {
+    let dir = tempfile::tempdir().unwrap();
+    // An empty folder: a run with no component.
+    assert!(read_components(dir.path()).unwrap().is_empty());
+    let rec = sample();
+    let mut small = sample();
+    small.points3d.clear();
+    for image in small.images.values_mut() {
+        for p in &mut image.points2d {
+            p.point3d_id = None;
+        }
+    }
+    for (k, r) in [(0, &rec), (1, &small), (10, &rec)] {
+        write_model(r, &dir.path().join(k.to_string()), ModelFormat::Binary).unwrap();
+    }
+    std::fs::write(dir.path().join("notes.txt"), "ignored").unwrap();
+    std::fs::write(dir.path().join("3"), "a file, not a component").unwrap();
+    std::fs::create_dir(dir.path().join("notes")).unwrap();
+    let models = read_components(dir.path()).unwrap();
+    let points: Vec<usize> = models.iter().map(|m| m.points3d.len()).collect();
+    assert_eq!(points, [rec.points3d.len(), 0, rec.points3d.len()]);
+    // One model folder is one component.
+    assert_eq!(read_components(&dir.path().join("1")).unwrap().len(), 1);
+    // Files but no numbered folder: an error naming the folder.
+    let other = tempfile::tempdir().unwrap();
+    std::fs::write(other.path().join("notes.txt"), "x").unwrap();
+    let err = read_components(other.path()).unwrap_err().to_string();
+    assert!(err.contains("neither a COLMAP model") && err.contains(&other.path().display().to_string()), "{err}");
+}
