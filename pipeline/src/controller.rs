@@ -11,7 +11,8 @@
 //! ```
 //!
 //! Outputs: `<out>/database.db`, `<out>/sparse/<k>/` (one COLMAP model per component, largest
-//! first; `<out>/sparse/coarse/<k>/` the motion-averaging result), `<out>/report.json`, and
+//! first; `<out>/sparse/coarse/<k>/` the motion-averaging result), `<out>/report.json`,
+//! `<out>/report.html` ([`crate::report_html`]), and
 //! with `[export] formats` `<out>/export/<k>/` ([`crate::export`], rewritten every run).
 
 use std::collections::BTreeSet;
@@ -44,6 +45,7 @@ use crate::refinement::{
     deep_stats_json, refine_components, virtual_tracks_of_components, with_deep_tracks, RefinedComponent,
 };
 use crate::report::{LeftOut, RunReport, StageReport};
+use crate::report_html::{write_report_html, HtmlInputs};
 use crate::star_depth::{process_star_depth, LocalStarResult};
 use crate::star_io::CachedStar;
 use crate::view_graph::{build_view_graph, ViewGraphOutput};
@@ -483,6 +485,8 @@ impl Run<'_> {
 
         if coarse.is_empty() {
             cache::write_json(&out.join("report.json"), &report.to_json())?;
+            let inputs = HtmlInputs { report: &report, models: &[], graph: &graph, ground_truth: None };
+            write_report_html(&out.join("report.html"), &inputs)?;
             return Err(PipelineError::bad(format!(
                 "no component of at least 3 images could be reconstructed from {} images and {} verified pairs (see {})",
                 graph.images.len(),
@@ -550,6 +554,7 @@ impl Run<'_> {
             })
             .collect();
         report.left_out.retain(|l| !in_models.contains(l.name.as_str()));
+        let mut ground_truth = None;
         if !cfg.run.ground_truth.as_os_str().is_empty() {
             let gt_dir = cfg.resolve(&cfg.run.ground_truth);
             let gt = read_model(&gt_dir).map_err(|e| PipelineError::bad(format!("[run] ground_truth: {e}")))?;
@@ -562,6 +567,7 @@ impl Run<'_> {
             )
             .map_err(|e| PipelineError::bad(format!("[run] ground_truth {}: {e}", gt_dir.display())))?;
             report.evaluation = eval.to_json();
+            ground_truth = Some(gt);
         }
         report.stage(StageReport::new("bundle_adjustment", t, cached));
 
@@ -581,6 +587,10 @@ impl Run<'_> {
         report.total_seconds = start.elapsed().as_secs_f64();
         report.left_out.sort_by(|a, b| a.name.cmp(&b.name));
         cache::write_json(&out.join("report.json"), &report.to_json())?;
+        let models: Vec<&Reconstruction> = refined.iter().map(|c| &c.reconstruction).collect();
+        let inputs =
+            HtmlInputs { report: &report, models: &models, graph: &graph, ground_truth: ground_truth.as_ref() };
+        write_report_html(&out.join("report.html"), &inputs)?;
         Ok(report)
     }
 

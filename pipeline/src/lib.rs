@@ -20,9 +20,11 @@ pub mod matching;
 pub mod progress;
 pub mod refinement;
 pub mod report;
+pub mod report_html;
 pub mod star_depth;
 pub mod star_files;
 pub mod star_io;
+pub mod svg;
 pub mod view_graph;
 pub mod workers;
 

@@ -66,6 +66,14 @@ fn turntable_reconstructs_accurately_and_deterministically() {
         "{rejected:?}"
     );
 
+    // report.html: one self-contained page (no script) with the charts and every image.
+    let html = std::fs::read_to_string(out_a.join("report.html")).unwrap();
+    assert!(html.starts_with("<!DOCTYPE html>") && !html.contains("<script"), "report.html");
+    assert_eq!(html.matches("<svg").count(), 6, "stages, view graph, 2 views, 2 histograms");
+    // No [run] ground_truth here: no accuracy section (bench/report/screenshot.sh shows one).
+    assert!(html.contains("24 images, ") && !html.contains("AUC of the relative-pose error"));
+    assert!(html.contains("<td>000023.png</td><td>sparse/0</td>"));
+
     // The refinement reports the views it relocalized (none on this clean turntable).
     assert_eq!(report["refinement"][0]["relocalized"].as_array().map(Vec::len), Some(0), "{report}");
 
