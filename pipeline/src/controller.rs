@@ -128,13 +128,19 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
     registry.create_feature_extractor(&cfg.features.extractor, cfg)?;
     registry.create_retriever(&cfg.retrieval.retriever, cfg)?;
     registry.create_pair_scorer(&cfg.pair_scoring.scorer, cfg)?;
-    if !registry.has(PluginKind::LocalReconstructor, &cfg.local.backend) {
-        let args = LocalReconstructorArgs {
-            options: &cfg.local.options,
-            base_dir: &cfg.base_dir,
-            seed: cfg.run.seed,
-            correspondences: None,
-        };
+    // An unknown backend is refused with the known names; a plugin backend (e.g. the Python
+    // bridge) is created once here so that a missing package, adapter or weights file stops the
+    // run before any work (exit 2). Built-ins are created when the local stage runs.
+    let args = LocalReconstructorArgs {
+        options: &cfg.local.options,
+        base_dir: &cfg.base_dir,
+        seed: cfg.run.seed,
+        correspondences: None,
+        images_dir: None,
+    };
+    if !registry.has(PluginKind::LocalReconstructor, &cfg.local.backend)
+        || registry.is_dynamic(PluginKind::LocalReconstructor, &cfg.local.backend)
+    {
         registry.create_local_reconstructor(&cfg.local.backend, &args)?;
     }
     if cfg.local.tracker != "none" {
@@ -818,11 +824,13 @@ impl Run<'_> {
         }
         let stars_dir = stage_cache.path("stars");
         cache::create_dir(&stars_dir)?;
+        let images_dir = (!cfg.run.images.as_os_str().is_empty()).then(|| cfg.resolve(&cfg.run.images));
         let args = LocalReconstructorArgs {
             options: &cfg.local.options,
             base_dir: &cfg.base_dir,
             seed: cfg.run.seed,
             correspondences: Some(graph),
+            images_dir: images_dir.as_deref(),
         };
         let backend = self.registry.create_local_reconstructor(&cfg.local.backend, &args)?;
         let tracker = if cfg.local.tracker != "none" {

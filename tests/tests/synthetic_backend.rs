@@ -145,6 +145,7 @@ fn synthetic_backend_is_created_by_name_from_a_config() {
         base_dir: &cfg.base_dir,
         seed: cfg.run.seed,
         correspondences: None,
+        images_dir: None,
     };
     let backend = reg.create_local_reconstructor(&cfg.local.backend, &args).unwrap();
     assert_eq!(backend.name(), "synthetic");

@@ -433,7 +433,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("view_graph", "relative_pose_min_inliers", "Pairs with fewer inliers after re-estimation are dropped."),
     ("view_graph", "relative_pose_min_inlier_ratio", "Pairs keeping less than this fraction of their inliers after re-estimation are dropped."),
     ("local", "", "Local (star) reconstruction: the feedforward backend slot (paper Sec. 3.2)."),
-    ("local", "backend", "Local-reconstructor plugin: classical (CPU, no weights), pi3, vggt, mapanything, synthetic, or a plugin name."),
+    ("local", "backend", "Local-reconstructor plugin: classical (CPU, no weights), synthetic (simulated), python (the Python bridge .so from [plugins] load, running the [local.options] adapter; docs/python-bridge.md), or another plugin name."),
     ("local", "weights", "Weights file of a learned backend (local path)."),
     ("local", "device", "Device for learned backends: cpu, cuda, cuda:N."),
     ("local", "tracker", "Deep-track plugin: none (SIFT tracks only), synthetic (simulated from the ground truth of [local.options] scene, a stand-in for VGGSfM) or a plugin name. Its tracks are snapped to SIFT keypoints and merged with the SIFT tracks when [tracks] use has deep."),

@@ -1,11 +1,12 @@
-//! The C ABI between gluemap and dynamic (`.so`) plugins — version 2.
+//! The C ABI between gluemap and dynamic (`.so`) plugins — version 3.
 //!
 //! A plugin is a `cdylib` exporting one symbol, [`ENTRY_SYMBOL`] (`gluemap_plugin_entry`),
 //! an `extern "C" fn() -> *const PluginDescriptor`. The descriptor says which ABI version it was
 //! built for, its size (so later versions may append fields), its kind, its name, and
 //! `create`/`destroy` functions for its state; `vtable` points at the kind-specific table
-//! (v2 defines [`LossVTable`] for robust losses, [`RetrieverVTable`] for retrievers and
-//! [`PairScorerVTable`] for pair scorers; v1 had the loss only). Rules:
+//! (v3 defines [`LossVTable`] for robust losses, [`RetrieverVTable`] for retrievers,
+//! [`PairScorerVTable`] for pair scorers and [`LocalReconstructorVTable`] for local (star)
+//! reconstructors; v2 had no local reconstructor, v1 the loss only). Rules:
 //!
 //! * Everything crossing the boundary is `#[repr(C)]`; strings are NUL-terminated UTF-8;
 //!   the plugin's configuration crosses as a TOML string.
@@ -18,7 +19,8 @@
 //!   [`export_pair_scorer_plugin!`](crate::export_pair_scorer_plugin).
 //! * Inputs are host-owned views valid for the call only. Outputs: a pair scorer writes into a
 //!   host-allocated array; a retriever returns a plugin-allocated [`PairList`] that the host
-//!   hands back to the plugin's `free_pairs` (memory is freed by whoever allocated it).
+//!   hands back to the plugin's `free_pairs`, a local reconstructor a plugin-allocated
+//!   [`StarOutput`] handed back to its `free_star` (memory is freed by whoever allocated it).
 //! * The plugin owns and frees its state (`destroy`); the host never unloads a library.
 //!
 //! The full contract, with a C header equivalent, is in `docs/plugins.md`.
@@ -27,13 +29,14 @@ use std::ffi::{c_char, c_void, CStr};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 /// The ABI version this host speaks. Bumped on any incompatible change.
-pub const ABI_VERSION: u32 = 2;
+pub const ABI_VERSION: u32 = 3;
 
 /// The one symbol every plugin exports (NUL-terminated for `dlsym`).
 pub const ENTRY_SYMBOL: &[u8] = b"gluemap_plugin_entry\0";
 
-/// Plugin kinds: one per pipeline slot. v2 defines vtables for `ROBUST_LOSS`, `RETRIEVER` and
-/// `PAIR_SCORER`; the other kinds are reserved numbers whose vtables come in later versions.
+/// Plugin kinds: one per pipeline slot. v3 defines vtables for `ROBUST_LOSS`, `RETRIEVER`,
+/// `PAIR_SCORER` and `LOCAL_RECONSTRUCTOR`; the other kinds are reserved numbers whose vtables
+/// come in later versions.
 pub mod kind {
     pub const ROBUST_LOSS: u32 = 1;
     pub const FEATURE_EXTRACTOR: u32 = 2;
@@ -188,6 +191,71 @@ pub struct PairScorerVTable {
 
 unsafe impl Sync for PairScorerVTable {}
 
+/// One image of a star as a local reconstructor sees it (host-owned, valid during the call).
+/// `path` is the image file (empty when the run has no image folder, e.g. a database import);
+/// `prior_focal_length` is the camera's focal length in pixels when it is known (EXIF or the
+/// user), else 0.
+#[repr(C)]
+pub struct StarImageView {
+    pub image_id: u32,
+    pub camera_id: u32,
+    pub name: *const c_char,
+    pub path: *const c_char,
+    pub width: u32,
+    pub height: u32,
+    pub prior_focal_length: f64,
+}
+
+/// One member of a star's reconstruction, written by the plugin. `cam_from_star` is the
+/// member's pose in the centre camera's frame (unit quaternion `w, x, y, z`, translation; one
+/// unknown scale per star); `focal_length` in pixels of the original image; `overlap` with the
+/// centre in `[0, 1]`; `triangulation_angle_deg` NaN when unknown. Depth: `depth_width ×
+/// depth_height` row-major floats (0 = unknown) with as many confidences, both plugin-owned
+/// until `free_star`; `depth_width = 0` means no depth.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct StarMemberView {
+    pub image_id: u32,
+    pub rotation_wxyz: [f64; 4],
+    pub translation: [f64; 3],
+    pub focal_length: f64,
+    pub overlap: f64,
+    pub triangulation_angle_deg: f64,
+    pub depth_width: u32,
+    pub depth_height: u32,
+    pub depth: *const f32,
+    pub confidence: *const f32,
+}
+
+/// A star's reconstruction returned by a local reconstructor: `len` members (the centre
+/// first), allocated by the plugin together with everything they point to (`owner` is the
+/// plugin's handle on that memory) and freed by its `free_star`.
+#[repr(C)]
+pub struct StarOutput {
+    pub members: *const StarMemberView,
+    pub len: usize,
+    pub owner: *mut c_void,
+}
+
+/// Function table of a local-reconstructor plugin (kind 5: the feedforward backend slot).
+#[repr(C)]
+pub struct LocalReconstructorVTable {
+    pub struct_size: u32,
+    /// Reconstructs the star whose images are `images` (`num_images` views, the centre first)
+    /// into `out`. May be called from several threads at once with one state.
+    pub reconstruct: unsafe extern "C" fn(
+        state: *const c_void,
+        images: *const StarImageView,
+        num_images: usize,
+        out: *mut StarOutput,
+        error: *mut ErrorBuffer,
+    ) -> i32,
+    /// Frees an output filled by `reconstruct`.
+    pub free_star: unsafe extern "C" fn(state: *const c_void, out: *mut StarOutput),
+}
+
+unsafe impl Sync for LocalReconstructorVTable {}
+
 /// The state of a Rust plugin of any kind: built from its config table.
 pub trait PluginState: Send + Sync + Sized + 'static {
     /// Builds the plugin from its config table (e.g. `{ scale = 2.0 }`).
@@ -222,6 +290,46 @@ pub trait RetrieverPlugin: PluginState {
 pub trait PairScorerPlugin: PluginState {
     /// One score in `[0, 1]` per evidence.
     fn score(&self, evidence: &[PairEvidenceView]) -> Result<Vec<f64>, String>;
+}
+
+/// One image of [`LocalReconstructorPlugin::reconstruct`]: the safe view of a [`StarImageView`].
+#[derive(Debug, Clone, Copy)]
+pub struct StarImage<'a> {
+    pub image_id: u32,
+    pub camera_id: u32,
+    pub name: &'a str,
+    pub path: &'a str,
+    pub width: u32,
+    pub height: u32,
+    pub prior_focal_length: Option<f64>,
+}
+
+/// A member's depth, owned by the plugin until the host has copied it: any storage that
+/// derefs to `f32`s (a `Vec`, or a handle on an array another runtime owns, which is what makes
+/// zero-copy outputs possible).
+pub struct MemberDepth {
+    pub width: u32,
+    pub height: u32,
+    pub depth: Box<dyn AsRef<[f32]> + Send>,
+    pub confidence: Box<dyn AsRef<[f32]> + Send>,
+}
+
+/// One member of a star reconstruction returned by a [`LocalReconstructorPlugin`].
+pub struct StarMemberOutput {
+    pub image_id: u32,
+    pub rotation_wxyz: [f64; 4],
+    pub translation: [f64; 3],
+    pub focal_length: f64,
+    pub overlap: f64,
+    pub triangulation_angle_deg: Option<f64>,
+    pub depth: Option<MemberDepth>,
+}
+
+/// What a Rust local-reconstructor plugin implements
+/// ([`export_local_reconstructor_plugin!`](crate::export_local_reconstructor_plugin)).
+pub trait LocalReconstructorPlugin: PluginState {
+    /// The members of the star whose images are `images` (the centre first).
+    fn reconstruct(&self, images: &[StarImage<'_>]) -> Result<Vec<StarMemberOutput>, String>;
 }
 
 fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
@@ -416,6 +524,114 @@ pub unsafe extern "C" fn pair_scorer_score<T: PairScorerPlugin>(
     })
 }
 
+/// What a [`StarOutput`]'s `owner` holds: the views and the storage they point into.
+struct StarOutputOwner {
+    views: Vec<StarMemberView>,
+    _members: Vec<StarMemberOutput>,
+}
+
+/// `reconstruct` for a [`LocalReconstructorPlugin`].
+///
+/// # Safety
+/// `state` was returned by [`plugin_create::<T>`]; `images` points to `num_images` valid views
+/// (strings NUL-terminated); `out` is writable.
+pub unsafe extern "C" fn local_reconstructor_reconstruct<T: LocalReconstructorPlugin>(
+    state: *const c_void,
+    images: *const StarImageView,
+    num_images: usize,
+    out: *mut StarOutput,
+    error: *mut ErrorBuffer,
+) -> i32 {
+    if state.is_null() || out.is_null() || (images.is_null() && num_images > 0) {
+        unsafe { ErrorBuffer::write(error, "null state, images or output pointer") };
+        return status::ERROR;
+    }
+    let plugin = unsafe { &*(state as *const T) };
+    guarded(error, || {
+        let views: &[StarImageView] =
+            if num_images == 0 { &[] } else { unsafe { std::slice::from_raw_parts(images, num_images) } };
+        let text = |p: *const c_char, id: u32, what: &str| -> Result<&str, String> {
+            if p.is_null() {
+                return Ok("");
+            }
+            unsafe { CStr::from_ptr(p) }.to_str().map_err(|_| format!("image {id}: {what} is not UTF-8"))
+        };
+        let mut inputs = Vec::with_capacity(views.len());
+        for v in views {
+            inputs.push(StarImage {
+                image_id: v.image_id,
+                camera_id: v.camera_id,
+                name: text(v.name, v.image_id, "name")?,
+                path: text(v.path, v.image_id, "path")?,
+                width: v.width,
+                height: v.height,
+                prior_focal_length: (v.prior_focal_length > 0.0).then_some(v.prior_focal_length),
+            });
+        }
+        let members = plugin.reconstruct(&inputs)?;
+        let mut views = Vec::with_capacity(members.len());
+        for m in &members {
+            let (dw, dh, depth, confidence) = match &m.depth {
+                Some(d) => {
+                    let (z, c) = ((*d.depth).as_ref(), (*d.confidence).as_ref());
+                    let n = d.width as usize * d.height as usize;
+                    if z.len() != n || c.len() != n {
+                        return Err(format!(
+                            "image {}: depth {}×{} needs {n} values, got {} depths and {} confidences",
+                            m.image_id,
+                            d.width,
+                            d.height,
+                            z.len(),
+                            c.len()
+                        ));
+                    }
+                    (d.width, d.height, z.as_ptr(), c.as_ptr())
+                }
+                None => (0, 0, std::ptr::null(), std::ptr::null()),
+            };
+            views.push(StarMemberView {
+                image_id: m.image_id,
+                rotation_wxyz: m.rotation_wxyz,
+                translation: m.translation,
+                focal_length: m.focal_length,
+                overlap: m.overlap,
+                triangulation_angle_deg: m.triangulation_angle_deg.unwrap_or(f64::NAN),
+                depth_width: dw,
+                depth_height: dh,
+                depth,
+                confidence,
+            });
+        }
+        let owner = Box::new(StarOutputOwner { views, _members: members });
+        let list = StarOutput {
+            members: owner.views.as_ptr(),
+            len: owner.views.len(),
+            owner: Box::into_raw(owner) as *mut c_void,
+        };
+        unsafe { out.write(list) };
+        Ok(())
+    })
+}
+
+/// `free_star` for a [`LocalReconstructorPlugin`]: frees what
+/// [`local_reconstructor_reconstruct`] allocated.
+///
+/// # Safety
+/// `out` is null or was filled by [`local_reconstructor_reconstruct::<T>`] and not yet freed.
+pub unsafe extern "C" fn local_reconstructor_free_star<T: LocalReconstructorPlugin>(
+    _state: *const c_void,
+    out: *mut StarOutput,
+) {
+    let Some(out) = (unsafe { out.as_mut() }) else { return };
+    if !out.owner.is_null() {
+        let owner = out.owner as *mut StarOutputOwner;
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(owner) })));
+    }
+    out.members = std::ptr::null();
+    out.len = 0;
+    out.owner = std::ptr::null_mut();
+}
+
 /// Exports a [`LossPlugin`] type as a gluemap plugin: generates the descriptor, the vtable and the
 /// `gluemap_plugin_entry` symbol. Use once per `cdylib`:
 ///
@@ -471,6 +687,26 @@ macro_rules! export_pair_scorer_plugin {
             $crate::plugin::abi::PairScorerVTable {
                 struct_size: ::std::mem::size_of::<$crate::plugin::abi::PairScorerVTable>() as u32,
                 score: $crate::plugin::abi::pair_scorer_score::<$ty>,
+            }
+        );
+    };
+}
+
+/// Exports a [`LocalReconstructorPlugin`] type as a gluemap plugin (kind 5); see
+/// [`export_loss_plugin!`].
+#[macro_export]
+macro_rules! export_local_reconstructor_plugin {
+    ($ty:ty, $name:expr, $description:expr) => {
+        $crate::__export_plugin!(
+            $ty,
+            $name,
+            $description,
+            LOCAL_RECONSTRUCTOR,
+            $crate::plugin::abi::LocalReconstructorVTable,
+            $crate::plugin::abi::LocalReconstructorVTable {
+                struct_size: ::std::mem::size_of::<$crate::plugin::abi::LocalReconstructorVTable>() as u32,
+                reconstruct: $crate::plugin::abi::local_reconstructor_reconstruct::<$ty>,
+                free_star: $crate::plugin::abi::local_reconstructor_free_star::<$ty>,
             }
         );
     };

@@ -9,12 +9,16 @@ use std::ffi::{c_char, c_void, CStr, CString};
 use std::path::{Path, PathBuf};
 
 use super::abi::{
-    self, ErrorBuffer, LossVTable, PairEvidenceView, PairList, PairScorerVTable, PluginDescriptor, RetrievalImageView,
-    RetrieverVTable,
+    self, ErrorBuffer, LocalReconstructorVTable, LossVTable, PairEvidenceView, PairList, PairScorerVTable,
+    PluginDescriptor, RetrievalImageView, RetrieverVTable, StarImageView, StarOutput,
 };
-use super::{PluginError, PluginKind};
+use super::{LocalReconstructorArgs, PluginError, PluginKind};
 use crate::optim::loss::{LossError, RobustLoss};
-use crate::pipeline::stages::{ImagePair, PairEvidence, PairScorer, RetrievalInput, Retriever, StageError};
+use crate::pipeline::stages::{
+    DepthMap, ImagePair, LocalReconstructor, PairEvidence, PairScorer, RetrievalInput, Retriever, StageError, Star,
+    StarMember, StarReconstruction,
+};
+use crate::scene::Rigid3;
 
 /// A loaded, validated plugin library.
 pub struct LoadedPlugin {
@@ -35,7 +39,7 @@ impl std::fmt::Debug for LoadedPlugin {
     }
 }
 
-const ERROR_CAPACITY: usize = 1024;
+const ERROR_CAPACITY: usize = 16 * 1024;
 
 fn call_with_error_buffer<R>(f: impl FnOnce(*mut ErrorBuffer) -> R) -> (R, String) {
     let mut storage = vec![0 as c_char; ERROR_CAPACITY];
@@ -164,6 +168,41 @@ impl LoadedPlugin {
     pub fn create_pair_scorer(&self, config: &toml::Table) -> Result<DynamicPairScorer, PluginError> {
         let vtable = self.vtable::<PairScorerVTable>(PluginKind::PairScorer, "pair scorer")?;
         Ok(DynamicPairScorer { instance: self.instantiate(config)?, vtable })
+    }
+
+    /// A local reconstructor from `[local] options`; the star images it is shown are those of
+    /// `args.correspondences` (none at validation time), with paths below `args.images_dir`.
+    pub fn create_local_reconstructor(
+        &self,
+        args: &LocalReconstructorArgs<'_>,
+    ) -> Result<DynamicLocalReconstructor, PluginError> {
+        let vtable = self.vtable::<LocalReconstructorVTable>(PluginKind::LocalReconstructor, "local reconstructor")?;
+        // The plugin resolves relative paths in its options against the config file's folder.
+        let mut options = args.options.clone();
+        options.entry("base_dir").or_insert_with(|| toml::Value::String(args.base_dir.to_string_lossy().into_owned()));
+        let instance = self.instantiate(&options)?;
+        let mut images = std::collections::HashMap::new();
+        if let Some(graph) = args.correspondences {
+            for im in graph.images.values() {
+                let cam = graph.cameras.get(&im.camera_id);
+                let path = args.images_dir.map(|d| d.join(&im.name)).unwrap_or_default();
+                let c = |s: String| CString::new(s).unwrap_or_default();
+                images.insert(
+                    im.image_id,
+                    StarImageInfo {
+                        camera_id: im.camera_id,
+                        name: c(im.name.clone()),
+                        path: c(path.to_string_lossy().into_owned()),
+                        width: cam.map_or(0, |c| c.width as u32),
+                        height: cam.map_or(0, |c| c.height as u32),
+                        prior_focal_length: cam
+                            .filter(|c| c.has_prior_focal_length)
+                            .map_or(0.0, |c| c.mean_focal_length()),
+                    },
+                );
+            }
+        }
+        Ok(DynamicLocalReconstructor { instance, vtable, images })
     }
 }
 
@@ -344,5 +383,109 @@ impl PairScorer for DynamicPairScorer {
             });
         }
         Ok(scores)
+    }
+}
+
+/// What the host tells a local-reconstructor plugin about one image.
+struct StarImageInfo {
+    camera_id: u32,
+    name: CString,
+    path: CString,
+    width: u32,
+    height: u32,
+    prior_focal_length: f64,
+}
+
+/// A local reconstructor from a `.so` ([`LocalReconstructorVTable`]): the star's images go out
+/// as [`StarImageView`]s, the members come back as [`abi::StarMemberView`]s and are checked
+/// (ids of the star, finite poses, depth sizes) and copied before the plugin frees them.
+pub struct DynamicLocalReconstructor {
+    instance: PluginInstance,
+    vtable: &'static LocalReconstructorVTable,
+    images: std::collections::HashMap<u32, StarImageInfo>,
+}
+
+impl LocalReconstructor for DynamicLocalReconstructor {
+    fn name(&self) -> &str {
+        &self.instance.name
+    }
+
+    fn reconstruct(&self, star: &Star) -> Result<StarReconstruction, StageError> {
+        let failed = |message: String| StageError::Failed { stage: "local", message };
+        let views: Vec<StarImageView> = star
+            .members
+            .iter()
+            .map(|id| {
+                let info = self.images.get(id).ok_or_else(|| failed(format!("image {id} of the star is unknown")))?;
+                Ok(StarImageView {
+                    image_id: *id,
+                    camera_id: info.camera_id,
+                    name: info.name.as_ptr(),
+                    path: info.path.as_ptr(),
+                    width: info.width,
+                    height: info.height,
+                    prior_focal_length: info.prior_focal_length,
+                })
+            })
+            .collect::<Result<_, StageError>>()?;
+        let mut out = StarOutput { members: std::ptr::null(), len: 0, owner: std::ptr::null_mut() };
+        let (code, msg) = call_with_error_buffer(|err| unsafe {
+            (self.vtable.reconstruct)(self.instance.state, views.as_ptr(), views.len(), &mut out, err)
+        });
+        if code != abi::status::OK {
+            return Err(failed(format!("star {:?}: {}", star.center(), self.instance.error(code, msg))));
+        }
+        let result = self.copy_members(star, &out);
+        unsafe { (self.vtable.free_star)(self.instance.state, &mut out) };
+        Ok(StarReconstruction { star: star.clone(), members: result.map_err(failed)? })
+    }
+}
+
+impl DynamicLocalReconstructor {
+    fn copy_members(&self, star: &Star, out: &StarOutput) -> Result<Vec<StarMember>, String> {
+        let name = &self.instance.name;
+        let views: &[abi::StarMemberView] = if out.len == 0 || out.members.is_null() {
+            &[]
+        } else {
+            unsafe { std::slice::from_raw_parts(out.members, out.len) }
+        };
+        let mut seen = std::collections::BTreeSet::new();
+        let mut members = Vec::with_capacity(views.len());
+        for v in views {
+            let id = v.image_id;
+            if !star.members.contains(&id) || !seen.insert(id) {
+                return Err(format!("plugin {name} returned image {id}, not a (distinct) member of the star"));
+            }
+            let [w, x, y, z] = v.rotation_wxyz;
+            let q = nalgebra::Quaternion::new(w, x, y, z);
+            let finite = v.rotation_wxyz.iter().chain(&v.translation).all(|c| c.is_finite());
+            if !finite || q.norm() < 1e-9 || !(v.focal_length > 0.0 && v.focal_length.is_finite()) {
+                return Err(format!("plugin {name}: image {id} has a non-finite pose or focal length"));
+            }
+            let depth = if v.depth_width == 0 || v.depth.is_null() || v.confidence.is_null() {
+                None
+            } else {
+                let n = v.depth_width as usize * v.depth_height as usize;
+                Some(DepthMap {
+                    width: v.depth_width,
+                    height: v.depth_height,
+                    depth: unsafe { std::slice::from_raw_parts(v.depth, n) }.to_vec(),
+                    confidence: unsafe { std::slice::from_raw_parts(v.confidence, n) }.to_vec(),
+                })
+            };
+            members.push(StarMember {
+                image_id: id,
+                camera_id: self.images.get(&id).map_or(0, |i| i.camera_id),
+                cam_from_star: Rigid3::new(
+                    nalgebra::UnitQuaternion::from_quaternion(q),
+                    nalgebra::Vector3::new(v.translation[0], v.translation[1], v.translation[2]),
+                ),
+                focal_length: v.focal_length,
+                overlap: v.overlap.clamp(0.0, 1.0),
+                triangulation_angle_deg: v.triangulation_angle_deg.is_finite().then_some(v.triangulation_angle_deg),
+                depth,
+            });
+        }
+        Ok(members)
     }
 }

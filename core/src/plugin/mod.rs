@@ -149,14 +149,17 @@ impl PluginRegistry {
         out
     }
 
-    /// A local reconstructor by name: one of the built-ins registered with
-    /// [`register_builtin`] (dynamic local-reconstructor plugins are not adapted yet: the C ABI
-    /// has no local-reconstructor entry points).
+    /// A local reconstructor by name: a built-in registered with [`register_builtin`], or a
+    /// loaded plugin (created from `[local] options`; it reads the star's images from
+    /// `args.images_dir` by the names in `args.correspondences`).
     pub fn create_local_reconstructor(
         &self,
         name: &str,
         args: &LocalReconstructorArgs<'_>,
     ) -> Result<Box<dyn LocalReconstructor>, PluginError> {
+        if let Some(p) = self.find_dynamic(PluginKind::LocalReconstructor, name) {
+            return p.create_local_reconstructor(args).map(|r| Box::new(r) as Box<dyn LocalReconstructor>);
+        }
         match self.find_builtin(PluginKind::LocalReconstructor, name)? {
             BuiltinFactory::LocalReconstructor(create) => create(args),
             _ => unreachable!("find_builtin returns the asked kind"),
@@ -218,6 +221,11 @@ impl PluginRegistry {
         self.list().iter().any(|i| i.kind == kind && i.name == name)
     }
 
+    /// Whether `name` of `kind` comes from a loaded `.so` (not a built-in).
+    pub fn is_dynamic(&self, kind: PluginKind, name: &str) -> bool {
+        self.find_dynamic(kind, name).is_some()
+    }
+
     fn find_builtin(&self, kind: PluginKind, name: &str) -> Result<BuiltinFactory, PluginError> {
         let builtins = BUILTINS.read().unwrap_or_else(|e| e.into_inner());
         if let Some(b) = builtins.iter().find(|b| b.factory.kind() == kind && b.name == name) {
@@ -270,6 +278,9 @@ pub struct LocalReconstructorArgs<'a> {
     pub base_dir: &'a Path,
     pub seed: u64,
     pub correspondences: Option<&'a std::sync::Arc<crate::scene::CorrespondenceGraph>>,
+    /// The run's image folder (`[run] images`, resolved), where learned backends read the
+    /// images of a star (names from the correspondences); None for a database import.
+    pub images_dir: Option<&'a Path>,
 }
 
 /// Creates a local reconstructor from its options; refusals are [`PluginError::Create`] /
@@ -420,7 +431,13 @@ mod tests {
             1
         );
         let table = toml::Table::new();
-        let args = LocalReconstructorArgs { options: &table, base_dir: Path::new("."), seed: 0, correspondences: None };
+        let args = LocalReconstructorArgs {
+            options: &table,
+            base_dir: Path::new("."),
+            seed: 0,
+            correspondences: None,
+            images_dir: None,
+        };
         assert_eq!(reg.create_local_reconstructor("test-fixed", &args).unwrap().name(), "test-fixed");
         let Err(err) = reg.create_local_reconstructor("nope", &args) else { panic!("unknown backend accepted") };
         assert!(matches!(err, PluginError::UnknownName { kind: PluginKind::LocalReconstructor, .. }), "{err}");

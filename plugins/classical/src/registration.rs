@@ -48,7 +48,7 @@ mod tests {
     use super::*;
 
     fn args<'a>(options: &'a toml::Table, graph: Option<&'a Arc<CorrespondenceGraph>>) -> LocalReconstructorArgs<'a> {
-        LocalReconstructorArgs { options, base_dir: Path::new("."), seed: 3, correspondences: graph }
+        LocalReconstructorArgs { options, base_dir: Path::new("."), seed: 3, correspondences: graph, images_dir: None }
     }
 
     #[test]

@@ -1,0 +1,33 @@
+"""Adapters between gluemap's local-reconstructor slot and feedforward backends, run inside
+the Python bridge plugin (plugins/python-bridge).
+
+An adapter is an object with ``reconstruct_star(images) -> members``:
+
+* ``images``: one dict per image of the star, the centre first: ``image_id``, ``camera_id``,
+  ``name``, ``path`` (the image file), ``width``, ``height``, ``prior_focal_length`` (pixels,
+  or None);
+* ``members``: one dict per reconstructed image: ``image_id``, ``rotation_wxyz`` and
+  ``translation`` of ``cam_from_star`` (the member's pose in the centre camera's frame, one
+  unknown scale per star), ``focal_length`` (pixels of the original image), ``overlap`` with
+  the centre in [0, 1], optionally ``triangulation_angle_deg``, and ``depth`` / ``confidence``
+  (H × W float32 arrays; C-contiguous ones cross into gluemap without a copy).
+
+``ADAPTERS`` names what exists. Stand-ins are named ``standin-…``: they produce their outputs
+from ground truth and are never a default or reported as a real model.
+"""
+
+import importlib
+
+# name -> (module, class)
+ADAPTERS = {
+    "standin-gt": ("gluemap_adapters.standin", "GroundTruthStandIn"),
+}
+
+
+def create_local_reconstructor(name, options):
+    """The adapter ``name`` built from its options dict (``[local.options]`` minus the bridge's
+    own keys, plus ``base_dir``, the config file's folder)."""
+    if name not in ADAPTERS:
+        raise ValueError(f"unknown adapter {name!r}; known adapters: {', '.join(sorted(ADAPTERS))}")
+    module, cls = ADAPTERS[name]
+    return getattr(importlib.import_module(module), cls)(**options)
