@@ -11,12 +11,18 @@ use std::process::Command;
 use gluemap_interop::model::read_components;
 use gluemap_tests::{repo_root, require_pycolmap, run_gluemap};
 
-/// `libgluemap_python_bridge.so` of the calling test's profile, built once.
+/// `libgluemap_python_bridge.so` of the calling test's profile: the one `cargo test
+/// --workspace` built beside this test binary, else built here once (`cargo test -p
+/// gluemap-tests` alone does not build other packages' libraries).
 fn bridge() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf();
+    let so = profile_dir.join("libgluemap_python_bridge.so");
     static BUILD: std::sync::Once = std::sync::Once::new();
     BUILD.call_once(|| {
+        if so.exists() {
+            return;
+        }
         let profile = profile_dir.file_name().and_then(|s| s.to_str()).unwrap_or("debug").to_string();
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
@@ -26,7 +32,6 @@ fn bridge() -> PathBuf {
         }
         assert!(cmd.status().expect("cargo build").success(), "building the Python bridge failed");
     });
-    let so = profile_dir.join("libgluemap_python_bridge.so");
     assert!(so.exists(), "{} missing", so.display());
     so
 }
