@@ -12,15 +12,17 @@ use gluemap_interop::model::read_components;
 use gluemap_tests::{repo_root, require_pycolmap, run_gluemap};
 
 /// `libgluemap_python_bridge.so` of the calling test's profile: the one `cargo test
-/// --workspace` built beside this test binary, else built here once (`cargo test -p
+/// --workspace` built (in `deps/`), else built here once (`cargo test -p
 /// gluemap-tests` alone does not build other packages' libraries).
 fn bridge() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf();
-    let so = profile_dir.join("libgluemap_python_bridge.so");
+    // `cargo test --workspace` leaves the workspace's cdylibs in deps/; `cargo build` in the profile folder.
+    let file = "libgluemap_python_bridge.so";
+    let find = || [profile_dir.join("deps").join(file), profile_dir.join(file)].into_iter().find(|p| p.exists());
     static BUILD: std::sync::Once = std::sync::Once::new();
     BUILD.call_once(|| {
-        if so.exists() {
+        if find().is_some() {
             return;
         }
         let profile = profile_dir.file_name().and_then(|s| s.to_str()).unwrap_or("debug").to_string();
@@ -32,8 +34,7 @@ fn bridge() -> PathBuf {
         }
         assert!(cmd.status().expect("cargo build").success(), "building the Python bridge failed");
     });
-    assert!(so.exists(), "{} missing", so.display());
-    so
+    find().unwrap_or_else(|| panic!("{file} missing in {}", profile_dir.display()))
 }
 
 fn config(dir: &Path, name: &str, local: &str, extra: &str) -> PathBuf {
