@@ -65,6 +65,9 @@ enum Command {
     Export(commands::export::ExportArgs),
     /// Print or check pipeline configuration files.
     Config(commands::config::ConfigArgs),
+    /// What can run here: every plugin of every slot, the Python bridge, and each Python
+    /// backend (usable or not, and why: package, weights, CUDA, versions).
+    Doctor(commands::doctor::DoctorArgs),
     /// List built-in and loaded plugins.
     #[command(subcommand)]
     Plugins(commands::plugins::PluginsCommand),
@@ -128,6 +131,7 @@ fn main() -> ExitCode {
         Some(Command::Match(a)) => commands::matching::run(a),
         Some(Command::BundleAdjust(a)) => commands::bundle_adjust::run(a),
         Some(Command::Config(a)) => commands::config::run(a),
+        Some(Command::Doctor(a)) => commands::doctor::run(a),
         Some(Command::Plugins(c)) => commands::plugins::run(c),
         Some(Command::MergeStars(a)) => commands::merge_stars::run(a),
         Some(Command::Synth(a)) => commands::synth::run(a),

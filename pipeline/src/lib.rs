@@ -12,6 +12,7 @@ pub mod cache;
 pub mod calibration;
 pub mod controller;
 pub mod correspondences;
+pub mod doctor;
 pub mod error;
 pub mod export;
 pub mod features;

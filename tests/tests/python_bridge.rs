@@ -4,6 +4,12 @@
 //! stars and the same final poses and AUC (to float precision: the poses are composed in numpy
 //! on one side and nalgebra on the other); a Python exception in a star becomes that star's
 //! failure with its traceback; a bad adapter or scene stops the run before any work (exit 2).
+//!
+//! The π³ adapter's conversion code (resize to 518 px, focal and shift from the point map,
+//! poses from camera-to-world, depth back on the original image) driven by the stand-in π³
+//! network gives the synthetic backend's result to float32 precision; a star that runs out of
+//! memory is split in two and joined (same result), or fails naming the star; the real π³
+//! without PyTorch stops the run at validation (exit 2).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -56,6 +62,16 @@ fn stars(out: &Path) -> Vec<serde_json::Value> {
     files.iter().map(|p| serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap()).collect()
 }
 
+/// `gluemap synth --scene turntable` into `<dir>/scene`.
+fn synth_turntable(dir: &Path, images: usize, size: &str) -> PathBuf {
+    let scene = dir.join("scene");
+    let n = images.to_string();
+    let args = ["-q", "synth", "--scene", "turntable", "--images", &n, "--size", size, "--seed", "1", "--out"];
+    let o = run_gluemap(&[&args[..], &[scene.to_str().unwrap()]].concat());
+    assert_eq!(o.status.code(), Some(0));
+    scene
+}
+
 fn report(out: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap()
 }
@@ -67,22 +83,7 @@ fn standin_through_the_bridge_matches_the_synthetic_backend() {
     let so = bridge();
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();
-    let scene = d.join("scene");
-    let o = run_gluemap(&[
-        "-q",
-        "synth",
-        "--scene",
-        "turntable",
-        "--images",
-        "16",
-        "--size",
-        "400x300",
-        "--seed",
-        "1",
-        "--out",
-        scene.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(0));
+    let scene = synth_turntable(d, 16, "400x300");
     let plugins = format!("[plugins]\nload = [\"{}\"]", so.display());
     let bridge_local = |extra: &str| {
         format!(
@@ -157,7 +158,7 @@ fn standin_through_the_bridge_matches_the_synthetic_backend() {
 
     // An unknown adapter and a missing scene stop the run before any work (exit 2).
     for (name, local, needle) in [
-        ("bad_adapter", bridge_local("").replace("standin-gt", "nope"), "known adapters: standin-gt"),
+        ("bad_adapter", bridge_local("").replace("standin-gt", "nope"), "known adapters: pi3, standin-gt"),
         ("bad_scene", bridge_local("").replace("scene = \"scene\"", "scene = \"missing\""), "no ground-truth model"),
     ] {
         let cfg = config(d, name, &local, &plugins);
@@ -167,4 +168,180 @@ fn standin_through_the_bridge_matches_the_synthetic_backend() {
         assert!(err.contains(needle), "{err}");
         assert!(!d.join(format!("out_{name}")).exists(), "nothing written for {name}");
     }
+}
+
+/// Star members (its image ids as JSON) as (image id, rotation wxyz, translation, focal length, overlap), and the
+/// virtual-point count, of each star of a run.
+type StarSummary = (String, Vec<(u64, [f64; 4], [f64; 3], f64, f64)>, usize);
+
+fn star_summaries(out: &Path) -> Vec<StarSummary> {
+    let num =
+        |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect() };
+    stars(out)
+        .iter()
+        .map(|s| {
+            let members = s["members"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|m| {
+                    let (q, t) = (num(&m["q_wxyz"]), num(&m["t"]));
+                    (
+                        m["image_id"].as_u64().unwrap(),
+                        [q[0], q[1], q[2], q[3]],
+                        [t[0], t[1], t[2]],
+                        m["focal_length"].as_f64().unwrap(),
+                        m["overlap"].as_f64().unwrap(),
+                    )
+                })
+                .collect();
+            (s["star"].to_string(), members, s["virtual_points"].as_array().map_or(0, |v| v.len()))
+        })
+        .collect()
+}
+
+/// The two runs' stars agree to float32 precision (π³ works in float32).
+fn assert_same_stars_f32(a: &[StarSummary], b: &[StarSummary]) {
+    assert_eq!(a.len(), b.len());
+    for ((sa, ma, va), (sb, mb, vb)) in a.iter().zip(b) {
+        assert_eq!(sa, sb);
+        assert_eq!(ma.len(), mb.len(), "members of star {sa}");
+        assert_eq!(va, vb, "virtual points of star {sa}");
+        for (x, y) in ma.iter().zip(mb) {
+            assert_eq!(x.0, y.0);
+            let dot: f64 = x.1.iter().zip(&y.1).map(|(p, q)| p * q).sum();
+            assert!(1.0 - dot.abs() < 1e-12, "rotation of {} in star {sa}: {:?} vs {:?}", x.0, x.1, y.1);
+            for (p, q) in x.2.iter().zip(&y.2) {
+                assert!((p - q).abs() < 1e-5, "translation of {} in star {sa}: {:?} vs {:?}", x.0, x.2, y.2);
+            }
+            assert!((x.3 - y.3).abs() < 1e-6 * x.3, "focal of {} in star {sa}: {} vs {}", x.0, x.3, y.3);
+            assert!((x.4 - y.4).abs() < 1e-3, "overlap of {} in star {sa}: {} vs {}", x.0, x.4, y.4);
+        }
+    }
+}
+
+fn assert_same_models_f32(a: &Path, b: &Path) {
+    let (ma, mb) = (read_components(&a.join("sparse")).unwrap(), read_components(&b.join("sparse")).unwrap());
+    assert_eq!(ma.len(), mb.len());
+    for (x, y) in ma.iter().zip(&mb) {
+        assert_eq!(x.registered_image_ids(), y.registered_image_ids());
+        for id in x.registered_image_ids() {
+            let (p, q) = (x.cam_from_world(id).unwrap(), y.cam_from_world(id).unwrap());
+            let d = (p.matrix3x4() - q.matrix3x4()).abs().max();
+            assert!(d < 1e-5, "pose of image {id} differs by {d}");
+        }
+    }
+    let (ra, rb) = (report(a), report(b));
+    for t in ["1", "3", "5"] {
+        let (x, y) = (ra["evaluation"]["auc"][t].as_f64().unwrap(), rb["evaluation"]["auc"][t].as_f64().unwrap());
+        assert!((x - y).abs() < 1e-3, "AUC@{t}: {x} vs {y}");
+    }
+}
+
+#[test]
+fn pi3_adapter_with_the_standin_network_matches_the_synthetic_backend() {
+    let Some(python) = require_pycolmap("pi3_adapter_with_the_standin_network_matches_the_synthetic_backend") else {
+        return;
+    };
+    let so = bridge();
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    // 777 × 588 → π³'s 518 × 392 input (a 1.5× downscale), the synthetic backend's depth grid
+    // the same size: the depth maps, too, must agree.
+    synth_turntable(d, 12, "777x588");
+    let plugins = format!("[plugins]\nload = [\"{}\"]", so.display());
+    let pi3 = |adapter: &str, extra: &str| {
+        format!(
+            "backend = \"python\"\n[local.options]\nadapter = \"{adapter}\"\nscene = \"scene\"\npython_executable = \"{}\"\n{extra}",
+            python.display()
+        )
+    };
+    let syn = config(
+        d,
+        "syn",
+        "backend = \"synthetic\"\n[local.options]\npreset = \"exact\"\nscale_range = [1.0, 1.0]\nscene = \"scene\"",
+        "",
+    );
+    let py = config(d, "py", &pi3("standin-pi3", ""), &plugins);
+    // Out of memory above 4 frames: the 5–7-image stars run as two halves and are joined.
+    let split = config(d, "split", &pi3("standin-pi3", "oom_above = 4"), &plugins);
+    for cfg in [&syn, &py, &split] {
+        let o = run_gluemap(&["-q", "--config", cfg.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let (a, b, c) =
+        (star_summaries(&d.join("out_syn")), star_summaries(&d.join("out_py")), star_summaries(&d.join("out_split")));
+    assert!(a.len() >= 10, "{} stars", a.len());
+    assert!(a.iter().any(|s| s.1.len() > 4), "no star large enough to be split");
+    assert_same_stars_f32(&a, &b);
+    assert_same_models_f32(&d.join("out_syn"), &d.join("out_py"));
+    assert_eq!(report(&d.join("out_py"))["evaluation"]["registered"], 12);
+    assert_same_stars_f32(&a, &c);
+    assert_same_models_f32(&d.join("out_syn"), &d.join("out_split"));
+
+    // Out of memory on the halves too: the star fails with a message naming it; no crash.
+    let fail = config(d, "oom", &pi3("standin-pi3", "oom_above = 3"), &plugins);
+    let o = run_gluemap(&["-q", "--config", fail.to_str().unwrap()]);
+    assert!(o.status.code() == Some(0) || o.status.code() == Some(1), "no crash: {:?}", o.status);
+    let failed = report(&d.join("out_oom"))["failed_stars"].to_string();
+    assert!(failed.contains("StarOutOfMemory") && failed.contains("again on a half of 4 images"), "{failed}");
+    assert!(failed.contains("star of image ") && failed.contains(".png)"), "names the star: {failed}");
+
+    // The real π³ where PyTorch is missing: exit 2 at validation, nothing written.
+    let real =
+        config(d, "real", &pi3("pi3", "weights = \"pi3.safetensors\"").replace("scene = \"scene\"\n", ""), &plugins);
+    let o = run_gluemap(&["-q", "--config", real.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    if err.contains("cannot import torch") {
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains("BackendUnavailable") && err.contains("install PyTorch"), "{err}");
+        assert!(!d.join("out_real").exists());
+    } else {
+        // With PyTorch installed the missing checkpoint (or the missing pi3 package) stops it.
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains("pi3.safetensors do not exist") || err.contains("cannot import pi3"), "{err}");
+    }
+}
+
+#[test]
+fn doctor_reports_the_bridge_and_whether_each_adapter_can_run() {
+    let Some(python) = require_pycolmap("doctor_reports_the_bridge_and_whether_each_adapter_can_run") else { return };
+    let so = bridge();
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = config(
+        tmp.path(),
+        "doctor",
+        &format!(
+            "backend = \"python\"\n[local.options]\nadapter = \"pi3\"\nweights = \"missing/pi3.safetensors\"\npython_executable = \"{}\"",
+            python.display()
+        ),
+        &format!("[plugins]\nload = [\"{}\"]", so.display()),
+    );
+    let o = run_gluemap(&["doctor", "--config", cfg.to_str().unwrap(), "--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    // Every slot's plugins, the loaded bridge among them, and the libpython it embeds.
+    let slots: Vec<&str> = r["plugins"].as_array().unwrap().iter().map(|p| p["slot"].as_str().unwrap()).collect();
+    for slot in ["feature-extractor", "retriever", "pair-scorer", "local-reconstructor", "tracker", "robust-loss"] {
+        assert!(slots.contains(&slot), "{slot} missing: {slots:?}");
+    }
+    assert_eq!(r["bridge"]["path"].as_str().unwrap(), so.to_str().unwrap());
+    assert!(r["bridge"]["embeds"].as_str().unwrap().starts_with("libpython3."), "{}", r["bridge"]);
+    assert_eq!(r["python"]["chosen_by"], "[local.options] python_executable");
+    let adapters = r["python"]["report"]["adapters"].as_array().unwrap();
+    let find =
+        |name: &str| adapters.iter().find(|a| a["adapter"] == name).unwrap_or_else(|| panic!("{name}: {adapters:?}"));
+    assert_eq!(find("standin-pi3")["usable"], true);
+    let pi3 = find("pi3");
+    assert_eq!(pi3["usable"], false, "no weights here: {pi3}");
+    let reasons = pi3["reasons"].to_string();
+    assert!(reasons.contains("missing/pi3.safetensors do not exist"), "the config's weights are checked: {reasons}");
+    // In words too; and an interpreter that cannot run is a finding, not a crash.
+    let o = run_gluemap(&["doctor", "--config", cfg.to_str().unwrap(), "--python", "/nonexistent/python3"]);
+    assert_eq!(o.status.code(), Some(0));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("python bridge:") && text.contains("not usable: cannot run /nonexistent/python3"), "{text}");
+    // A config that cannot be read: exit 2.
+    let o = run_gluemap(&["doctor", "--config", tmp.path().join("none.toml").to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
 }

@@ -1,6 +1,7 @@
 pub mod bundle_adjust;
 pub mod config;
 pub mod db;
+pub mod doctor;
 pub mod eval;
 pub mod export;
 pub mod features;

@@ -1,7 +1,7 @@
 //! `python`: the Python bridge, a local-reconstructor plugin (C ABI v3, kind 5) that embeds a
 //! Python interpreter and hands each star to an adapter of the in-repo package
-//! `gluemap_adapters` (python/adapters): the feedforward backends (π³, VGGT, MapAnything) and
-//! their stand-ins. Built as a `cdylib` and loaded only when a config names it, so the
+//! `gluemap_adapters` (python/adapters): the feedforward backends (π³ today) and their
+//! stand-ins. Built as a `cdylib` and loaded only when a config names it, so the
 //! `gluemap` binary itself never links libpython:
 //!
 //! ```toml
@@ -251,5 +251,5 @@ impl LocalReconstructorPlugin for PythonBackend {
 gluemap_core::export_local_reconstructor_plugin!(
     PythonBackend,
     c"python",
-    c"Python bridge: a gluemap_adapters adapter (today the standin-gt stand-in) in an embedded interpreter"
+    c"Python bridge: a gluemap_adapters adapter (pi3, and the stand-ins standin-pi3, standin-gt) in an embedded interpreter"
 );

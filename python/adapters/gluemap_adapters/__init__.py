@@ -20,7 +20,9 @@ import importlib
 
 # name -> (module, class)
 ADAPTERS = {
+    "pi3": ("gluemap_adapters.pi3", "Pi3Adapter"),
     "standin-gt": ("gluemap_adapters.standin", "GroundTruthStandIn"),
+    "standin-pi3": ("gluemap_adapters.pi3", "StandInPi3Adapter"),
 }
 
 
