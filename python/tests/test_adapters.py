@@ -1,6 +1,6 @@
 """Tests of the adapter package python/adapters (gluemap_adapters), the code the Python bridge
-runs: π³'s preprocessing, focal recovery and output conversion driven by the STAND-IN π³
-network, the out-of-memory split, the errors of a backend that cannot run here, and the
+runs: the π³, VGGT and MapAnything adapters' preprocessing and output conversion (π³'s focal
+recovery, VGGT's pose encoding, MapAnything's views) driven by their STAND-IN networks, the out-of-memory split, the errors of a backend that cannot run here, and the
 doctor's report. Scenes come from the installed wheel's ``gluemap.synth``.
 
     python -m unittest discover -s python/tests -v
@@ -86,7 +86,11 @@ class PreprocessTest(unittest.TestCase):
         self.assertIsNone(recover_focal_shift(points, np.zeros(z.shape, bool), lay))
 
 
-class StandInPi3Test(unittest.TestCase):
+# The feedforward adapters whose conversion code the stand-in networks drive.
+STANDIN_NETWORKS = ("standin-pi3", "standin-vggt", "standin-mapanything")
+
+
+class StandInNetworkTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.tmp = tempfile.TemporaryDirectory()
@@ -112,39 +116,44 @@ class StandInPi3Test(unittest.TestCase):
             self.assertEqual(depth.shape[1] if w > h else depth.shape[0], 518)
 
     def test_landscape_images_with_anisotropic_resize(self):
-        adapter = create_local_reconstructor("standin-pi3", {"scene": self.landscape})
         images = star_images(self.landscape, 6)
-        members = adapter.reconstruct_star(images)
-        self.assertEqual([m["image_id"] for m in members], [im["image_id"] for im in images])
-        self.check_against_ground_truth(self.landscape, members)
-        # Depth back on the original image: network pixel centre → original pixel → its depth.
         gt = np.load(os.path.join(self.landscape, "depth", images[2]["name"] + ".npy"))
         rows = np.floor((np.arange(392) + 0.5) * 300 / 392).astype(int)
         cols = np.floor((np.arange(518) + 0.5) * 400 / 518).astype(int)
         expected = gt[np.ix_(rows, cols)]
-        got = members[2]["depth"]
         valid = expected > 0
-        self.assertTrue(np.array_equal(got > 0, valid))
-        self.assertLess(np.abs(got[valid] - expected[valid]).max(), 1e-5 * expected[valid].max())
+        for name in STANDIN_NETWORKS:
+            with self.subTest(adapter=name):
+                members = create_local_reconstructor(name, {"scene": self.landscape}).reconstruct_star(images)
+                self.assertEqual([m["image_id"] for m in members], [im["image_id"] for im in images])
+                self.check_against_ground_truth(self.landscape, members)
+                # Depth back on the original image: network pixel centre → original pixel → its depth.
+                got = members[2]["depth"]
+                self.assertTrue(np.array_equal(got > 0, valid))
+                self.assertLess(np.abs(got[valid] - expected[valid]).max(), 1e-5 * expected[valid].max())
 
     def test_portrait_images_on_a_square_canvas(self):
-        adapter = create_local_reconstructor("standin-pi3", {"scene": self.portrait})
-        members = adapter.reconstruct_star(star_images(self.portrait, 5))
-        self.check_against_ground_truth(self.portrait, members)
-        self.assertEqual(members[0]["depth"].shape, (518, 392))  # the padding is cut off
+        for name in STANDIN_NETWORKS:
+            with self.subTest(adapter=name):
+                adapter = create_local_reconstructor(name, {"scene": self.portrait})
+                members = adapter.reconstruct_star(star_images(self.portrait, 5))
+                self.check_against_ground_truth(self.portrait, members)
+                self.assertEqual(members[0]["depth"].shape, (518, 392))  # the padding is cut off
 
     def test_out_of_memory_splits_the_star_and_joins_the_halves(self):
         images = star_images(self.landscape, 7)
-        whole = create_local_reconstructor("standin-pi3", {"scene": self.landscape}).reconstruct_star(images)
-        with self.assertLogs("gluemap_adapters", "WARNING") as logs:
-            split = create_local_reconstructor("standin-pi3", {"scene": self.landscape, "oom_above": 4}).reconstruct_star(images)
-        self.assertIn("retrying as two stars of 4 and 4 images", logs.output[0])
-        self.assertEqual(sorted(m["image_id"] for m in split), sorted(m["image_id"] for m in whole))
-        by_id = {m["image_id"]: m for m in split}
-        for m in whole:
-            self.assertLess(np.abs(np.asarray(by_id[m["image_id"]]["translation"]) - m["translation"]).max(), 1e-6)
-        with self.assertRaisesRegex(Exception, r"star of image 1 \(000000.png\), 7 images: out of memory, and again"):
-            create_local_reconstructor("standin-pi3", {"scene": self.landscape, "oom_above": 3}).reconstruct_star(images)
+        for name in STANDIN_NETWORKS:
+            with self.subTest(adapter=name):
+                whole = create_local_reconstructor(name, {"scene": self.landscape}).reconstruct_star(images)
+                with self.assertLogs("gluemap_adapters", "WARNING") as logs:
+                    split = create_local_reconstructor(name, {"scene": self.landscape, "oom_above": 4}).reconstruct_star(images)
+                self.assertIn("retrying as two stars of 4 and 4 images", logs.output[0])
+                self.assertEqual(sorted(m["image_id"] for m in split), sorted(m["image_id"] for m in whole))
+                by_id = {m["image_id"]: m for m in split}
+                for m in whole:
+                    self.assertLess(np.abs(np.asarray(by_id[m["image_id"]]["translation"]) - m["translation"]).max(), 1e-6)
+                with self.assertRaisesRegex(Exception, r"star of image 1 \(000000.png\), 7 images: out of memory, and again"):
+                    create_local_reconstructor(name, {"scene": self.landscape, "oom_above": 3}).reconstruct_star(images)
 
     def test_joining_brings_the_second_half_to_the_first_ones_scale(self):
         images = star_images(self.landscape, 5)
@@ -177,8 +186,9 @@ class UnavailableBackendTest(unittest.TestCase):
         saved = {k: sys.modules.get(k) for k in ("torch", "pi3", "pi3.models", "pi3.models.pi3")}
         try:
             sys.modules["torch"] = None  # import torch raises ImportError
-            with self.assertRaisesRegex(BackendUnavailable, "cannot import torch.*install PyTorch"):
-                create_local_reconstructor("pi3", {"weights": "w.safetensors"})
+            for name in ("pi3", "vggt", "mapanything"):
+                with self.assertRaisesRegex(BackendUnavailable, "cannot import torch.*install PyTorch"):
+                    create_local_reconstructor(name, {"weights": "w.safetensors"})
             sys.modules["torch"] = FakeTorch()
             sys.modules["pi3"] = None
             with self.assertRaisesRegex(BackendUnavailable, "cannot import pi3.models.pi3.*github.com/yyfz/Pi3"):
@@ -203,7 +213,8 @@ class UnavailableBackendTest(unittest.TestCase):
     def test_doctor_reports_each_adapter_and_why_it_cannot_run(self):
         report = doctor.report({"pi3": {"weights": "/nowhere/pi3.safetensors"}})
         by_name = {a["adapter"]: a for a in report["adapters"]}
-        self.assertEqual(set(by_name), {"pi3", "standin-gt", "standin-pi3"})
+        self.assertEqual(set(by_name), {"pi3", "vggt", "mapanything", "standin-gt", "standin-pi3", "standin-vggt",
+                                        "standin-mapanything"})
         self.assertTrue(by_name["standin-pi3"]["usable"] and by_name["standin-pi3"]["standin"])
         pi3 = by_name["pi3"]
         self.assertFalse(pi3["standin"])

@@ -7,7 +7,8 @@
 //!
 //! The π³ adapter's conversion code (resize to 518 px, focal and shift from the point map,
 //! poses from camera-to-world, depth back on the original image) driven by the stand-in π³
-//! network gives the synthetic backend's result to float32 precision; a star that runs out of
+//! network gives the synthetic backend's result to float32 precision, and so do the VGGT
+//! (pose encoding) and MapAnything (per-view camera-to-world) adapters with theirs; a star that runs out of
 //! memory is split in two and joined (same result), or fails naming the star; the real π³
 //! without PyTorch stops the run at validation (exit 2).
 
@@ -158,7 +159,7 @@ fn standin_through_the_bridge_matches_the_synthetic_backend() {
 
     // An unknown adapter and a missing scene stop the run before any work (exit 2).
     for (name, local, needle) in [
-        ("bad_adapter", bridge_local("").replace("standin-gt", "nope"), "known adapters: pi3, standin-gt"),
+        ("bad_adapter", bridge_local("").replace("standin-gt", "nope"), "known adapters: mapanything, pi3, standin-gt"),
         ("bad_scene", bridge_local("").replace("scene = \"scene\"", "scene = \"missing\""), "no ground-truth model"),
     ] {
         let cfg = config(d, name, &local, &plugins);
@@ -263,21 +264,24 @@ fn pi3_adapter_with_the_standin_network_matches_the_synthetic_backend() {
         "",
     );
     let py = config(d, "py", &pi3("standin-pi3", ""), &plugins);
+    // The VGGT and MapAnything adapters' conversions (pose encoding, camera-to-world views).
+    let vggt = config(d, "vggt", &pi3("standin-vggt", ""), &plugins);
+    let mapanything = config(d, "mapanything", &pi3("standin-mapanything", ""), &plugins);
     // Out of memory above 4 frames: the 5–7-image stars run as two halves and are joined.
     let split = config(d, "split", &pi3("standin-pi3", "oom_above = 4"), &plugins);
-    for cfg in [&syn, &py, &split] {
+    for cfg in [&syn, &py, &vggt, &mapanything, &split] {
         let o = run_gluemap(&["-q", "--config", cfg.to_str().unwrap()]);
         assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
     }
-    let (a, b, c) =
-        (star_summaries(&d.join("out_syn")), star_summaries(&d.join("out_py")), star_summaries(&d.join("out_split")));
+    let a = star_summaries(&d.join("out_syn"));
     assert!(a.len() >= 10, "{} stars", a.len());
     assert!(a.iter().any(|s| s.1.len() > 4), "no star large enough to be split");
-    assert_same_stars_f32(&a, &b);
-    assert_same_models_f32(&d.join("out_syn"), &d.join("out_py"));
-    assert_eq!(report(&d.join("out_py"))["evaluation"]["registered"], 12);
-    assert_same_stars_f32(&a, &c);
-    assert_same_models_f32(&d.join("out_syn"), &d.join("out_split"));
+    for run in ["py", "vggt", "mapanything", "split"] {
+        let out = d.join(format!("out_{run}"));
+        assert_same_stars_f32(&a, &star_summaries(&out));
+        assert_same_models_f32(&d.join("out_syn"), &out);
+        assert_eq!(report(&out)["evaluation"]["registered"], 12, "{run}");
+    }
 
     // Out of memory on the halves too: the star fails with a message naming it; no crash.
     let fail = config(d, "oom", &pi3("standin-pi3", "oom_above = 3"), &plugins);

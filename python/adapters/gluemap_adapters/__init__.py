@@ -21,8 +21,12 @@ import importlib
 # name -> (module, class)
 ADAPTERS = {
     "pi3": ("gluemap_adapters.pi3", "Pi3Adapter"),
+    "vggt": ("gluemap_adapters.vggt", "VGGTAdapter"),
+    "mapanything": ("gluemap_adapters.mapanything", "MapAnythingAdapter"),
     "standin-gt": ("gluemap_adapters.standin", "GroundTruthStandIn"),
     "standin-pi3": ("gluemap_adapters.pi3", "StandInPi3Adapter"),
+    "standin-vggt": ("gluemap_adapters.vggt", "StandInVGGTAdapter"),
+    "standin-mapanything": ("gluemap_adapters.mapanything", "StandInMapAnythingAdapter"),
 }
 
 

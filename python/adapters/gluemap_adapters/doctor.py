@@ -56,6 +56,8 @@ def _weights(options, base_dir):
 # The upstream package each learned adapter imports, and where to get it.
 UPSTREAM_MODULES = {
     "pi3": ("pi3.models.pi3", "github.com/yyfz/Pi3 @ 11e5fa3"),
+    "vggt": ("vggt.models.vggt", "github.com/facebookresearch/vggt @ 62c6f8d"),
+    "mapanything": ("mapanything.models", "github.com/facebookresearch/map-anything @ 6b0d13f"),
 }
 
 

@@ -26,33 +26,12 @@ nothing is downloaded); ``source`` (an upstream checkout to import from, else th
 
 import numpy as np
 
-from .colmap_text import matrix_to_quat
+from .feedforward import FeedforwardAdapter, member, rigid
 from .focal import recover_focal_shift
-from .preprocess import LONG_SIDE, PATCH, canvas_batch, load_rgb, star_layouts
-from .runtime import (
-    BackendUnavailable,
-    add_source,
-    autocast_dtype,
-    choose_device,
-    import_torch,
-    import_upstream,
-    load_state_dict_file,
-    resolve_weights,
-    to_numpy,
-)
-from .star_split import reconstruct_splitting_on_oom
+from .preprocess import LONG_SIDE
+from .runtime import BackendUnavailable, autocast_dtype, load_torch_model, run_under_autocast, to_numpy
 
 UPSTREAM = "github.com/yyfz/Pi3 @ 11e5fa3"
-
-
-def nearest_rotation(m):
-    """The rotation closest to ``m`` (Frobenius), by SVD."""
-    u, _, vt = np.linalg.svd(m)
-    r = u @ vt
-    if np.linalg.det(r) < 0:
-        u[:, -1] *= -1
-        r = u @ vt
-    return r
 
 
 def members_from_pi3_outputs(images, layouts, outputs, conf_threshold=0.1):
@@ -62,8 +41,7 @@ def members_from_pi3_outputs(images, layouts, outputs, conf_threshold=0.1):
     poses = outputs["camera_poses"][0].astype(np.float64)
     if local_points.shape[0] != len(images) or poses.shape[0] != len(images):
         raise ValueError(f"π³ returned {local_points.shape[0]} frames for a star of {len(images)} images")
-    p0 = poses[0].copy()
-    p0[:3, :3] = nearest_rotation(p0[:3, :3])
+    p0 = rigid(poses[0][:3, :3], poses[0][:3, 3])
     members = []
     for k, (im, lay) in enumerate(zip(images, layouts)):
         points = lay.content_hwc(local_points[k])
@@ -77,22 +55,12 @@ def members_from_pi3_outputs(images, layouts, outputs, conf_threshold=0.1):
             focal, shift = fit
         z = points[..., 2].astype(np.float64) + shift
         z = np.where(mask & np.isfinite(z) & (z > 0), z, 0.0)
-        pk = poses[k].copy()
-        pk[:3, :3] = nearest_rotation(pk[:3, :3])
-        cam_from_star = np.linalg.inv(pk) @ p0
-        members.append({
-            "image_id": im["image_id"],
-            "rotation_wxyz": matrix_to_quat(nearest_rotation(cam_from_star[:3, :3])).tolist(),
-            "translation": cam_from_star[:3, 3].tolist(),
-            "focal_length": float(focal),
-            "overlap": 1.0,
-            "depth": np.ascontiguousarray(z, dtype=np.float32),
-            "confidence": np.ascontiguousarray(confidence, dtype=np.float32),
-        })
+        cam_from_star = np.linalg.inv(rigid(poses[k][:3, :3], poses[k][:3, 3])) @ p0
+        members.append(member(im["image_id"], cam_from_star, focal, z, confidence))
     return members
 
 
-class Pi3Adapter:
+class Pi3Adapter(FeedforwardAdapter):
     """The real π³: upstream code and weights the user installed; CUDA when present."""
 
     name = "pi3"
@@ -100,29 +68,16 @@ class Pi3Adapter:
     def __init__(self, weights=None, hf_repo=None, source=None, variant="pi3", device="auto", conf_threshold=0.1,
                  long_side=LONG_SIDE, base_dir=""):
         what = f"{self.name} ({UPSTREAM})"
-        self.torch = import_torch(what)
-        add_source(source, base_dir)
         hint = "install it (pip install git+https://github.com/yyfz/Pi3) or set [local.options] source to a checkout"
         if variant == "pi3":
-            cls = import_upstream("pi3.models.pi3", what, hint).Pi3
+            cls = self._open_upstream(what, "pi3.models.pi3", hint, source, device, base_dir).Pi3
             make, strict = cls, True
         elif variant == "pi3x":
-            cls = import_upstream("pi3.models.pi3x", what, hint).Pi3X
+            cls = self._open_upstream(what, "pi3.models.pi3x", hint, source, device, base_dir).Pi3X
             make, strict = (lambda: cls(use_multimodal=False)), False
         else:
             raise BackendUnavailable(f"{what}: variant = {variant!r}: use \"pi3\" or \"pi3x\"")
-        self.device = choose_device(self.torch, device, what)
-        if weights:
-            path = resolve_weights(weights, base_dir, what)  # before building a 1B-parameter model
-            model = make()
-            model.load_state_dict(load_state_dict_file(self.torch, path), strict=strict)
-        elif hf_repo:
-            try:
-                model = cls.from_pretrained(hf_repo, local_files_only=True)
-            except Exception as e:  # noqa: BLE001 - huggingface_hub raises several types
-                raise BackendUnavailable(f"{what}: {hf_repo} is not in the local Hugging Face cache ({e})") from e
-        else:
-            raise BackendUnavailable(f"{what}: set [local.options] weights (a local checkpoint) or hf_repo (already cached)")
+        model = load_torch_model(what, self.torch, cls, make, weights, hf_repo, base_dir, strict)
         self.model = model.to(self.device).eval()
         self.dtype = autocast_dtype(self.torch, self.device)
         self.conf_threshold = float(conf_threshold)
@@ -130,28 +85,16 @@ class Pi3Adapter:
 
     def forward(self, batch):
         """π³ on one star's ``(N, 3, H, W)`` canvas batch; outputs as numpy."""
-        torch = self.torch
-        imgs = torch.from_numpy(batch)[None].to(self.device)
-        with torch.no_grad():
-            if self.dtype is not None:
-                with torch.amp.autocast("cuda", dtype=self.dtype):
-                    out = self.model(imgs)
-            else:
-                out = self.model(imgs)
+        imgs = self.torch.from_numpy(batch)[None].to(self.device)
+        out = run_under_autocast(self.torch, self.dtype, lambda: self.model(imgs))
         return {k: to_numpy(out[k]) for k in ("local_points", "conf", "camera_poses")}
 
-    def _infer(self, images):
-        pixels = [load_rgb(im["path"]) for im in images]
-        layouts, canvas = star_layouts([p.size for p in pixels], self.long_side, PATCH)
-        outputs = self.forward(canvas_batch(pixels, layouts, canvas))
+    def members(self, images, layouts, outputs):
         return members_from_pi3_outputs(images, layouts, outputs, self.conf_threshold)
-
-    def reconstruct_star(self, images):
-        return reconstruct_splitting_on_oom(self._infer, images)
 
 
 class StandInPi3Adapter(Pi3Adapter):
-    """``standin-pi3``: the π³ adapter's whole conversion path driven by the STAND-IN model of
+    """``standin-pi3``: the π³ adapter's whole conversion path driven by the STAND-IN network of
     :mod:`gluemap_adapters.standins.pi3` (outputs from a ``gluemap synth`` scene's ground
     truth). For tests of the bridge; never a default, never reported as π³."""
 

@@ -95,3 +95,32 @@ def release_cuda_memory():
     torch = sys.modules.get("torch")
     if torch is not None and torch.cuda.is_available():
         torch.cuda.empty_cache()
+
+
+def load_torch_model(what, torch, cls, make, weights, hf_repo, base_dir, strict=True):
+    """The upstream model, from a local checkpoint (``weights``: a ``.safetensors`` / ``.pth``
+    file whose state dict goes into ``make()``, or a folder ``cls.from_pretrained`` reads) or
+    from the user's own Hugging Face cache (``hf_repo``, ``local_files_only``). The weights are
+    checked before the model is built."""
+    if weights:
+        path = resolve_weights(weights, base_dir, what)
+        if os.path.isdir(path):
+            return cls.from_pretrained(path)
+        model = make()
+        model.load_state_dict(load_state_dict_file(torch, path), strict=strict)
+        return model
+    if hf_repo:
+        try:
+            return cls.from_pretrained(hf_repo, local_files_only=True)
+        except Exception as e:  # noqa: BLE001 - huggingface_hub raises several types
+            raise BackendUnavailable(f"{what}: {hf_repo} is not in the local Hugging Face cache ({e})") from e
+    raise BackendUnavailable(f"{what}: set [local.options] weights (a local checkpoint) or hf_repo (already cached)")
+
+
+def run_under_autocast(torch, dtype, fn):
+    """``fn()`` without gradients, under CUDA autocast to ``dtype`` when given."""
+    with torch.no_grad():
+        if dtype is None:
+            return fn()
+        with torch.amp.autocast("cuda", dtype=dtype):
+            return fn()
