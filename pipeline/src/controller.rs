@@ -23,7 +23,7 @@ use std::time::Instant;
 use gluemap_core::estimators::motion_averaging::{merge_stars, MergeOptions};
 use gluemap_core::estimators::star::{LocalStar, StarImage, StarSet};
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
-use gluemap_core::pipeline::config::{PipelineConfig, EXPORT_FORMATS, TRACK_KINDS};
+use gluemap_core::pipeline::config::{PipelineConfig, EXPORT_FORMATS, LOCAL_EXECUTION_KEYS, TRACK_KINDS};
 use gluemap_core::pipeline::stages::{PairEvidence, Star};
 use gluemap_core::plugin::{LocalReconstructorArgs, PluginKind, PluginRegistry};
 use gluemap_core::scene::{CameraId, CameraModelId, CorrespondenceGraph, ImageId, Reconstruction};
@@ -131,8 +131,29 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
     // An unknown backend is refused with the known names; a plugin backend (e.g. the Python
     // bridge) is created once here so that a missing package, adapter or weights file stops the
     // run before any work (exit 2). Built-ins are created when the local stage runs.
+    if !["local", "ray"].contains(&cfg.local.executor.as_str()) {
+        return Err(PipelineError::bad(format!(
+            "[local] executor = \"{}\": known values are local, ray",
+            cfg.local.executor
+        )));
+    }
+    if cfg.local.executor == "ray" {
+        if !registry.is_dynamic(PluginKind::LocalReconstructor, &cfg.local.backend) || cfg.local.backend != "python" {
+            return Err(PipelineError::bad(format!(
+                "[local] executor = \"ray\" runs Python adapters as Ray tasks: it needs backend = \"python\" (the Python bridge), not \"{}\"",
+                cfg.local.backend
+            )));
+        }
+        if !(cfg.local.ray_gpus_per_star >= 0.0 && cfg.local.ray_gpus_per_star.is_finite()) {
+            return Err(PipelineError::bad(format!(
+                "[local] ray_gpus_per_star = {}: must be ≥ 0",
+                cfg.local.ray_gpus_per_star
+            )));
+        }
+    }
+    let backend_options = cfg.local.backend_options();
     let args = LocalReconstructorArgs {
-        options: &cfg.local.options,
+        options: &backend_options,
         base_dir: &cfg.base_dir,
         seed: cfg.run.seed,
         correspondences: None,
@@ -284,7 +305,13 @@ fn prepare_output(out: &Path, identity: &RunIdentity) -> Result<(), PipelineErro
 /// The TOML text of the named config sections (what a stage reads), for its key.
 fn config_hash(cfg: &PipelineConfig, sections: &[&str], extra: &[(&str, String)]) -> String {
     let table = PipelineConfig::defaults_table();
-    let current = toml::Table::try_from(cfg).unwrap_or(table);
+    let mut current = toml::Table::try_from(cfg).unwrap_or(table);
+    // Where stars run does not change what they are: a run resumes on either executor.
+    if let Some(toml::Value::Table(local)) = current.get_mut("local") {
+        for k in LOCAL_EXECUTION_KEYS {
+            local.remove(*k);
+        }
+    }
     let mut h = Hasher::default();
     for s in sections {
         h.update_str(s);
@@ -825,8 +852,9 @@ impl Run<'_> {
         let stars_dir = stage_cache.path("stars");
         cache::create_dir(&stars_dir)?;
         let images_dir = (!cfg.run.images.as_os_str().is_empty()).then(|| cfg.resolve(&cfg.run.images));
+        let backend_options = cfg.local.backend_options();
         let args = LocalReconstructorArgs {
-            options: &cfg.local.options,
+            options: &backend_options,
             base_dir: &cfg.base_dir,
             seed: cfg.run.seed,
             correspondences: Some(graph),
@@ -842,8 +870,12 @@ impl Run<'_> {
         let file_of = |star: &Star| stars_dir.join(format!("{}.json", star.center().unwrap_or(0)));
         // Each star is written as it completes; stars run on their own worker threads
         // (`workers`: a star's one-thread BA pool must not nest other stars on its stack).
+        // On Ray, as many stars in flight as there are actors (they wait on the cluster, not on
+        // this machine's cores).
+        let workers =
+            if cfg.local.executor == "ray" { self.threads.max(cfg.local.ray_workers as usize) } else { self.threads };
         let results: Vec<Result<LocalStarResult, (ImageId, String)>> =
-            crate::workers::map_on_workers(&vg.stars, self.threads, |star| {
+            crate::workers::map_on_workers(&vg.stars, workers, |star| {
                 let center = star.center().unwrap_or(0);
                 let path = file_of(star);
                 if let Ok(c) = cache::read_json::<CachedStar>(&path) {

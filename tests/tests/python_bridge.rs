@@ -10,13 +10,14 @@
 //! network gives the synthetic backend's result to float32 precision, and so do the VGGT
 //! (pose encoding) and MapAnything (per-view camera-to-world) adapters with theirs; a star that runs out of
 //! memory is split in two and joined (same result), or fails naming the star; the real π³
-//! without PyTorch stops the run at validation (exit 2).
+//! without PyTorch stops the run at validation (exit 2). `[local] executor = "ray"` on a local Ray
+//! instance writes the same star cache as a local run, and either resumes the other's.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use gluemap_interop::model::read_components;
-use gluemap_tests::{repo_root, require_pycolmap, run_gluemap};
+use gluemap_tests::{repo_root, require_pycolmap, run_gluemap, under_ci};
 
 /// `libgluemap_python_bridge.so` of the calling test's profile: the one `cargo test
 /// --workspace` built (in `deps/`), else built here once (`cargo test -p
@@ -348,4 +349,102 @@ fn doctor_reports_the_bridge_and_whether_each_adapter_can_run() {
     // A config that cannot be read: exit 2.
     let o = run_gluemap(&["doctor", "--config", tmp.path().join("none.toml").to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
+}
+
+/// Every star file of a run's local-stage cache (name → bytes).
+fn star_files(out: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(out.join("cache/local/stars"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).unwrap()))
+        .collect();
+    files.sort();
+    files
+}
+
+/// Running Ray processes (its raylet, GCS server and `ray::` workers and agents).
+fn ray_processes() -> usize {
+    let out = Command::new("ps").args(["-eo", "args"]).output().expect("ps");
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter(|l| l.starts_with("ray::") || l.contains("/raylet") || l.contains("gcs_server"))
+        .count()
+}
+
+#[test]
+fn ray_executor_writes_the_cache_a_local_run_writes_and_either_resumes_the_other() {
+    let test = "ray_executor_writes_the_cache_a_local_run_writes_and_either_resumes_the_other";
+    let Some(python) = require_pycolmap(test) else { return };
+    // Ray comes from PyPI into the project's venv (.ci/run installs it).
+    let has_ray = Command::new(&python).args(["-c", "import ray"]).status().is_ok_and(|s| s.success());
+    if !has_ray {
+        if under_ci() {
+            panic!(
+                "{test}: ray is required under CI (.ci/run installs it into .venv) but {} cannot import it",
+                python.display()
+            );
+        }
+        eprintln!("SKIPPED {test}: {} cannot import ray (pip install ray, or run .ci/run once)", python.display());
+        return;
+    }
+    let ray_before = ray_processes();
+    let so = bridge();
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    synth_turntable(d, 12, "777x588");
+    let plugins = format!("[plugins]\nload = [\"{}\"]", so.display());
+    let local = |executor: &str| {
+        format!(
+            "backend = \"python\"\n{executor}\n[local.options]\nadapter = \"standin-pi3\"\nscene = \"scene\"\npython_executable = \"{}\"",
+            python.display()
+        )
+    };
+    // A local Ray instance started by the bridge, CPU actors (no GPU here).
+    let ray = "executor = \"ray\"\nray_gpus_per_star = 0.0\nray_workers = 2";
+    let on_ray = config(d, "ray", &local(ray), &plugins);
+    let here = config(d, "here", &local(""), &plugins);
+    for cfg in [&on_ray, &here] {
+        let o = run_gluemap(&["-q", "--config", cfg.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let (r, h) = (d.join("out_ray"), d.join("out_here"));
+    let files = star_files(&r);
+    assert!(files.len() >= 10, "{} stars", files.len());
+    assert_eq!(files, star_files(&h), "the same stars on Ray and here give identical caches");
+    let manifest = |out: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(out.join("cache/local/manifest.json")).unwrap()).unwrap()
+    };
+    assert_eq!(manifest(&r)["key"], manifest(&h)["key"], "the executor is not part of the stage's cache key");
+
+    // An interrupted run (stage not complete, half of its stars missing) resumes on the other
+    // executor: only the missing stars are computed, and the cache ends up the same.
+    for (out, other) in [(&r, &here), (&h, &on_ray)] {
+        let mut m = manifest(out);
+        m["complete"] = serde_json::Value::Bool(false);
+        std::fs::write(out.join("cache/local/manifest.json"), serde_json::to_vec(&m).unwrap()).unwrap();
+        for (name, _) in files.iter().step_by(2) {
+            std::fs::remove_file(out.join("cache/local/stars").join(name)).unwrap();
+        }
+        let text = std::fs::read_to_string(other).unwrap().replace(
+            &format!("output = \"out_{}\"", other.file_stem().unwrap().to_string_lossy()),
+            &format!("output = \"{}\"", out.file_name().unwrap().to_string_lossy()),
+        );
+        let resume = d.join(format!("resume_{}.toml", out.file_name().unwrap().to_string_lossy()));
+        std::fs::write(&resume, text).unwrap();
+        let o = Command::new(gluemap_tests::gluemap_binary())
+            .args(["-q", "--config", resume.to_str().unwrap()])
+            .env("GLUEMAP_BRIDGE_TIMING", "1")
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(0), "{err}");
+        let computed = err.lines().filter(|l| l.starts_with("python bridge standin-pi3: star of")).count();
+        assert_eq!(computed, files.len().div_ceil(2), "only the missing stars are computed: {err}");
+        assert_eq!(star_files(out), files);
+        assert_eq!(manifest(out)["complete"], true);
+    }
+    // No Ray process outlives gluemap (the bridge closes the executor, which shuts down the Ray
+    // instance it started).
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    assert_eq!(ray_processes(), ray_before, "Ray processes left behind");
 }

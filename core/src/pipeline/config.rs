@@ -199,10 +199,40 @@ pub struct LocalConfig {
     pub covisibility_stride: u32,
     /// Virtual points kept per star (from the centre's depth; `estimators::virtual_tracks`).
     pub virtual_points_per_star: u32,
+    /// Where stars run: `local` (this process) or `ray` (Ray tasks on a cluster; the Python
+    /// backend only). Not part of the stage's cache key: either executor resumes the other's run.
+    pub executor: String,
+    /// Ray cluster address (`""`: start a local Ray instance; `"auto"`; `"host:port"`).
+    pub ray_address: String,
+    /// GPUs each Ray star actor holds (1: one GPU per star in flight; 0 for CPU-only clusters).
+    pub ray_gpus_per_star: f64,
+    /// Ray actors, and stars in flight (0: as many as the cluster's GPUs allow).
+    pub ray_workers: u32,
     /// Tracker-specific options, passed to the tracker plugin unchanged.
     pub tracker_options: toml::Table,
     /// Backend-specific options, passed through to the plugin unchanged.
     pub options: toml::Table,
+}
+
+/// `[local]` keys that choose where stars run, not what they produce: left out of the local
+/// stage's cache key.
+pub const LOCAL_EXECUTION_KEYS: &[&str] = &["executor", "ray_address", "ray_gpus_per_star", "ray_workers"];
+
+impl LocalConfig {
+    /// The options the backend plugin is created with: `[local.options]`, plus an `executor`
+    /// table (`kind = "ray"`, `address`, `gpus_per_star`, `workers`) when `executor = "ray"`.
+    pub fn backend_options(&self) -> toml::Table {
+        let mut options = self.options.clone();
+        if self.executor == "ray" {
+            let mut executor = toml::Table::new();
+            executor.insert("kind".into(), toml::Value::String("ray".into()));
+            executor.insert("address".into(), toml::Value::String(self.ray_address.clone()));
+            executor.insert("gpus_per_star".into(), toml::Value::Float(self.ray_gpus_per_star));
+            executor.insert("workers".into(), toml::Value::Integer(i64::from(self.ray_workers)));
+            options.insert("executor".into(), toml::Value::Table(executor));
+        }
+        options
+    }
 }
 
 impl Default for LocalConfig {
@@ -216,6 +246,10 @@ impl Default for LocalConfig {
             covisibility_threshold_px: 4.0,
             covisibility_stride: 2,
             virtual_points_per_star: 100,
+            executor: "local".into(),
+            ray_address: String::new(),
+            ray_gpus_per_star: 1.0,
+            ray_workers: 0,
             tracker_options: toml::Table::new(),
             options: toml::Table::new(),
         }
@@ -441,6 +475,10 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("local", "covisibility_threshold_px", "Round-trip threshold of the depth-consistency test, in pixels of the depth map (paper: 4 at 518 px)."),
     ("local", "covisibility_stride", "The depth-consistency test of non-centre views runs on every n-th pixel in x and y (1: all; the centre's always runs on all)."),
     ("local", "virtual_points_per_star", "Virtual points kept per star from the centre's depth (paper: about 100); 0: none."),
+    ("local", "executor", "Where stars run: local (this process) or ray (Ray tasks on a cluster, one actor per GPU; the Python backend only; results go to the same cache, so a run resumes on either)."),
+    ("local", "ray_address", "Ray cluster to use with executor = \"ray\": empty starts a local Ray instance; \"auto\" or \"host:port\" joins a running cluster."),
+    ("local", "ray_gpus_per_star", "GPUs per Ray star actor (1: one GPU each; 0 for a CPU-only cluster)."),
+    ("local", "ray_workers", "Ray actors and stars in flight (0: as many as the cluster's GPUs allow, at least [run] threads in flight)."),
     ("local", "tracker_options", "Tracker-specific options, passed to the tracker unchanged (synthetic: num_queries, noise_px, dropout, outlier_fraction, occlusion_rel, depth_max_side, seed)."),
     ("local", "options", "Backend-specific options, passed to the plugin unchanged."),
     ("motion_averaging", "", "Intrinsics, rotation and similarity averaging (paper Sec. 3.3)."),

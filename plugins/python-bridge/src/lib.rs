@@ -110,8 +110,9 @@ impl PluginState for PythonBackend {
         let mut front: Vec<String> =
             strings(config, "python_path")?.iter().map(|p| resolve(p).to_string_lossy().into_owned()).collect();
         front.push(default_adapters_dir().to_string_lossy().into_owned());
-        let back = match config.get("python_executable").and_then(|v| v.as_str()) {
-            Some(exe) => sys_path_of(&resolve(exe))?,
+        let executable = config.get("python_executable").and_then(|v| v.as_str()).map(resolve);
+        let back = match &executable {
+            Some(exe) => sys_path_of(exe)?,
             None => Vec::new(),
         };
         let mut options = config.clone();
@@ -122,7 +123,15 @@ impl PluginState for PythonBackend {
         promote_libpython()?;
         Python::initialize();
         Python::attach(|py| -> PyResult<Self> {
-            let sys_path = py.import("sys")?.getattr("path")?;
+            let sys = py.import("sys")?;
+            // Embedded, `sys.executable` is the host program: subprocesses Python starts (Ray's
+            // workers, multiprocessing) must run the configured environment's interpreter.
+            if let Some(exe) = &executable {
+                let exe = exe.to_string_lossy().into_owned();
+                sys.setattr("executable", &exe)?;
+                sys.setattr("_base_executable", &exe)?;
+            }
+            let sys_path = sys.getattr("path")?;
             for p in front.iter().rev() {
                 sys_path.call_method1("insert", (0, p))?;
             }
@@ -136,6 +145,21 @@ impl PluginState for PythonBackend {
             Ok(Self { adapter: obj.unbind(), name: adapter.clone() })
         })
         .map_err(|e| Python::attach(|py| format!("python adapter {adapter}: {}", describe(py, &e))))
+    }
+}
+
+/// The adapter's `close()`, when it has one (the Ray executor stops its actors and the Ray
+/// instance it started), when gluemap destroys the backend.
+impl Drop for PythonBackend {
+    fn drop(&mut self) {
+        Python::attach(|py| {
+            let adapter = self.adapter.bind(py);
+            if adapter.hasattr("close").unwrap_or(false) {
+                if let Err(e) = adapter.call_method0("close") {
+                    eprintln!("python adapter {}: close() failed: {}", self.name, describe(py, &e));
+                }
+            }
+        });
     }
 }
 

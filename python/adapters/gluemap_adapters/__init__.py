@@ -32,8 +32,16 @@ ADAPTERS = {
 
 def create_local_reconstructor(name, options):
     """The adapter ``name`` built from its options dict (``[local.options]`` minus the bridge's
-    own keys, plus ``base_dir``, the config file's folder)."""
+    own keys, plus ``base_dir``, the config file's folder). With an ``executor`` entry of kind
+    ``"ray"`` (gluemap adds it for ``[local] executor = "ray"``) the stars run on a Ray
+    cluster (:mod:`gluemap_adapters.ray_executor`)."""
     if name not in ADAPTERS:
         raise ValueError(f"unknown adapter {name!r}; known adapters: {', '.join(sorted(ADAPTERS))}")
+    options = dict(options)
+    executor = options.pop("executor", None)
+    if executor and executor.get("kind") == "ray":
+        from .ray_executor import RayExecutor
+
+        return RayExecutor(name, options, executor)
     module, cls = ADAPTERS[name]
     return getattr(importlib.import_module(module), cls)(**options)
