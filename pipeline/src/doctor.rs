@@ -80,16 +80,20 @@ fn resolve(base: &Path, p: &str) -> PathBuf {
     }
 }
 
-/// The interpreter: `--python`, else the config's `python_executable`, else `$VIRTUAL_ENV`'s,
+/// The interpreter: `--python`, else the config's `python_executable` (`[local.options]`, then
+/// `[retrieval.options]`), else `$VIRTUAL_ENV`'s,
 /// else `python3` on PATH.
 fn choose_python(inputs: &DoctorInputs<'_>) -> (PathBuf, String) {
     if let Some(p) = &inputs.python {
         return (p.clone(), "--python".into());
     }
-    if let (Some(cfg), Some(exe)) =
-        (inputs.config, python_options(inputs.config).and_then(|o| o.get("python_executable")).and_then(|v| v.as_str()))
-    {
-        return (resolve(&cfg.base_dir, exe), "[local.options] python_executable".into());
+    if let Some(cfg) = inputs.config {
+        let retrieval = (cfg.retrieval.retriever == "python").then_some(&cfg.retrieval.options);
+        for (section, opts) in [("local", python_options(Some(cfg))), ("retrieval", retrieval)] {
+            if let Some(exe) = opts.and_then(|o| o.get("python_executable")).and_then(|v| v.as_str()) {
+                return (resolve(&cfg.base_dir, exe), format!("[{section}.options] python_executable"));
+            }
+        }
     }
     if let Some(venv) = std::env::var_os("VIRTUAL_ENV") {
         return (PathBuf::from(venv).join("bin").join("python"), "$VIRTUAL_ENV".into());
@@ -103,7 +107,16 @@ fn probe_python(inputs: &DoctorInputs<'_>) -> PythonCheck {
     let (executable, chosen_by) = choose_python(inputs);
     let mut path: Vec<PathBuf> = Vec::new();
     let mut options = serde_json::Map::new();
-    if let (Some(cfg), Some(opts)) = (inputs.config, python_options(inputs.config)) {
+    // The options of every Python slot the config uses (`[local.options]`, `[retrieval.options]`).
+    let slots = inputs.config.map_or_else(Vec::new, |c| {
+        let mut v: Vec<&toml::Table> = python_options(Some(c)).into_iter().collect();
+        if c.retrieval.retriever == "python" {
+            v.push(&c.retrieval.options);
+        }
+        v
+    });
+    for opts in slots {
+        let Some(cfg) = inputs.config else { break };
         match opts.get("python_path") {
             Some(toml::Value::String(s)) => path.push(resolve(&cfg.base_dir, s)),
             Some(toml::Value::Array(a)) => {
@@ -161,8 +174,10 @@ fn embedded_libpython(so: &Path) -> Option<String> {
 }
 
 fn find_bridge(plugins: &[PluginCheck]) -> BridgeCheck {
-    let loaded =
-        plugins.iter().find(|p| p.name == "python" && p.origin != "built-in").map(|p| PathBuf::from(&p.origin));
+    let loaded = plugins
+        .iter()
+        .find(|p| p.name == "python" && p.slot == "local-reconstructor" && p.origin != "built-in")
+        .map(|p| PathBuf::from(&p.origin));
     let beside_exe = || {
         let exe = std::env::current_exe().ok()?;
         let dir = exe.parent()?;
@@ -200,15 +215,20 @@ pub fn diagnose(inputs: &DoctorInputs<'_>) -> DoctorReport {
 }
 
 impl DoctorReport {
-    /// `(adapter, usable, reasons)` of the Python adapters, empty when the probe failed.
-    pub fn adapters(&self) -> Vec<(String, bool, Vec<String>)> {
+    /// `(slot, adapter, usable, reasons)` of the Python adapters, empty when the probe failed.
+    pub fn adapters(&self) -> Vec<(String, String, bool, Vec<String>)> {
         let Some(list) = self.python.report.as_ref().and_then(|r| r["adapters"].as_array()) else { return Vec::new() };
         list.iter()
             .map(|a| {
                 let reasons = a["reasons"]
                     .as_array()
                     .map_or_else(Vec::new, |r| r.iter().filter_map(|x| x.as_str().map(str::to_owned)).collect());
-                (a["adapter"].as_str().unwrap_or("?").to_string(), a["usable"].as_bool().unwrap_or(false), reasons)
+                (
+                    a["slot"].as_str().unwrap_or("?").to_string(),
+                    a["adapter"].as_str().unwrap_or("?").to_string(),
+                    a["usable"].as_bool().unwrap_or(false),
+                    reasons,
+                )
             })
             .collect()
     }
@@ -266,11 +286,12 @@ impl DoctorReport {
             let _ = writeln!(s, "  not usable: {problem}");
         }
         if let Some(list) = py.report.as_ref().and_then(|r| r["adapters"].as_array()) {
-            let _ = writeln!(s, "python adapters ([local] backend = \"python\", [local.options] adapter = …):");
+            let _ = writeln!(s, "python adapters (`adapter = …` in [local.options] or [retrieval.options]):");
             for a in list {
                 let name = a["adapter"].as_str().unwrap_or("?");
+                let slot = a["slot"].as_str().unwrap_or("?");
                 let usable = a["usable"].as_bool().unwrap_or(false);
-                let _ = writeln!(s, "  {name:<14} {}", if usable { "usable" } else { "NOT usable" });
+                let _ = writeln!(s, "  {name:<20} {slot:<20} {}", if usable { "usable" } else { "NOT usable" });
                 for (key, mark) in [("reasons", "-"), ("notes", "·")] {
                     for line in a[key].as_array().into_iter().flatten().filter_map(|x| x.as_str()) {
                         let _ = writeln!(s, "      {mark} {line}");

@@ -20,11 +20,12 @@ import gluemap
 REPO = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "python" / "adapters"))
 
-from gluemap_adapters import create_local_reconstructor, doctor  # noqa: E402
+from gluemap_adapters import create_local_reconstructor, create_retriever, doctor  # noqa: E402
 from gluemap_adapters.colmap_text import quat_to_matrix, read_cameras, read_images  # noqa: E402
 from gluemap_adapters.focal import recover_focal_shift  # noqa: E402
 from gluemap_adapters.preprocess import canvas_batch, star_layouts  # noqa: E402
 from gluemap_adapters.runtime import BackendUnavailable  # noqa: E402
+from gluemap_adapters.salad import knn_pairs  # noqa: E402
 from gluemap_adapters.star_split import join_halves  # noqa: E402
 
 
@@ -172,6 +173,34 @@ class StandInNetworkTest(unittest.TestCase):
             adapter.model(np.random.default_rng(0).random((1, 2, 3, 392, 518), dtype=np.float32))
 
 
+class StandInSaladTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory()
+        cls.scene = os.path.join(cls.tmp.name, "ring")
+        gluemap.synth("turntable", cls.scene, num_images=12, width=400, height=300, seed=1)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.tmp.cleanup()
+
+    def test_pairs_are_the_nearest_cameras_and_every_pair_for_small_collections(self):
+        images = [{"image_id": i, "name": n, "path": os.path.join(self.scene, "images", n)}
+                  for i, (n, _, _, _) in sorted(read_images(os.path.join(self.scene, "gt")).items())]
+        # Batches of 5 images; every image retrieves its 2 nearest: on a ring, its two neighbours.
+        got = create_retriever("standin-salad", {"scene": self.scene, "num_neighbors": 2, "batch_size": 5}).candidate_pairs(images)
+        ids = [im["image_id"] for im in images]
+        ring = sorted({tuple(sorted((ids[k], ids[(k + 1) % len(ids)]))) for k in range(len(ids))})
+        self.assertEqual(got, ring)
+        # At most num_neighbors images: every pair (as the official code: exhaustive).
+        self.assertEqual(len(create_retriever("standin-salad", {"scene": self.scene}).candidate_pairs(images)), 66)
+
+    def test_knn_is_symmetrised(self):
+        d = np.array([[0.0], [1.0], [1.1], [5.0]])
+        # 3 → 2 (its nearest) although 2's nearest is 1: an edge exists if either end retrieved the other.
+        self.assertEqual(knn_pairs([10, 11, 12, 13], d, 1), [(10, 11), (11, 12), (12, 13)])
+
+
 class FakeTorch(types.ModuleType):
     """A STAND-IN for the ``torch`` module with no CUDA, enough for the adapter's checks."""
 
@@ -214,7 +243,8 @@ class UnavailableBackendTest(unittest.TestCase):
         report = doctor.report({"pi3": {"weights": "/nowhere/pi3.safetensors"}})
         by_name = {a["adapter"]: a for a in report["adapters"]}
         self.assertEqual(set(by_name), {"pi3", "vggt", "mapanything", "standin-gt", "standin-pi3", "standin-vggt",
-                                        "standin-mapanything"})
+                                        "standin-mapanything", "salad", "standin-salad"})
+        self.assertEqual(by_name["salad"]["slot"], "retriever")
         self.assertTrue(by_name["standin-pi3"]["usable"] and by_name["standin-pi3"]["standin"])
         pi3 = by_name["pi3"]
         self.assertFalse(pi3["standin"])

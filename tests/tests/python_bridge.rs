@@ -19,30 +19,32 @@ use std::process::Command;
 use gluemap_interop::model::read_components;
 use gluemap_tests::{repo_root, require_pycolmap, run_gluemap, under_ci};
 
-/// `libgluemap_python_bridge.so` of the calling test's profile: the one `cargo test
-/// --workspace` built (in `deps/`), else built here once (`cargo test -p
-/// gluemap-tests` alone does not build other packages' libraries).
-fn bridge() -> PathBuf {
+/// A workspace cdylib (`lib<name>.so`) of the calling test's profile: the one `cargo test
+/// --workspace` built (in `deps/`), else built here once (`cargo test -p gluemap-tests` alone
+/// does not build other packages' libraries).
+fn plugin_library(file: &str, package: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>").to_path_buf();
     // `cargo test --workspace` leaves the workspace's cdylibs in deps/; `cargo build` in the profile folder.
-    let file = "libgluemap_python_bridge.so";
     let find = || [profile_dir.join("deps").join(file), profile_dir.join(file)].into_iter().find(|p| p.exists());
-    static BUILD: std::sync::Once = std::sync::Once::new();
-    BUILD.call_once(|| {
-        if find().is_some() {
-            return;
-        }
+    static BUILD: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _once = BUILD.lock().unwrap_or_else(|e| e.into_inner());
+    if find().is_none() {
         let profile = profile_dir.file_name().and_then(|s| s.to_str()).unwrap_or("debug").to_string();
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.current_dir(repo_root()).args(["build", "-q", "-p", "gluemap-python-bridge"]);
+        cmd.current_dir(repo_root()).args(["build", "-q", "-p", package]);
         if profile != "debug" {
             cmd.args(["--profile", &profile]);
         }
-        assert!(cmd.status().expect("cargo build").success(), "building the Python bridge failed");
-    });
+        assert!(cmd.status().expect("cargo build").success(), "building {package} failed");
+    }
     find().unwrap_or_else(|| panic!("{file} missing in {}", profile_dir.display()))
+}
+
+/// `libgluemap_python_bridge.so`, the local-reconstructor bridge.
+fn bridge() -> PathBuf {
+    plugin_library("libgluemap_python_bridge.so", "gluemap-python-bridge")
 }
 
 fn config(dir: &Path, name: &str, local: &str, extra: &str) -> PathBuf {
@@ -447,4 +449,46 @@ fn ray_executor_writes_the_cache_a_local_run_writes_and_either_resumes_the_other
     // instance it started).
     std::thread::sleep(std::time::Duration::from_secs(2));
     assert_eq!(ray_processes(), ray_before, "Ray processes left behind");
+}
+
+#[test]
+fn python_retriever_replaces_the_built_in_by_config_alone() {
+    let Some(python) = require_pycolmap("python_retriever_replaces_the_built_in_by_config_alone") else { return };
+    let so = plugin_library("libgluemap_python_retriever.so", "gluemap-python-retriever");
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    synth_turntable(d, 12, "400x300");
+    let local = "backend = \"synthetic\"\n[local.options]\npreset = \"exact\"\nscene = \"scene\"";
+    let exhaustive = config(d, "exhaustive", local, "");
+    // SALAD's preprocessing, batching and kNN with the stand-in network (descriptors from the
+    // ground-truth cameras): every image retrieves its 4 nearest, on a ring those 1 and 2 away.
+    let retrieval = format!(
+        "[plugins]\nload = [\"{}\"]\n[retrieval]\nretriever = \"python\"\n[retrieval.options]\nadapter = \"standin-salad\"\nscene = \"scene\"\nnum_neighbors = 4\nbatch_size = 5\npython_executable = \"{}\"",
+        so.display(),
+        python.display()
+    );
+    let salad = config(d, "salad", local, &retrieval);
+    for cfg in [&exhaustive, &salad] {
+        let o = run_gluemap(&["-q", "--config", cfg.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let (e, s) = (report(&d.join("out_exhaustive")), report(&d.join("out_salad")));
+    assert_eq!(e["matching"]["candidate_pairs"], 66, "12 images: every pair");
+    assert_eq!(s["matching"]["candidate_pairs"], 24, "the ring's 24 pairs 1 or 2 apart: {}", s["matching"]);
+    // The view graph holds only those edges: every star's members are 1 or 2 from its centre.
+    for star in stars(&d.join("out_salad")) {
+        let ids: Vec<i64> = star["star"].as_array().unwrap().iter().map(|v| v.as_i64().unwrap()).collect();
+        for m in &ids[1..] {
+            let gap = (m - ids[0]).rem_euclid(12);
+            assert!([1, 2, 10, 11].contains(&gap), "star {ids:?}: {m} is not a ring neighbour of {}", ids[0]);
+        }
+    }
+    assert_eq!(s["evaluation"]["registered"], 12, "{}", s["evaluation"]);
+    // A bad adapter name stops the run before any work (exit 2), naming the known ones.
+    let bad = config(d, "bad", local, &retrieval.replace("standin-salad", "netvlad"));
+    let o = run_gluemap(&["-q", "--config", bad.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("unknown retriever adapter 'netvlad'") && err.contains("salad, standin-salad"), "{err}");
+    assert!(!d.join("out_bad").exists());
 }

@@ -58,7 +58,7 @@ pub fn run(cmd: PluginsCommand) -> Result<(), CliError> {
                 if let Some(problem) = &report.python.problem {
                     println!("    adapters: unknown ({problem})");
                 }
-                for (name, usable, reasons) in report.adapters() {
+                for (_, name, usable, reasons) in report.adapters().into_iter().filter(|a| a.0 == kind.to_string()) {
                     let state =
                         if usable { "usable now".to_string() } else { format!("NOT usable: {}", reasons.join("; ")) };
                     println!("    adapter {name:<14} {state}");

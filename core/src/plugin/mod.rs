@@ -101,6 +101,23 @@ pub struct PluginInfo {
     pub path: Option<PathBuf>,
 }
 
+/// The option keys the host adds to a plugin's options table (see [`plugin_options`]): a plugin
+/// that refuses unknown keys accepts these.
+pub const HOST_OPTION_KEYS: &[&str] = &["base_dir", "images_dir"];
+
+/// A plugin's options table plus what the host adds: `base_dir` (the config file's folder, for
+/// relative paths) and `images_dir` (the run's image folder, resolved; absent for a database
+/// import), unless the table sets them itself.
+fn plugin_options(options: &toml::Table, cfg: &PipelineConfig) -> toml::Table {
+    let mut out = options.clone();
+    let text = |p: &Path| toml::Value::String(p.to_string_lossy().into_owned());
+    out.entry("base_dir").or_insert_with(|| text(&cfg.base_dir));
+    if !cfg.run.images.as_os_str().is_empty() {
+        out.entry("images_dir").or_insert_with(|| text(&cfg.resolve(&cfg.run.images)));
+    }
+    out
+}
+
 /// Built-in plugins by name, plus the dynamic plugins a config loaded.
 #[derive(Debug, Default)]
 pub struct PluginRegistry {
@@ -182,7 +199,8 @@ impl PluginRegistry {
     /// (created from `[retrieval] options`).
     pub fn create_retriever(&self, name: &str, cfg: &PipelineConfig) -> Result<Box<dyn Retriever>, PluginError> {
         if let Some(p) = self.find_dynamic(PluginKind::Retriever, name) {
-            return p.create_retriever(&cfg.retrieval.options).map(|r| Box::new(r) as Box<dyn Retriever>);
+            let options = plugin_options(&cfg.retrieval.options, cfg);
+            return p.create_retriever(&options).map(|r| Box::new(r) as Box<dyn Retriever>);
         }
         match self.find_builtin(PluginKind::Retriever, name)? {
             BuiltinFactory::Retriever(create) => create(cfg),
@@ -194,7 +212,8 @@ impl PluginRegistry {
     /// plugin (created from `[pair_scoring] options`).
     pub fn create_pair_scorer(&self, name: &str, cfg: &PipelineConfig) -> Result<Box<dyn PairScorer>, PluginError> {
         if let Some(p) = self.find_dynamic(PluginKind::PairScorer, name) {
-            return p.create_pair_scorer(&cfg.pair_scoring.options).map(|r| Box::new(r) as Box<dyn PairScorer>);
+            let options = plugin_options(&cfg.pair_scoring.options, cfg);
+            return p.create_pair_scorer(&options).map(|r| Box::new(r) as Box<dyn PairScorer>);
         }
         match self.find_builtin(PluginKind::PairScorer, name)? {
             BuiltinFactory::PairScorer(create) => create(cfg),

@@ -8,6 +8,7 @@
 //! that the view graph it produces is the one asked for.
 
 use gluemap_core::plugin::abi::{PluginState, RetrievalImage, RetrieverPlugin};
+use gluemap_core::plugin::HOST_OPTION_KEYS;
 
 #[derive(Debug)]
 pub struct IdWindowRetriever {
@@ -25,7 +26,10 @@ fn positive_integer(config: &toml::Table, key: &str, default: i64, min: i64) -> 
 
 impl PluginState for IdWindowRetriever {
     fn create(config: &toml::Table) -> Result<Self, String> {
-        if let Some(key) = config.keys().find(|k| *k != "window" && *k != "min_keypoints") {
+        if let Some(key) = config
+            .keys()
+            .find(|k| !["window", "min_keypoints"].contains(&k.as_str()) && !HOST_OPTION_KEYS.contains(&k.as_str()))
+        {
             return Err(format!("unknown option '{key}' (id_window takes 'window' and 'min_keypoints')"));
         }
         let window = positive_integer(config, "window", 2, 1)?;

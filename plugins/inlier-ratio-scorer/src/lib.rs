@@ -6,6 +6,7 @@
 //! [`gluemap_core::plugin::abi::PairScorerPlugin`], made a C ABI by `export_pair_scorer_plugin!`.
 
 use gluemap_core::plugin::abi::{PairEvidenceView, PairScorerPlugin, PluginState};
+use gluemap_core::plugin::HOST_OPTION_KEYS;
 
 #[derive(Debug)]
 pub struct InlierRatioScorer {
@@ -14,7 +15,7 @@ pub struct InlierRatioScorer {
 
 impl PluginState for InlierRatioScorer {
     fn create(config: &toml::Table) -> Result<Self, String> {
-        if let Some(key) = config.keys().find(|k| *k != "min_inliers") {
+        if let Some(key) = config.keys().find(|k| *k != "min_inliers" && !HOST_OPTION_KEYS.contains(&k.as_str())) {
             return Err(format!("unknown option '{key}' (inlier_ratio takes only 'min_inliers')"));
         }
         let min_inliers = match config.get("min_inliers") {

@@ -18,6 +18,14 @@ from ground truth and are never a default or reported as a real model.
 
 import importlib
 
+# Retrievers (the bridge's retriever plugin, ``[retrieval] retriever = "python"``): an object
+# with ``candidate_pairs(images) -> [(id1, id2), …]``, ``images`` one dict per image
+# (``image_id``, ``name``, ``path``).
+RETRIEVERS = {
+    "salad": ("gluemap_adapters.salad", "SaladAdapter"),
+    "standin-salad": ("gluemap_adapters.salad", "StandInSaladAdapter"),
+}
+
 # name -> (module, class)
 ADAPTERS = {
     "pi3": ("gluemap_adapters.pi3", "Pi3Adapter"),
@@ -44,4 +52,13 @@ def create_local_reconstructor(name, options):
 
         return RayExecutor(name, options, executor)
     module, cls = ADAPTERS[name]
+    return getattr(importlib.import_module(module), cls)(**options)
+
+
+def create_retriever(name, options):
+    """The retriever adapter ``name`` from its options dict (``[retrieval.options]`` minus the
+    bridge's own keys, plus ``base_dir`` and ``images_dir``)."""
+    if name not in RETRIEVERS:
+        raise ValueError(f"unknown retriever adapter {name!r}; known: {', '.join(sorted(RETRIEVERS))}")
+    module, cls = RETRIEVERS[name]
     return getattr(importlib.import_module(module), cls)(**options)

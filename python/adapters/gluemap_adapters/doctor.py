@@ -13,7 +13,7 @@ import os
 import platform
 import sys
 
-from . import ADAPTERS
+from . import ADAPTERS, RETRIEVERS
 
 
 def _version(module):
@@ -37,7 +37,7 @@ def _torch_facts():
     return facts, None
 
 
-def _weights(options, base_dir):
+def _weights(options, base_dir, section):
     weights, repo = options.get("weights"), options.get("hf_repo")
     if weights:
         path = weights if os.path.isabs(weights) else os.path.join(base_dir, weights)
@@ -50,7 +50,7 @@ def _weights(options, base_dir):
         except Exception as e:  # noqa: BLE001
             return repo, f"cannot read the Hugging Face cache ({e})"
         return (repo, None) if repo in cached else (repo, f"{repo} is not in the local Hugging Face cache")
-    return None, "no weights configured: set [local.options] weights (a local checkpoint) or hf_repo (already cached)"
+    return None, f"no weights configured: set [{section}.options] weights (a local checkpoint) or hf_repo (already cached)"
 
 
 # The upstream package each learned adapter imports, and where to get it.
@@ -58,10 +58,11 @@ UPSTREAM_MODULES = {
     "pi3": ("pi3.models.pi3", "github.com/yyfz/Pi3 @ 11e5fa3"),
     "vggt": ("vggt.models.vggt", "github.com/facebookresearch/vggt @ 62c6f8d"),
     "mapanything": ("mapanything.models", "github.com/facebookresearch/map-anything @ 6b0d13f"),
+    "salad": ("vpr_model", "github.com/serizba/salad (a checkout named by source)"),
 }
 
 
-def check(name, options=None, base_dir=""):
+def check(name, options=None, base_dir="", slot="local-reconstructor"):
     """One adapter's usability here: a dict (``adapter``, ``standin``, ``usable``, ``reasons``,
     ``notes``, ``facts``)."""
     options = dict(options or {})
@@ -103,11 +104,11 @@ def check(name, options=None, base_dir=""):
                     reasons.append(f"device = {device!r} but no CUDA device is visible")
                 else:
                     notes.append("no CUDA: runs on the CPU (slow)")
-        where, error = _weights(options, base_dir)
+        where, error = _weights(options, base_dir, "retrieval" if slot == "retriever" else "local")
         facts["weights"] = where
         if error:
             reasons.append(error)
-    return {"adapter": name, "slot": "local-reconstructor", "standin": standin, "usable": not reasons, "reasons": reasons,
+    return {"adapter": name, "slot": slot, "standin": standin, "usable": not reasons, "reasons": reasons,
             "notes": notes, "facts": facts}
 
 
@@ -116,7 +117,8 @@ def report(options_by_adapter=None):
     return {
         "python": sys.executable,
         "python_version": platform.python_version(),
-        "adapters": [check(name, options_by_adapter.get(name)) for name in sorted(ADAPTERS)],
+        "adapters": [check(name, options_by_adapter.get(name)) for name in sorted(ADAPTERS)]
+        + [check(name, options_by_adapter.get(name), slot="retriever") for name in sorted(RETRIEVERS)],
     }
 
 
@@ -132,7 +134,7 @@ def main(argv=None):
     print(f"python {out['python_version']} ({out['python']})")
     for a in out["adapters"]:
         state = "usable" if a["usable"] else "NOT usable"
-        print(f"  {a['adapter']:<14} {state}")
+        print(f"  {a['adapter']:<20} {a['slot']:<20} {state}")
         for r in a["reasons"]:
             print(f"      - {r}")
         for n in a["notes"]:

@@ -39,7 +39,7 @@ def import_torch(what):
 def resolve_weights(weights, base_dir, what):
     """An absolute path to an existing weights file or folder, or a :class:`BackendUnavailable`."""
     if not weights:
-        raise BackendUnavailable(f"{what}: set [local.options] weights to a local checkpoint (nothing is downloaded)")
+        raise BackendUnavailable(f"{what}: set weights = <a local checkpoint> in the adapter's options (nothing is downloaded)")
     path = weights if os.path.isabs(weights) else os.path.join(base_dir, weights)
     if not os.path.exists(path):
         raise BackendUnavailable(f"{what}: weights {path} do not exist")

@@ -1,4 +1,5 @@
-//! The bridge links libpython (it embeds the interpreter); the library's folder goes into the
+//! Build script of the Python bridge plugins (`build = "../python-embed/build_rpath.rs"`): they
+//! link libpython (they embed the interpreter); the library's folder goes into the
 //! `.so`'s run path so that `dlopen` finds the interpreter it was built against (e.g. a pyenv
 //! or conda one outside the loader's default paths) rather than another of the same soname.
 fn main() {
