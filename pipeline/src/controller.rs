@@ -808,6 +808,8 @@ impl Run<'_> {
                 num_inliers: g.inlier_matches.len(),
                 cam2_from_cam1: g.cam2_from_cam1,
                 fundamental: None,
+                names: [pair.first, pair.second]
+                    .map(|id| graph.images.get(&id).map(|im| im.name.clone()).unwrap_or_default()),
             })
             .collect();
         let scores = scorer.score(&evidence).failed_in("view_graph")?;

@@ -81,7 +81,7 @@ fn resolve(base: &Path, p: &str) -> PathBuf {
 }
 
 /// The interpreter: `--python`, else the config's `python_executable` (`[local.options]`, then
-/// `[retrieval.options]`), else `$VIRTUAL_ENV`'s,
+/// `[retrieval.options]`, `[pair_scoring.options]`), else `$VIRTUAL_ENV`'s,
 /// else `python3` on PATH.
 fn choose_python(inputs: &DoctorInputs<'_>) -> (PathBuf, String) {
     if let Some(p) = &inputs.python {
@@ -89,7 +89,10 @@ fn choose_python(inputs: &DoctorInputs<'_>) -> (PathBuf, String) {
     }
     if let Some(cfg) = inputs.config {
         let retrieval = (cfg.retrieval.retriever == "python").then_some(&cfg.retrieval.options);
-        for (section, opts) in [("local", python_options(Some(cfg))), ("retrieval", retrieval)] {
+        let scoring = (cfg.pair_scoring.scorer == "python").then_some(&cfg.pair_scoring.options);
+        for (section, opts) in
+            [("local", python_options(Some(cfg))), ("retrieval", retrieval), ("pair_scoring", scoring)]
+        {
             if let Some(exe) = opts.and_then(|o| o.get("python_executable")).and_then(|v| v.as_str()) {
                 return (resolve(&cfg.base_dir, exe), format!("[{section}.options] python_executable"));
             }
@@ -107,11 +110,14 @@ fn probe_python(inputs: &DoctorInputs<'_>) -> PythonCheck {
     let (executable, chosen_by) = choose_python(inputs);
     let mut path: Vec<PathBuf> = Vec::new();
     let mut options = serde_json::Map::new();
-    // The options of every Python slot the config uses (`[local.options]`, `[retrieval.options]`).
+    // The options of every Python slot the config uses (local, retrieval, pair scoring).
     let slots = inputs.config.map_or_else(Vec::new, |c| {
         let mut v: Vec<&toml::Table> = python_options(Some(c)).into_iter().collect();
         if c.retrieval.retriever == "python" {
             v.push(&c.retrieval.options);
+        }
+        if c.pair_scoring.scorer == "python" {
+            v.push(&c.pair_scoring.options);
         }
         v
     });
@@ -286,7 +292,10 @@ impl DoctorReport {
             let _ = writeln!(s, "  not usable: {problem}");
         }
         if let Some(list) = py.report.as_ref().and_then(|r| r["adapters"].as_array()) {
-            let _ = writeln!(s, "python adapters (`adapter = …` in [local.options] or [retrieval.options]):");
+            let _ = writeln!(
+                s,
+                "python adapters (`adapter = …` in [local.options], [retrieval.options] or [pair_scoring.options]):"
+            );
             for a in list {
                 let name = a["adapter"].as_str().unwrap_or("?");
                 let slot = a["slot"].as_str().unwrap_or("?");

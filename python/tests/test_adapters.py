@@ -20,7 +20,8 @@ import gluemap
 REPO = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "python" / "adapters"))
 
-from gluemap_adapters import create_local_reconstructor, create_retriever, doctor  # noqa: E402
+from gluemap_adapters import create_local_reconstructor, create_pair_scorer, create_retriever, doctor  # noqa: E402
+from gluemap_adapters.dgpp import vote_score  # noqa: E402
 from gluemap_adapters.colmap_text import quat_to_matrix, read_cameras, read_images  # noqa: E402
 from gluemap_adapters.focal import recover_focal_shift  # noqa: E402
 from gluemap_adapters.preprocess import canvas_batch, star_layouts  # noqa: E402
@@ -201,6 +202,28 @@ class StandInSaladTest(unittest.TestCase):
         self.assertEqual(knn_pairs([10, 11, 12, 13], d, 1), [(10, 11), (11, 12), (12, 13)])
 
 
+class StandInDoppelgangersTest(unittest.TestCase):
+    def test_vote_follows_the_heads_and_the_standin_scores_ground_truth_overlap(self):
+        logit = lambda p: [np.log(1 - p), np.log(p)]  # noqa: E731
+        # Both heads say "same" (4 votes to 0): the larger probability; "different": the smaller.
+        self.assertAlmostEqual(vote_score([logit(0.7), logit(0.9)], [logit(0.8), logit(0.6)]), 0.9)
+        self.assertAlmostEqual(vote_score([logit(0.2), logit(0.1)], [logit(0.3), logit(0.4)]), 0.1)
+        # A tie: the mean of the two heads' probabilities.
+        self.assertAlmostEqual(vote_score([logit(0.8), logit(0.2)], [logit(0.8), logit(0.2)]), 0.5)
+        with tempfile.TemporaryDirectory() as tmp:
+            scene = os.path.join(tmp, "ring")
+            gluemap.synth("turntable", scene, num_images=8, width=400, height=300, seed=1)
+            pair = lambda a, b: {"image_id1": 1, "image_id2": 2, "name1": a, "name2": b,  # noqa: E731
+                                 "path1": os.path.join(scene, "images", a), "path2": os.path.join(scene, "images", b)}
+            scorer = create_pair_scorer("standin-dgpp", {"scene": scene, "reject": [["000000.png", "000001.png"]]})
+            rejected, near, far = scorer.score([pair("000000.png", "000001.png"), pair("000001.png", "000002.png"),
+                                                pair("000000.png", "000004.png")])
+            self.assertLess(rejected, 1e-5)
+            self.assertGreater(near, far)  # neighbours on the ring see more of each other
+            with self.assertRaisesRegex(ValueError, "set \\[run\\] images"):
+                scorer.score([dict(pair("000000.png", "000001.png"), path1="")])
+
+
 class FakeTorch(types.ModuleType):
     """A STAND-IN for the ``torch`` module with no CUDA, enough for the adapter's checks."""
 
@@ -243,7 +266,8 @@ class UnavailableBackendTest(unittest.TestCase):
         report = doctor.report({"pi3": {"weights": "/nowhere/pi3.safetensors"}})
         by_name = {a["adapter"]: a for a in report["adapters"]}
         self.assertEqual(set(by_name), {"pi3", "vggt", "mapanything", "standin-gt", "standin-pi3", "standin-vggt",
-                                        "standin-mapanything", "salad", "standin-salad"})
+                                        "standin-mapanything", "salad", "standin-salad", "dgpp", "standin-dgpp"})
+        self.assertEqual(by_name["dgpp"]["slot"], "pair-scorer")
         self.assertEqual(by_name["salad"]["slot"], "retriever")
         self.assertTrue(by_name["standin-pi3"]["usable"] and by_name["standin-pi3"]["standin"])
         pi3 = by_name["pi3"]

@@ -238,6 +238,7 @@ fn pair_scorer_plugin_scores_through_the_registry() {
         num_inliers: i,
         cam2_from_cam1: pose,
         fundamental: None,
+        names: Default::default(),
     };
     let scores = scorer
         .score(&[

@@ -492,3 +492,48 @@ fn python_retriever_replaces_the_built_in_by_config_alone() {
     assert!(err.contains("unknown retriever adapter 'netvlad'") && err.contains("salad, standin-salad"), "{err}");
     assert!(!d.join("out_bad").exists());
 }
+
+#[test]
+fn python_pair_scorer_removes_the_pairs_it_scores_as_doppelgangers() {
+    let Some(python) = require_pycolmap("python_pair_scorer_removes_the_pairs_it_scores_as_doppelgangers") else {
+        return;
+    };
+    let so = plugin_library("libgluemap_python_pair_scorer.so", "gluemap-python-pair-scorer");
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    synth_turntable(d, 12, "400x300");
+    let local = "backend = \"synthetic\"\n[local.options]\npreset = \"exact\"\nscene = \"scene\"";
+    let geometric = config(d, "geometric", local, "");
+    // The DG++ adapter's loop and vote with the stand-in network (logits from the ground-truth
+    // covisibility), told that images 1 and 12 (neighbours on the ring) are doppelgangers.
+    let scoring = format!(
+        "[plugins]\nload = [\"{}\"]\n[pair_scoring]\nscorer = \"python\"\n[pair_scoring.options]\nadapter = \"standin-dgpp\"\nscene = \"scene\"\nreject = [[\"000000.png\", \"000011.png\"]]\npython_executable = \"{}\"",
+        so.display(),
+        python.display()
+    );
+    let dgpp = config(d, "dgpp", local, &scoring);
+    for cfg in [&geometric, &dgpp] {
+        let o = run_gluemap(&["-q", "--config", cfg.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let star_of = |out: &str, centre: i64| -> Vec<i64> {
+        stars(&d.join(out))
+            .iter()
+            .map(|s| s["star"].as_array().unwrap().iter().map(|v| v.as_i64().unwrap()).collect::<Vec<i64>>())
+            .find(|ids| ids[0] == centre)
+            .unwrap_or_else(|| panic!("no star of {centre} in {out}"))
+    };
+    // With the geometric score 1 and 12 are an edge of the view graph; with DG++ they are not,
+    // and the run still registers every image.
+    assert!(star_of("out_geometric", 1).contains(&12) && star_of("out_geometric", 12).contains(&1));
+    assert!(!star_of("out_dgpp", 1).contains(&12), "{:?}", star_of("out_dgpp", 1));
+    assert!(!star_of("out_dgpp", 12).contains(&1), "{:?}", star_of("out_dgpp", 12));
+    let (g, p) = (report(&d.join("out_geometric")), report(&d.join("out_dgpp")));
+    assert!(
+        p["view_graph"]["edges"].as_u64() < g["view_graph"]["edges"].as_u64(),
+        "{} vs {}",
+        p["view_graph"],
+        g["view_graph"]
+    );
+    assert_eq!(p["evaluation"]["registered"], 12, "{}", p["evaluation"]);
+}

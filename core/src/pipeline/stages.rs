@@ -94,6 +94,9 @@ pub struct PairEvidence {
     pub num_inliers: usize,
     pub cam2_from_cam1: Option<Rigid3>,
     pub fundamental: Option<Matrix3<f64>>,
+    /// The two images' names (relative to the image folder; empty when unknown): a learned
+    /// scorer reads the pixels.
+    pub names: [String; 2],
 }
 
 /// Slot "pair scorer" (Doppelganger filter; default: a geometric score). Scores lie in [0, 1];

@@ -1,12 +1,13 @@
-//! The C ABI between gluemap and dynamic (`.so`) plugins — version 3.
+//! The C ABI between gluemap and dynamic (`.so`) plugins — version 4.
 //!
 //! A plugin is a `cdylib` exporting one symbol, [`ENTRY_SYMBOL`] (`gluemap_plugin_entry`),
 //! an `extern "C" fn() -> *const PluginDescriptor`. The descriptor says which ABI version it was
 //! built for, its size (so later versions may append fields), its kind, its name, and
 //! `create`/`destroy` functions for its state; `vtable` points at the kind-specific table
-//! (v3 defines [`LossVTable`] for robust losses, [`RetrieverVTable`] for retrievers,
+//! (v4 defines [`LossVTable`] for robust losses, [`RetrieverVTable`] for retrievers,
 //! [`PairScorerVTable`] for pair scorers and [`LocalReconstructorVTable`] for local (star)
-//! reconstructors; v2 had no local reconstructor, v1 the loss only). Rules:
+//! reconstructors; v4 added the image names to [`PairEvidenceView`], v3 the local
+//! reconstructor, v2 the retriever and pair scorer, v1 had the loss only). Rules:
 //!
 //! * Everything crossing the boundary is `#[repr(C)]`; strings are NUL-terminated UTF-8;
 //!   the plugin's configuration crosses as a TOML string.
@@ -29,7 +30,7 @@ use std::ffi::{c_char, c_void, CStr};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 /// The ABI version this host speaks. Bumped on any incompatible change.
-pub const ABI_VERSION: u32 = 3;
+pub const ABI_VERSION: u32 = 4;
 
 /// The one symbol every plugin exports (NUL-terminated for `dlsym`).
 pub const ENTRY_SYMBOL: &[u8] = b"gluemap_plugin_entry\0";
@@ -162,7 +163,9 @@ pub struct RetrieverVTable {
 unsafe impl Sync for RetrieverVTable {}
 
 /// A verified pair as a pair scorer sees it. `has_pose = 1` when `cam2_from_cam1` is known:
-/// rotation as a unit quaternion `w, x, y, z`, translation `x, y, z`.
+/// rotation as a unit quaternion `w, x, y, z`, translation `x, y, z`. `name1` / `name2`: the
+/// images' names relative to the image folder (NUL-terminated UTF-8, host-owned, valid for the
+/// call; null or empty when unknown), so that a learned scorer can read the pixels (v4).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PairEvidenceView {
@@ -173,6 +176,18 @@ pub struct PairEvidenceView {
     pub has_pose: u32,
     pub rotation_wxyz: [f64; 4],
     pub translation: [f64; 3],
+    pub name1: *const c_char,
+    pub name2: *const c_char,
+}
+
+impl PairEvidenceView {
+    /// The two names (empty when null or not UTF-8). Valid only during the `score` call that
+    /// received the view.
+    pub fn names(&self) -> (&str, &str) {
+        let read =
+            |p: *const c_char| if p.is_null() { "" } else { unsafe { CStr::from_ptr(p) }.to_str().unwrap_or("") };
+        (read(self.name1), read(self.name2))
+    }
 }
 
 /// Function table of a pair-scorer plugin (kind 4).
@@ -854,6 +869,8 @@ mod tests {
             has_pose: 0,
             rotation_wxyz: [1.0, 0.0, 0.0, 0.0],
             translation: [0.0; 3],
+            name1: c"a.png".as_ptr(),
+            name2: std::ptr::null(),
         }; 3];
         let mut scores = [f64::NAN; 3];
         let state = create("ok");

@@ -348,9 +348,13 @@ impl PairScorer for DynamicPairScorer {
     }
 
     fn score(&self, evidence: &[PairEvidence]) -> Result<Vec<f64>, StageError> {
+        // The names live until the call returns.
+        let names: Vec<[CString; 2]> =
+            evidence.iter().map(|e| e.names.clone().map(|n| CString::new(n).unwrap_or_default())).collect();
         let views: Vec<PairEvidenceView> = evidence
             .iter()
-            .map(|e| {
+            .zip(&names)
+            .map(|(e, [n1, n2])| {
                 let (has_pose, q, t) = match &e.cam2_from_cam1 {
                     Some(p) => {
                         let q = p.rotation.quaternion();
@@ -366,6 +370,8 @@ impl PairScorer for DynamicPairScorer {
                     has_pose,
                     rotation_wxyz: q,
                     translation: t,
+                    name1: n1.as_ptr(),
+                    name2: n2.as_ptr(),
                 }
             })
             .collect();

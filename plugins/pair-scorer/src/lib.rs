@@ -144,7 +144,14 @@ mod tests {
     use super::*;
 
     fn evidence(num_inliers: usize, num_matches: usize) -> PairEvidence {
-        PairEvidence { pair: ImagePair::new(1, 2), num_matches, num_inliers, cam2_from_cam1: None, fundamental: None }
+        PairEvidence {
+            pair: ImagePair::new(1, 2),
+            num_matches,
+            num_inliers,
+            cam2_from_cam1: None,
+            fundamental: None,
+            names: Default::default(),
+        }
     }
 
     #[test]

@@ -1,4 +1,4 @@
-//! `python`: the Python bridge, a local-reconstructor plugin (C ABI v3, kind 5) that embeds a
+//! `python`: the Python bridge, a local-reconstructor plugin (C ABI v4, kind 5) that embeds a
 //! Python interpreter and hands each star to an adapter of the in-repo package
 //! `gluemap_adapters` (python/adapters): the feedforward backends (π³ today) and their
 //! stand-ins. Built as a `cdylib` and loaded only when a config names it, so the
@@ -27,35 +27,20 @@
 use std::time::Instant;
 
 use gluemap_core::plugin::abi::{LocalReconstructorPlugin, MemberDepth, PluginState, StarImage, StarMemberOutput};
-use gluemap_python_embed::{close_adapter, create_adapter, describe};
+use gluemap_python_embed::{describe, Adapter};
 use numpy::{PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-/// The Python backend: an adapter object of `gluemap_adapters`.
+/// The Python backend: an adapter object of `gluemap_adapters` (closed when destroyed: the Ray
+/// executor stops its actors and the Ray instance it started).
 pub struct PythonBackend {
-    adapter: Py<PyAny>,
-    name: String,
+    adapter: Adapter,
 }
 
 impl PluginState for PythonBackend {
     fn create(config: &toml::Table) -> Result<Self, String> {
-        let (name, adapter) = create_adapter(config, "create_local_reconstructor", "pi3").map_err(|e| {
-            if e.starts_with("adapter is missing") {
-                format!("[local.options] {e}")
-            } else {
-                e
-            }
-        })?;
-        Ok(Self { adapter, name })
-    }
-}
-
-/// The adapter's `close()`, when it has one (the Ray executor stops its actors and the Ray
-/// instance it started), when gluemap destroys the backend.
-impl Drop for PythonBackend {
-    fn drop(&mut self) {
-        close_adapter(&self.name, &self.adapter);
+        Ok(Self { adapter: Adapter::create(config, "create_local_reconstructor", "pi3", "local")? })
     }
 }
 
@@ -145,7 +130,7 @@ impl LocalReconstructorPlugin for PythonBackend {
                 list.append(d)?;
             }
             let t = Instant::now();
-            let out = self.adapter.bind(py).call_method1("reconstruct_star", (list,))?;
+            let out = self.adapter.object.bind(py).call_method1("reconstruct_star", (list,))?;
             let adapter_seconds = t.elapsed().as_secs_f64();
             let members = out.try_iter()?.map(|d| member(py, &d?)).collect::<PyResult<Vec<_>>>()?;
             Ok((members, adapter_seconds))
@@ -155,7 +140,7 @@ impl LocalReconstructorPlugin for PythonBackend {
             if std::env::var_os("GLUEMAP_BRIDGE_TIMING").is_some() {
                 eprintln!(
                     "python bridge {}: star of {} images: {:.3} ms total, {:.3} ms in the adapter, {:.3} ms bridge",
-                    self.name,
+                    self.adapter.name,
                     images.len(),
                     1e3 * total,
                     1e3 * adapter_seconds,
@@ -164,7 +149,7 @@ impl LocalReconstructorPlugin for PythonBackend {
             }
             members
         })
-        .map_err(|e| Python::attach(|py| format!("python adapter {}: {}", self.name, describe(py, &e))))
+        .map_err(|e| Python::attach(|py| format!("python adapter {}: {}", self.adapter.name, describe(py, &e))))
     }
 }
 

@@ -128,15 +128,41 @@ pub fn create_adapter(config: &toml::Table, factory: &str, example: &str) -> Res
     .map_err(|e| Python::attach(|py| format!("python adapter {adapter}: {}", describe(py, &e))))
 }
 
-/// Calls the adapter's `close()` when it has one (the Ray executor stops its actors); for the
-/// bridges' `Drop`.
-pub fn close_adapter(name: &str, adapter: &Py<PyAny>) {
-    Python::attach(|py| {
-        let adapter = adapter.bind(py);
-        if adapter.hasattr("close").unwrap_or(false) {
-            if let Err(e) = adapter.call_method0("close") {
-                eprintln!("python adapter {name}: close() failed: {}", describe(py, &e));
+/// An adapter object of `gluemap_adapters` held by a bridge plugin; its `close()` (when it has
+/// one: the Ray executor stops its actors) runs when the plugin is destroyed.
+pub struct Adapter {
+    pub object: Py<PyAny>,
+    pub name: String,
+}
+
+impl Adapter {
+    /// [`create_adapter`], with a missing `adapter` key reported under `[<section>.options]`.
+    pub fn create(config: &toml::Table, factory: &str, example: &str, section: &str) -> Result<Self, String> {
+        let (name, object) = create_adapter(config, factory, example).map_err(|e| {
+            if e.starts_with("adapter is missing") {
+                format!("[{section}.options] {e}")
+            } else {
+                e
             }
-        }
-    });
+        })?;
+        Ok(Self { object, name })
+    }
+}
+
+impl Drop for Adapter {
+    fn drop(&mut self) {
+        Python::attach(|py| {
+            let adapter = self.object.bind(py);
+            if adapter.hasattr("close").unwrap_or(false) {
+                if let Err(e) = adapter.call_method0("close") {
+                    eprintln!("python adapter {}: close() failed: {}", self.name, describe(py, &e));
+                }
+            }
+        });
+    }
+}
+
+/// The run's image folder the host adds to retriever and pair-scorer options (`images_dir`).
+pub fn images_dir(config: &toml::Table) -> PathBuf {
+    config.get("images_dir").and_then(|v| v.as_str()).unwrap_or_default().into()
 }

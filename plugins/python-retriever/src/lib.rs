@@ -1,4 +1,4 @@
-//! `python` retriever: the Python bridge's retriever plugin (C ABI v3, kind 3). It embeds a
+//! `python` retriever: the Python bridge's retriever plugin (C ABI v4, kind 3). It embeds a
 //! Python interpreter (`gluemap_python_embed`) and asks a retriever adapter of
 //! `gluemap_adapters` (python/adapters: `salad`, `standin-salad`) for the candidate pairs.
 //! Built as a `cdylib` and loaded only when a config names it:
@@ -20,35 +20,25 @@
 //! below the host's `images_dir`) and returns `(id1, id2)` pairs; the host checks them (known,
 //! distinct ids). A Python exception becomes the stage's error with its traceback.
 
+use std::path::PathBuf;
+
 use gluemap_core::plugin::abi::{PluginState, RetrievalImage, RetrieverPlugin};
-use gluemap_python_embed::{close_adapter, create_adapter, describe};
+use gluemap_python_embed::{describe, images_dir, Adapter};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
 pub struct PythonRetriever {
-    adapter: Py<PyAny>,
-    name: String,
+    adapter: Adapter,
     /// The run's image folder (the host adds `images_dir`); images are `<images_dir>/<name>`.
-    images_dir: std::path::PathBuf,
+    images_dir: PathBuf,
 }
 
 impl PluginState for PythonRetriever {
     fn create(config: &toml::Table) -> Result<Self, String> {
-        let (name, adapter) = create_adapter(config, "create_retriever", "salad").map_err(|e| {
-            if e.starts_with("adapter is missing") {
-                format!("[retrieval.options] {e}")
-            } else {
-                e
-            }
-        })?;
-        let images_dir = config.get("images_dir").and_then(|v| v.as_str()).unwrap_or_default().into();
-        Ok(Self { adapter, name, images_dir })
-    }
-}
-
-impl Drop for PythonRetriever {
-    fn drop(&mut self) {
-        close_adapter(&self.name, &self.adapter);
+        Ok(Self {
+            adapter: Adapter::create(config, "create_retriever", "salad", "retrieval")?,
+            images_dir: images_dir(config),
+        })
     }
 }
 
@@ -63,9 +53,9 @@ impl RetrieverPlugin for PythonRetriever {
                 d.set_item("path", self.images_dir.join(im.name).to_string_lossy().as_ref())?;
                 list.append(d)?;
             }
-            self.adapter.bind(py).call_method1("candidate_pairs", (list,))?.extract()
+            self.adapter.object.bind(py).call_method1("candidate_pairs", (list,))?.extract()
         })
-        .map_err(|e| Python::attach(|py| format!("python retriever {}: {}", self.name, describe(py, &e))))
+        .map_err(|e| Python::attach(|py| format!("python retriever {}: {}", self.adapter.name, describe(py, &e))))
     }
 }
 

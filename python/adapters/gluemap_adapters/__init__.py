@@ -26,6 +26,15 @@ RETRIEVERS = {
     "standin-salad": ("gluemap_adapters.salad", "StandInSaladAdapter"),
 }
 
+# Pair scorers (``[pair_scoring] scorer = "python"``): ``score(pairs) -> [float, …]`` in [0, 1],
+# ``pairs`` one dict per verified pair (``image_id1``, ``image_id2``, ``name1``, ``name2``,
+# ``path1``, ``path2``, ``num_matches``, ``num_inliers``, ``has_pose``, ``rotation_wxyz``,
+# ``translation``).
+PAIR_SCORERS = {
+    "dgpp": ("gluemap_adapters.dgpp", "DoppelgangersPlusPlusAdapter"),
+    "standin-dgpp": ("gluemap_adapters.dgpp", "StandInDoppelgangersAdapter"),
+}
+
 # name -> (module, class)
 ADAPTERS = {
     "pi3": ("gluemap_adapters.pi3", "Pi3Adapter"),
@@ -61,4 +70,13 @@ def create_retriever(name, options):
     if name not in RETRIEVERS:
         raise ValueError(f"unknown retriever adapter {name!r}; known: {', '.join(sorted(RETRIEVERS))}")
     module, cls = RETRIEVERS[name]
+    return getattr(importlib.import_module(module), cls)(**options)
+
+
+def create_pair_scorer(name, options):
+    """The pair-scorer adapter ``name`` from its options dict (``[pair_scoring.options]`` minus
+    the bridge's own keys, plus ``base_dir`` and ``images_dir``)."""
+    if name not in PAIR_SCORERS:
+        raise ValueError(f"unknown pair-scorer adapter {name!r}; known: {', '.join(sorted(PAIR_SCORERS))}")
+    module, cls = PAIR_SCORERS[name]
     return getattr(importlib.import_module(module), cls)(**options)

@@ -13,7 +13,7 @@ import os
 import platform
 import sys
 
-from . import ADAPTERS, RETRIEVERS
+from . import ADAPTERS, PAIR_SCORERS, RETRIEVERS
 
 
 def _version(module):
@@ -59,6 +59,7 @@ UPSTREAM_MODULES = {
     "vggt": ("vggt.models.vggt", "github.com/facebookresearch/vggt @ 62c6f8d"),
     "mapanything": ("mapanything.models", "github.com/facebookresearch/map-anything @ 6b0d13f"),
     "salad": ("vpr_model", "github.com/serizba/salad (a checkout named by source)"),
+    "dgpp": ("mast3r.model", "github.com/thuanaislab/doppelgangers-plusplus @ d012c83 (a checkout named by source)"),
 }
 
 
@@ -104,7 +105,8 @@ def check(name, options=None, base_dir="", slot="local-reconstructor"):
                     reasons.append(f"device = {device!r} but no CUDA device is visible")
                 else:
                     notes.append("no CUDA: runs on the CPU (slow)")
-        where, error = _weights(options, base_dir, "retrieval" if slot == "retriever" else "local")
+        section = {"retriever": "retrieval", "pair-scorer": "pair_scoring"}.get(slot, "local")
+        where, error = _weights(options, base_dir, section)
         facts["weights"] = where
         if error:
             reasons.append(error)
@@ -118,7 +120,8 @@ def report(options_by_adapter=None):
         "python": sys.executable,
         "python_version": platform.python_version(),
         "adapters": [check(name, options_by_adapter.get(name)) for name in sorted(ADAPTERS)]
-        + [check(name, options_by_adapter.get(name), slot="retriever") for name in sorted(RETRIEVERS)],
+        + [check(name, options_by_adapter.get(name), slot="retriever") for name in sorted(RETRIEVERS)]
+        + [check(name, options_by_adapter.get(name), slot="pair-scorer") for name in sorted(PAIR_SCORERS)],
     }
 
 
