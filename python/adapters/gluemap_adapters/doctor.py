@@ -50,6 +50,8 @@ def _weights(options, base_dir, section):
         except Exception as e:  # noqa: BLE001
             return repo, f"cannot read the Hugging Face cache ({e})"
         return (repo, None) if repo in cached else (repo, f"{repo} is not in the local Hugging Face cache")
+    if section != "local":  # SALAD and DG++ load a checkpoint file only
+        return None, f"no weights configured: set [{section}.options] weights (a local checkpoint)"
     return None, f"no weights configured: set [{section}.options] weights (a local checkpoint) or hf_repo (already cached)"
 
 
