@@ -22,19 +22,17 @@ or ``hf_repo = "facebook/map-anything"`` (the user's Hugging Face cache only); `
 import numpy as np
 
 from .feedforward import FeedforwardAdapter, members_from_cameras
-from .preprocess import LONG_SIDE
+from .preprocess import LONG_SIDE, imagenet_normalise
 from .runtime import BackendUnavailable, load_torch_model, to_numpy
 
 UPSTREAM = "github.com/facebookresearch/map-anything @ 6b0d13f"
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32).reshape(3, 1, 1)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32).reshape(3, 1, 1)
 INFER_OPTIONS = dict(memory_efficient_inference=False, amp_dtype="bf16", apply_mask=True, mask_edges=True,
                      apply_confidence_mask=False, confidence_percentile=10)
 
 
 def views_of(batch, to_tensor=lambda a: a):
     """MapAnything's input views of a ``(N, 3, H, W)`` batch in [0, 1]."""
-    normalised = (batch - IMAGENET_MEAN) / IMAGENET_STD
+    normalised = imagenet_normalise(batch)
     return [{"img": to_tensor(np.ascontiguousarray(normalised[k][None])), "data_norm_type": ["dinov2"]} for k in range(len(batch))]
 
 

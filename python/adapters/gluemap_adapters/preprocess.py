@@ -28,6 +28,31 @@ import numpy as np
 PATCH = 14
 LONG_SIDE = 518
 
+# ImageNet mean and std per RGB channel, shaped to broadcast over (..., 3, H, W).
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32).reshape(3, 1, 1)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32).reshape(3, 1, 1)
+
+
+def imagenet_normalise(batch):
+    """``(..., 3, H, W)`` RGB in [0, 1] → ImageNet-normalised (what DINOv2-based networks expect)."""
+    return (batch - IMAGENET_MEAN) / IMAGENET_STD
+
+
+def imagenet_denormalise(batch):
+    return np.asarray(batch, dtype=np.float32) * IMAGENET_STD + IMAGENET_MEAN
+
+
+def sample_nearest(array, width, height):
+    """``array`` (h0 × w0) at a ``width × height`` grid's cell centres: the cell of the original
+    grid that holds each centre (no interpolation; depth must not be blended across edges)."""
+    h0, w0 = array.shape
+    if (w0, h0) == (width, height):
+        return array
+    sx, sy = w0 / width, h0 / height
+    rows = np.minimum(np.floor((np.arange(height) + 0.5) * sy).astype(np.int64), h0 - 1)
+    cols = np.minimum(np.floor((np.arange(width) + 0.5) * sx).astype(np.int64), w0 - 1)
+    return array[np.ix_(rows, cols)]
+
 
 @dataclass(frozen=True)
 class PatchLayout:

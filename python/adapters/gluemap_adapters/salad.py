@@ -20,7 +20,7 @@ the user's torch hub cache; nothing is downloaded by gluemap.
 
 import numpy as np
 
-from .preprocess import canvas_batch, load_rgb, star_layouts
+from .preprocess import canvas_batch, imagenet_normalise, load_rgb, star_layouts
 from .runtime import (
     BackendUnavailable,
     add_source,
@@ -35,8 +35,6 @@ from .runtime import (
 UPSTREAM = "github.com/serizba/salad"
 LONG_SIDE = 322
 PATCH = 14
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32).reshape(1, 3, 1, 1)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32).reshape(1, 3, 1, 1)
 
 
 def knn_pairs(ids, descriptors, num_neighbors):
@@ -111,7 +109,7 @@ class SaladAdapter(RetrieverAdapter):
         self.batch_size = int(batch_size)
 
     def describe(self, batch):
-        x = self.torch.from_numpy((batch - IMAGENET_MEAN) / IMAGENET_STD).to(self.device)
+        x = self.torch.from_numpy(imagenet_normalise(batch)).to(self.device)
         with self.torch.no_grad():
             return to_numpy(self.model(x))
 
@@ -130,4 +128,4 @@ class StandInSaladAdapter(RetrieverAdapter):
         self.batch_size = int(batch_size)
 
     def describe(self, batch):
-        return self.model((batch - IMAGENET_MEAN) / IMAGENET_STD)
+        return self.model(imagenet_normalise(batch))

@@ -15,6 +15,7 @@ import os
 import numpy as np
 
 from .colmap_text import matrix_to_quat, mean_focal, quat_to_matrix, read_cameras, read_images
+from .preprocess import sample_nearest
 
 
 def depth_grid_size(width, height, max_side):
@@ -23,17 +24,6 @@ def depth_grid_size(width, height, max_side):
         return width, height
     k = max_side / long
     return max(int(round(width * k)), 1), max(int(round(height * k)), 1)
-
-
-def sample_nearest(depth, width, height):
-    """The map at a `width × height` grid's points: the pixel whose cell holds each point."""
-    h0, w0 = depth.shape
-    if (w0, h0) == (width, height):
-        return depth
-    sx, sy = w0 / width, h0 / height
-    rows = np.minimum(np.floor((np.arange(height) + 0.5) * sy).astype(np.int64), h0 - 1)
-    cols = np.minimum(np.floor((np.arange(width) + 0.5) * sx).astype(np.int64), w0 - 1)
-    return depth[np.ix_(rows, cols)]
 
 
 def small_rotation(rng, sigma_deg):

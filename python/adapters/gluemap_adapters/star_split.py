@@ -13,6 +13,7 @@ import logging
 
 import numpy as np
 
+from .preprocess import sample_nearest
 from .runtime import is_out_of_memory, release_cuda_memory
 
 
@@ -25,13 +26,6 @@ def _star_name(images):
     return f"star of image {c['image_id']} ({c['name']}), {len(images)} images"
 
 
-def _nearest_resample(z, shape):
-    h, w = shape
-    rows = np.minimum(np.floor((np.arange(h) + 0.5) * z.shape[0] / h).astype(np.int64), z.shape[0] - 1)
-    cols = np.minimum(np.floor((np.arange(w) + 0.5) * z.shape[1] / w).astype(np.int64), z.shape[1] - 1)
-    return z[np.ix_(rows, cols)]
-
-
 def join_halves(first, second, centre_id):
     """One member list from two halves' (each with the centre ``centre_id``), in the first's scale."""
     za = next(m for m in first if m["image_id"] == centre_id).get("depth")
@@ -39,7 +33,7 @@ def join_halves(first, second, centre_id):
     if za is None or zb is None:
         raise StarOutOfMemory("cannot join the halves of a split star without the centre's depth")
     if zb.shape != za.shape:
-        zb = _nearest_resample(zb, za.shape)
+        zb = sample_nearest(zb, za.shape[1], za.shape[0])
     both = (za > 0) & (zb > 0) & np.isfinite(za) & np.isfinite(zb)
     if not both.any():
         raise StarOutOfMemory("the halves of a split star share no valid depth of the centre")

@@ -10,10 +10,9 @@ camera-to-world, ``intrinsics`` ``(1, 3, 3)``, ``depth_z`` ``(1, H, W, 1)``, ``c
 
 import numpy as np
 
+from ..preprocess import imagenet_denormalise
 from .ground_truth import GroundTruthScene
 
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32).reshape(3, 1, 1)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32).reshape(3, 1, 1)
 CONF_HIGH = 50.0
 
 
@@ -25,7 +24,7 @@ class StandInMapAnything:
         for v in views:
             if v.get("data_norm_type") != ["dinov2"]:
                 raise ValueError(f"standin-mapanything: data_norm_type {v.get('data_norm_type')!r} is not ['dinov2']")
-        imgs = np.stack([np.asarray(v["img"], dtype=np.float32)[0] for v in views]) * IMAGENET_STD + IMAGENET_MEAN
+        imgs = imagenet_denormalise(np.stack([np.asarray(v["img"], dtype=np.float32)[0] for v in views]))
         n, _, h, w = imgs.shape
         self.gt.check_batch(n, h, w)
         frames = self.gt.identify(imgs)

@@ -9,11 +9,10 @@ Option ``noise``: Gaussian noise added before normalising (seeded by ``seed``).
 
 import numpy as np
 
+from ..preprocess import imagenet_denormalise
 from .ground_truth import GroundTruthScene
 
 DIM = 8448
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32).reshape(3, 1, 1)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32).reshape(3, 1, 1)
 
 
 class StandInSalad:
@@ -26,7 +25,7 @@ class StandInSalad:
         self.rng = np.random.default_rng(int(seed))
 
     def __call__(self, images):
-        imgs = np.asarray(images, dtype=np.float32) * IMAGENET_STD + IMAGENET_MEAN
+        imgs = imagenet_denormalise(images)
         b, _, h, w = imgs.shape
         self.gt.check_batch(b, h, w)
         out = np.zeros((b, DIM), dtype=np.float32)
