@@ -262,6 +262,13 @@ class UnavailableBackendTest(unittest.TestCase):
                 else:
                     sys.modules[k] = v
 
+    def test_learned_retriever_and_pair_scorer_without_images_stop_at_creation(self):
+        # A [run] database import gives no images_dir: refused before any work, not per pair.
+        with self.assertRaisesRegex(BackendUnavailable, r"salad .*reads the images' pixels: set \[run\] images"):
+            create_retriever("salad", {"weights": "w.ckpt"})
+        with self.assertRaisesRegex(BackendUnavailable, r"dgpp .*reads the images' pixels: set \[run\] images"):
+            create_pair_scorer("dgpp", {"weights": "w.pth"})
+
     def test_doctor_reports_each_adapter_and_why_it_cannot_run(self):
         report = doctor.report({"pi3": {"weights": "/nowhere/pi3.safetensors"}})
         by_name = {a["adapter"]: a for a in report["adapters"]}

@@ -74,6 +74,8 @@ class DoppelgangersPlusPlusAdapter(PairScorerAdapter):
 
     def __init__(self, weights=None, source=None, device="auto", base_dir="", images_dir=""):
         what = f"{self.name} ({UPSTREAM})"
+        if not images_dir:  # at validation, before any work: a database import has no pixels
+            raise BackendUnavailable(f"{what} reads the images' pixels: set [run] images")
         self.torch = import_torch(what)
         add_source(source, base_dir)
         hint = "set [pair_scoring.options] source to a checkout of github.com/thuanaislab/doppelgangers-plusplus (with dust3r)"

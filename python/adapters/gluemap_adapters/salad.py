@@ -89,6 +89,8 @@ class SaladAdapter(RetrieverAdapter):
 
     def __init__(self, weights=None, source=None, device="auto", num_neighbors=100, batch_size=30, base_dir="", images_dir=""):
         what = f"{self.name} ({UPSTREAM})"
+        if not images_dir:  # at validation, before any work: a database import has no pixels
+            raise BackendUnavailable(f"{what} reads the images' pixels: set [run] images")
         self.torch = import_torch(what)
         add_source(source, base_dir)
         vpr = import_upstream("vpr_model", what, "set [retrieval.options] source to a checkout of github.com/serizba/salad")
