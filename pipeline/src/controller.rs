@@ -165,7 +165,7 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
         registry.create_local_reconstructor(&cfg.local.backend, &args)?;
     }
     if cfg.local.tracker != "none" {
-        registry.create_tracker(&cfg.local.tracker, cfg)?;
+        registry.create_tracker(&cfg.local.tracker, cfg, None)?;
     }
     let ba = &cfg.bundle_adjustment;
     registry.create_loss(&ba.loss, ba.loss_scale, &toml::Table::new())?;
@@ -864,7 +864,7 @@ impl Run<'_> {
         };
         let backend = self.registry.create_local_reconstructor(&cfg.local.backend, &args)?;
         let tracker = if cfg.local.tracker != "none" {
-            Some(self.registry.create_tracker(&cfg.local.tracker, cfg)?)
+            Some(self.registry.create_tracker(&cfg.local.tracker, cfg, Some(graph))?)
         } else {
             None
         };

@@ -68,8 +68,19 @@ pub fn default_adapters_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("python").join("adapters")
 }
 
-fn python_options(config: Option<&PipelineConfig>) -> Option<&toml::Table> {
-    config.filter(|c| c.local.backend == "python").map(|c| &c.local.options)
+/// The options table of every slot the config fills with a Python bridge (`"python"`), with
+/// its section: local reconstructor, tracker, retriever, pair scorer.
+fn python_slot_options(cfg: &PipelineConfig) -> Vec<(&'static str, &toml::Table)> {
+    [
+        (cfg.local.backend == "python", "[local.options]", &cfg.local.options),
+        (cfg.local.tracker == "python", "[local.tracker_options]", &cfg.local.tracker_options),
+        (cfg.retrieval.retriever == "python", "[retrieval.options]", &cfg.retrieval.options),
+        (cfg.pair_scoring.scorer == "python", "[pair_scoring.options]", &cfg.pair_scoring.options),
+    ]
+    .into_iter()
+    .filter(|(used, _, _)| *used)
+    .map(|(_, section, options)| (section, options))
+    .collect()
 }
 
 fn resolve(base: &Path, p: &str) -> PathBuf {
@@ -81,20 +92,16 @@ fn resolve(base: &Path, p: &str) -> PathBuf {
 }
 
 /// The interpreter: `--python`, else the config's `python_executable` (`[local.options]`, then
-/// `[retrieval.options]`, `[pair_scoring.options]`), else `$VIRTUAL_ENV`'s,
+/// `[local.tracker_options]`, `[retrieval.options]`, `[pair_scoring.options]`), else `$VIRTUAL_ENV`'s,
 /// else `python3` on PATH.
 fn choose_python(inputs: &DoctorInputs<'_>) -> (PathBuf, String) {
     if let Some(p) = &inputs.python {
         return (p.clone(), "--python".into());
     }
     if let Some(cfg) = inputs.config {
-        let retrieval = (cfg.retrieval.retriever == "python").then_some(&cfg.retrieval.options);
-        let scoring = (cfg.pair_scoring.scorer == "python").then_some(&cfg.pair_scoring.options);
-        for (section, opts) in
-            [("local", python_options(Some(cfg))), ("retrieval", retrieval), ("pair_scoring", scoring)]
-        {
-            if let Some(exe) = opts.and_then(|o| o.get("python_executable")).and_then(|v| v.as_str()) {
-                return (resolve(&cfg.base_dir, exe), format!("[{section}.options] python_executable"));
+        for (section, opts) in python_slot_options(cfg) {
+            if let Some(exe) = opts.get("python_executable").and_then(|v| v.as_str()) {
+                return (resolve(&cfg.base_dir, exe), format!("{section} python_executable"));
             }
         }
     }
@@ -110,18 +117,9 @@ fn probe_python(inputs: &DoctorInputs<'_>) -> PythonCheck {
     let (executable, chosen_by) = choose_python(inputs);
     let mut path: Vec<PathBuf> = Vec::new();
     let mut options = serde_json::Map::new();
-    // The options of every Python slot the config uses (local, retrieval, pair scoring).
-    let slots = inputs.config.map_or_else(Vec::new, |c| {
-        let mut v: Vec<&toml::Table> = python_options(Some(c)).into_iter().collect();
-        if c.retrieval.retriever == "python" {
-            v.push(&c.retrieval.options);
-        }
-        if c.pair_scoring.scorer == "python" {
-            v.push(&c.pair_scoring.options);
-        }
-        v
-    });
-    for opts in slots {
+    // The options of every Python slot the config uses.
+    let slots = inputs.config.map_or_else(Vec::new, python_slot_options);
+    for (_, opts) in slots {
         let Some(cfg) = inputs.config else { break };
         match opts.get("python_path") {
             Some(toml::Value::String(s)) => path.push(resolve(&cfg.base_dir, s)),
@@ -294,7 +292,7 @@ impl DoctorReport {
         if let Some(list) = py.report.as_ref().and_then(|r| r["adapters"].as_array()) {
             let _ = writeln!(
                 s,
-                "python adapters (`adapter = …` in [local.options], [retrieval.options] or [pair_scoring.options]):"
+                "python adapters (`adapter = …` in [local.options], [local.tracker_options], [retrieval.options] or [pair_scoring.options]):"
             );
             for a in list {
                 let name = a["adapter"].as_str().unwrap_or("?");

@@ -22,7 +22,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::sync_channel;
 
-use gluemap_core::pipeline::stages::{FeatureExtractor, Features};
+use gluemap_core::pipeline::stages::{FeatureExtractor, Features, ImageFile};
 use gluemap_core::scene::{Camera, CameraId, CameraModelId, ImageId, RigId, SensorId};
 use gluemap_interop::database::{Database, DbError, Descriptors, ImageRow, Keypoints};
 use gluemap_interop::images::{read_image, DecodeLimits, ExifInfo};
@@ -176,8 +176,9 @@ fn extract_one(
 ) -> Result<Extracted, String> {
     let path = root.join(name);
     let img = read_image(&path, &options.limits).map_err(|e| e.to_string())?;
-    let mut features =
-        extractor.extract(&img.gray).map_err(|e| format!("{}: feature extraction failed: {e}", path.display()))?;
+    let mut features = extractor
+        .extract_file(&img.gray, &ImageFile { name, path: &path })
+        .map_err(|e| format!("{}: feature extraction failed: {e}", path.display()))?;
     let n = features.keypoints.len();
     if features.descriptor_dim == 0 || features.descriptors.len() != n * features.descriptor_dim {
         return Err(format!(

@@ -273,8 +273,10 @@ class UnavailableBackendTest(unittest.TestCase):
         report = doctor.report({"pi3": {"weights": "/nowhere/pi3.safetensors"}})
         by_name = {a["adapter"]: a for a in report["adapters"]}
         self.assertEqual(set(by_name), {"pi3", "vggt", "mapanything", "standin-gt", "standin-pi3", "standin-vggt",
-                                        "standin-mapanything", "salad", "standin-salad", "dgpp", "standin-dgpp"})
+                                        "standin-mapanything", "salad", "standin-salad", "dgpp", "standin-dgpp",
+                                        "vggsfm", "standin-vggsfm"})
         self.assertEqual(by_name["dgpp"]["slot"], "pair-scorer")
+        self.assertEqual(by_name["vggsfm"]["slot"], "tracker")
         self.assertEqual(by_name["salad"]["slot"], "retriever")
         self.assertTrue(by_name["standin-pi3"]["usable"] and by_name["standin-pi3"]["standin"])
         pi3 = by_name["pi3"]

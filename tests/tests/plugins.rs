@@ -257,3 +257,68 @@ fn pair_scorer_plugin_scores_through_the_registry() {
         "{err}"
     );
 }
+
+/// Keypoints and descriptors of every image in a COLMAP database, by image name.
+fn database_features(db: &std::path::Path) -> Vec<(String, Vec<u8>, Vec<u8>)> {
+    let db = rusqlite::Connection::open(db).unwrap();
+    let mut stmt = db
+        .prepare(
+            "SELECT images.name, keypoints.data, descriptors.data FROM images \
+             JOIN keypoints ON keypoints.image_id = images.image_id \
+             JOIN descriptors ON descriptors.image_id = images.image_id ORDER BY images.name",
+        )
+        .unwrap();
+    stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?))).unwrap().map(|r| r.unwrap()).collect()
+}
+
+/// A `.so` feature extractor replaces the built-in by name: `sift_plugin` (the example in
+/// plugins/sift-extractor-plugin, SIFT's code behind ABI kind 2) gives, through
+/// `gluemap features --extractor sift_plugin --load SO`, the built-in's keypoints and
+/// descriptors byte for byte; its options cross as a TOML table (`max_num_features = 300`
+/// caps it as the built-in's flag does); a refused option and an unknown name exit 2.
+#[test]
+fn feature_extractor_plugin_gives_the_built_in_features_through_the_abi() {
+    let so = cdylib("gluemap_plugin_sift_extractor");
+    let p = load_plugin(&so).unwrap();
+    assert_eq!((p.kind, p.name.as_str()), (PluginKind::FeatureExtractor, "sift_plugin"));
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    let source = gluemap_tests::repo_root().join("examples").join("turntable").join("images");
+    let mut names: Vec<_> = std::fs::read_dir(&source).unwrap().map(|e| e.unwrap().file_name()).collect();
+    names.sort();
+    for name in names.iter().take(3) {
+        std::fs::copy(source.join(name), images.join(name)).unwrap();
+    }
+    let extract = |db: &str, extra: &[&str]| {
+        let db = tmp.path().join(db);
+        let mut args = vec!["features", "--images", images.to_str().unwrap(), "--database", db.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let o = gluemap_tests::run_gluemap(&args);
+        (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned(), db)
+    };
+    let (code, err, builtin) = extract("builtin.db", &["--max-num-features", "300"]);
+    assert_eq!(code, Some(0), "{err}");
+    let so_arg = so.to_str().unwrap();
+    let (code, err, plugin) = extract(
+        "plugin.db",
+        &["--extractor", "sift_plugin", "--load", so_arg, "--extractor-options", "max_num_features = 300"],
+    );
+    assert_eq!(code, Some(0), "{err}");
+    let (a, b) = (database_features(&builtin), database_features(&plugin));
+    assert_eq!(a.len(), 3);
+    for ((na, ka, da), (nb, kb, db)) in a.iter().zip(&b) {
+        assert_eq!(na, nb);
+        assert!(ka.len() >= 24 * 100 && ka.len() <= 24 * 300 + 24 * 300, "{na}: {} keypoint bytes", ka.len());
+        assert!(ka == kb && da == db, "{na}: the plugin's features differ from the built-in's");
+    }
+    let (code, err, _) = extract(
+        "bad.db",
+        &["--extractor", "sift_plugin", "--load", so_arg, "--extractor-options", "colour = \"blue\""],
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("sift_plugin") && err.contains("unknown option 'colour'"), "{err}");
+    let (code, err, _) = extract("bad2.db", &["--extractor", "surf"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("no feature-extractor named 'surf'") && err.contains("sift"), "{err}");
+}

@@ -537,3 +537,97 @@ fn python_pair_scorer_removes_the_pairs_it_scores_as_doppelgangers() {
     );
     assert_eq!(p["evaluation"]["registered"], 12, "{}", p["evaluation"]);
 }
+
+/// The tracker bridge (`plugins/python-tracker`, ABI kind 6) with the VGGSfM adapter and the
+/// stand-in tracker network (noise-free tracks from the ground truth): the centre's SIFT
+/// keypoints go out as queries, every deep track comes back on the centre's keypoint and on the
+/// ground-truth epipolar lines of the other members (the 1024-canvas layout and the
+/// pixel-centre conversions both ways), and the tracks are snapped and merged with the SIFT
+/// tracks: the run registers every image. A bad tracker option stops the run at validation.
+#[test]
+fn python_tracker_gives_deep_tracks_on_the_ground_truth() {
+    let Some(python) = require_pycolmap("python_tracker_gives_deep_tracks_on_the_ground_truth") else { return };
+    let so = plugin_library("libgluemap_python_tracker.so", "gluemap-python-tracker");
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    synth_turntable(d, 12, "400x300");
+    let local = |extra: &str| {
+        format!(
+            "backend = \"synthetic\"\ntracker = \"python\"\n[local.options]\npreset = \"exact\"\nscene = \"scene\"\n\
+             [local.tracker_options]\nadapter = \"standin-vggsfm\"\nscene = \"scene\"\nnum_queries = 64\n\
+             python_executable = \"{}\"\n{extra}",
+            python.display()
+        )
+    };
+    let plugins = format!("[plugins]\nload = [\"{}\"]\n[tracks]\nuse = [\"sift\", \"deep\"]", so.display());
+    let cfg = config(d, "deep", &local(""), &plugins);
+    let o = run_gluemap(&["-q", "--config", cfg.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let gt = gluemap_interop::model::read_model(&d.join("scene/gt")).unwrap();
+    let db = rusqlite::Connection::open(d.join("out_deep/database.db")).unwrap();
+    let id_of = |name: &str| -> u32 {
+        db.query_row("SELECT image_id FROM images WHERE name = ?1", [name], |r| r.get(0)).unwrap()
+    };
+    let gt_id: std::collections::HashMap<u32, u32> =
+        gt.images.values().map(|im| (id_of(&im.name), im.image_id)).collect();
+    let keypoints = |id: u32| -> Vec<[f64; 2]> {
+        let blob: Vec<u8> = db.query_row("SELECT data FROM keypoints WHERE image_id = ?1", [id], |r| r.get(0)).unwrap();
+        let cols: i64 = db.query_row("SELECT cols FROM keypoints WHERE image_id = ?1", [id], |r| r.get(0)).unwrap();
+        let f: Vec<f32> = blob.chunks(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        f.chunks(cols as usize).map(|r| [r[0] as f64, r[1] as f64]).collect()
+    };
+    // |x̂_jᵀ E x̂_0| in normalized coordinates, times the focal length: pixels off the line.
+    let epipolar_px = |(i, xi): (u32, [f64; 2]), (j, xj): (u32, [f64; 2])| -> f64 {
+        let (gi, gj) = (gt_id[&i], gt_id[&j]);
+        let rel = gt.cam_from_world(gj).unwrap() * gt.cam_from_world(gi).unwrap().inverse();
+        let cam = |g: u32| &gt.cameras[&gt.images[&g].camera_id];
+        let a = cam(gi).cam_from_img(&nalgebra::Vector2::new(xi[0], xi[1])).unwrap();
+        let b = cam(gj).cam_from_img(&nalgebra::Vector2::new(xj[0], xj[1])).unwrap();
+        let (a, b) = (nalgebra::Vector3::new(a.x, a.y, 1.0), nalgebra::Vector3::new(b.x, b.y, 1.0));
+        let line = rel.translation.normalize().cross(&(rel.rotation * a));
+        b.dot(&line).abs() / line.xy().norm() * cam(gj).mean_focal_length()
+    };
+    let (mut tracks, mut worst) = (0, 0.0f64);
+    for star in stars(&d.join("out_deep")) {
+        let centre = star["star"][0].as_u64().unwrap() as u32;
+        let kp = keypoints(centre);
+        for t in star["deep_tracks"].as_array().unwrap() {
+            let obs: Vec<(u32, [f64; 2])> = serde_json::from_value(t.clone()).unwrap();
+            assert_eq!(obs[0].0, centre, "a track starts at its query in the centre");
+            let q = obs[0].1;
+            assert!(
+                kp.iter().any(|k| (k[0] - q[0]).abs() < 1e-3 && (k[1] - q[1]).abs() < 1e-3),
+                "query {q:?} is not a keypoint of image {centre}"
+            );
+            for &o in &obs[1..] {
+                worst = worst.max(epipolar_px(obs[0], o));
+            }
+            tracks += 1;
+        }
+    }
+    let r = report(&d.join("out_deep"));
+    eprintln!(
+        "python tracker: {tracks} deep tracks, worst epipolar distance {worst:.2e} px; merge {}",
+        r["deep_tracks"]
+    );
+    assert!(tracks >= 12 * 32, "{tracks} deep tracks");
+    assert!(worst < 0.05, "a deep track is {worst} px off its ground-truth epipolar line");
+    assert!(r["deep_tracks"]["snapped"].as_u64().unwrap() > 0, "{}", r["deep_tracks"]);
+    assert_eq!(r["evaluation"]["registered"], 12, "{}", r["evaluation"]);
+
+    // `gluemap plugins list` shows the bridge in the tracker slot and which adapters can run.
+    let o = run_gluemap(&["plugins", "list", "--config", cfg.to_str().unwrap()]);
+    let listed = String::from_utf8_lossy(&o.stdout);
+    let slot = listed.split("\ntracker:\n").nth(1).unwrap_or_default();
+    assert!(slot.contains("libgluemap_python_tracker.so"), "{listed}");
+    assert!(slot.contains("adapter standin-vggsfm usable now"), "{listed}");
+    assert!(slot.contains("adapter vggsfm") && slot.contains("NOT usable"), "{listed}");
+
+    let bad = config(d, "bad", &local("colour = \"blue\""), &plugins);
+    let o = run_gluemap(&["-q", "--config", bad.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("standin-vggsfm") && err.contains("colour"), "{err}");
+    assert!(!d.join("out_bad").exists());
+}

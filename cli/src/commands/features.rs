@@ -19,6 +19,9 @@
 //! * Bad images (unreadable, not an image, truncated, too small/large) are skipped and listed
 //!   in one warning at the end (exit 0), or with `--on-bad-image stop` the run stops at the
 //!   first one (exit 2, naming it; nothing of that image is written).
+//! * `--extractor NAME` picks the feature-extractor plugin by name (the pipeline's registry:
+//!   `sift`, or a `.so` from `--load`, created from `--extractor-options`, a TOML table, as
+//!   `[features] options`).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -53,6 +56,15 @@ pub struct FeaturesArgs {
     /// Folder of masks: <masks>/<image name>.png; keypoints on 0 pixels are dropped.
     #[arg(long, value_name = "DIR")]
     masks: Option<PathBuf>,
+    /// Feature-extractor plugin: sift (built in) or the name of a plugin from `--load`.
+    #[arg(long, default_value = "sift")]
+    extractor: String,
+    /// The extractor plugin's options, a TOML table as `[features] options`, e.g. 'max_num_features = 2048'.
+    #[arg(long, value_name = "TOML", default_value = "")]
+    extractor_options: String,
+    /// Plugin libraries (.so) to load, as `[plugins] load` in a pipeline config (repeatable).
+    #[arg(long, value_name = "FILE")]
+    load: Vec<PathBuf>,
     /// Maximum number of features per image (COLMAP's SiftExtraction.max_num_features).
     #[arg(long, default_value_t = 8192)]
     max_num_features: usize,
@@ -130,7 +142,11 @@ pub fn run(args: FeaturesArgs) -> Result<(), CliError> {
             return Err(CliError::input(anyhow::anyhow!("--masks {}: not a directory", m.display())));
         }
     }
-    let extractor = PluginRegistry::new().create_feature_extractor(&cfg.features.extractor, &cfg).bad_input()?;
+    cfg.features.extractor = args.extractor.clone();
+    cfg.features.options = toml::from_str(&args.extractor_options)
+        .map_err(|e| CliError::usage(&format!("--extractor-options: not a TOML table: {e}")))?;
+    let registry = PluginRegistry::with_dynamic(&args.load, std::path::Path::new(".")).bad_input()?;
+    let extractor = registry.create_feature_extractor(&cfg.features.extractor, &cfg).bad_input()?;
     let threads =
         args.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().failed()?;

@@ -64,6 +64,9 @@ pub struct FeaturesConfig {
     pub camera_model: String,
     pub camera_params: String,
     pub intrinsics_mode: String,
+    /// Extractor-specific options, passed to a plugin extractor unchanged (the built-in SIFT
+    /// reads the keys above).
+    pub options: toml::Table,
 }
 
 impl Default for FeaturesConfig {
@@ -80,6 +83,7 @@ impl Default for FeaturesConfig {
             camera_model: "SIMPLE_RADIAL".into(),
             camera_params: String::new(),
             intrinsics_mode: "shared".into(),
+            options: toml::Table::new(),
         }
     }
 }
@@ -429,7 +433,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("run", "threads", "Worker threads; 0 = all cores."),
     ("run", "write_text", "Also write the final models as COLMAP text files."),
     ("features", "", "Keypoints and descriptors (defaults are COLMAP's SIFT defaults)."),
-    ("features", "extractor", "Feature-extractor plugin name."),
+    ("features", "extractor", "Feature-extractor plugin: sift (built in) or the name of a loaded plugin ([plugins] load)."),
     ("features", "max_image_size", "Images are downscaled so their longer side is at most this (keypoints stay in original pixels)."),
     ("features", "max_num_features", "Keep at most this many features per image, by score."),
     ("features", "first_octave", "First octave of the scale space (-1 = upsample the image 2x first)."),
@@ -440,6 +444,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("features", "camera_model", "COLMAP camera model of new cameras (SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, ...)."),
     ("features", "camera_params", "Known intrinsics of new cameras, comma-separated in the model's parameter order (COLMAP's camera_params); they stay fixed unless bundle_adjustment.refine_known_intrinsics. Empty: estimate."),
     ("features", "intrinsics_mode", "How images share cameras: shared (one camera per image size) | single | per-folder | per-image."),
+    ("features", "options", "Extractor-specific options, passed to a plugin extractor unchanged (the host adds base_dir and images_dir); the built-in sift reads the keys above."),
     ("matching", "", "Descriptor matching and geometric verification (COLMAP's defaults)."),
     ("matching", "max_ratio", "Lowe's ratio test threshold."),
     ("matching", "max_distance", "Maximum descriptor distance (normalized descriptors, angle-like)."),

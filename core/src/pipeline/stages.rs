@@ -47,10 +47,24 @@ pub struct Features {
     pub descriptors: Vec<u8>,
 }
 
+/// Where an image being extracted comes from: its name in the run (relative to the image
+/// folder) and its file.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImageFile<'a> {
+    pub name: &'a str,
+    pub path: &'a std::path::Path,
+}
+
 /// Slot "feature extractor" (default: SIFT).
 pub trait FeatureExtractor: Send + Sync {
     fn name(&self) -> &str;
     fn extract(&self, image: &GrayImage) -> Result<Features, StageError>;
+    /// Features of the decoded `image` of `file`; what the pipeline calls. Extractors that read
+    /// the file themselves (a learned one, in colour) override it; the default ignores `file`.
+    fn extract_file(&self, image: &GrayImage, file: &ImageFile<'_>) -> Result<Features, StageError> {
+        let _ = file;
+        self.extract(image)
+    }
 }
 
 /// An unordered image pair, `first < second`.

@@ -1,13 +1,15 @@
-//! The C ABI between gluemap and dynamic (`.so`) plugins — version 4.
+//! The C ABI between gluemap and dynamic (`.so`) plugins — version 5.
 //!
 //! A plugin is a `cdylib` exporting one symbol, [`ENTRY_SYMBOL`] (`gluemap_plugin_entry`),
 //! an `extern "C" fn() -> *const PluginDescriptor`. The descriptor says which ABI version it was
 //! built for, its size (so later versions may append fields), its kind, its name, and
 //! `create`/`destroy` functions for its state; `vtable` points at the kind-specific table
-//! (v4 defines [`LossVTable`] for robust losses, [`RetrieverVTable`] for retrievers,
-//! [`PairScorerVTable`] for pair scorers and [`LocalReconstructorVTable`] for local (star)
-//! reconstructors; v4 added the image names to [`PairEvidenceView`], v3 the local
-//! reconstructor, v2 the retriever and pair scorer, v1 had the loss only). Rules:
+//! (v5 defines one per slot: [`LossVTable`] for robust losses, [`FeatureExtractorVTable`] for
+//! feature extractors, [`RetrieverVTable`] for retrievers, [`PairScorerVTable`] for pair
+//! scorers, [`LocalReconstructorVTable`] for local (star) reconstructors and [`TrackerVTable`]
+//! for deep-track trackers; v5 added the feature extractor and the tracker, v4 the image names
+//! of [`PairEvidenceView`], v3 the local reconstructor, v2 the retriever and pair scorer, v1 had
+//! the loss only). Rules:
 //!
 //! * Everything crossing the boundary is `#[repr(C)]`; strings are NUL-terminated UTF-8;
 //!   the plugin's configuration crosses as a TOML string.
@@ -16,12 +18,17 @@
 //! * **No panic may unwind across the boundary**: every entry point catches panics and turns
 //!   them into an error. Plugins written in Rust get this for free from
 //!   [`export_loss_plugin!`](crate::export_loss_plugin),
-//!   [`export_retriever_plugin!`](crate::export_retriever_plugin) and
-//!   [`export_pair_scorer_plugin!`](crate::export_pair_scorer_plugin).
+//!   [`export_feature_extractor_plugin!`](crate::export_feature_extractor_plugin),
+//!   [`export_retriever_plugin!`](crate::export_retriever_plugin),
+//!   [`export_pair_scorer_plugin!`](crate::export_pair_scorer_plugin),
+//!   [`export_local_reconstructor_plugin!`](crate::export_local_reconstructor_plugin) and
+//!   [`export_tracker_plugin!`](crate::export_tracker_plugin).
 //! * Inputs are host-owned views valid for the call only. Outputs: a pair scorer writes into a
 //!   host-allocated array; a retriever returns a plugin-allocated [`PairList`] that the host
-//!   hands back to the plugin's `free_pairs`, a local reconstructor a plugin-allocated
-//!   [`StarOutput`] handed back to its `free_star` (memory is freed by whoever allocated it).
+//!   hands back to the plugin's `free_pairs`, a feature extractor a [`FeatureOutput`] handed
+//!   back to `free_features`, a local reconstructor a [`StarOutput`] handed back to its
+//!   `free_star`, a tracker a [`TrackList`] handed back to `free_tracks` (memory is freed by
+//!   whoever allocated it).
 //! * The plugin owns and frees its state (`destroy`); the host never unloads a library.
 //!
 //! The full contract, with a C header equivalent, is in `docs/plugins.md`.
@@ -30,14 +37,12 @@ use std::ffi::{c_char, c_void, CStr};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 /// The ABI version this host speaks. Bumped on any incompatible change.
-pub const ABI_VERSION: u32 = 4;
+pub const ABI_VERSION: u32 = 5;
 
 /// The one symbol every plugin exports (NUL-terminated for `dlsym`).
 pub const ENTRY_SYMBOL: &[u8] = b"gluemap_plugin_entry\0";
 
-/// Plugin kinds: one per pipeline slot. v3 defines vtables for `ROBUST_LOSS`, `RETRIEVER`,
-/// `PAIR_SCORER` and `LOCAL_RECONSTRUCTOR`; the other kinds are reserved numbers whose vtables
-/// come in later versions.
+/// Plugin kinds: one per pipeline slot, each with its vtable (v5 defines all six).
 pub mod kind {
     pub const ROBUST_LOSS: u32 = 1;
     pub const FEATURE_EXTRACTOR: u32 = 2;
@@ -271,6 +276,94 @@ pub struct LocalReconstructorVTable {
 
 unsafe impl Sync for LocalReconstructorVTable {}
 
+/// One image as a feature extractor sees it (host-owned, valid during the call): the decoded
+/// grey image the built-in SIFT gets (`width × height` row-major floats in `[0, 1]`, COLMAP: the
+/// 8-bit grey value / 255, full resolution) plus the image's `name` in the run and its file
+/// `path` (empty when unknown), for extractors that read the file themselves (e.g. in colour).
+#[repr(C)]
+pub struct FeatureImageView {
+    pub name: *const c_char,
+    pub path: *const c_char,
+    pub width: u32,
+    pub height: u32,
+    pub pixels: *const f32,
+}
+
+/// Features returned by a feature extractor, allocated by the plugin (`owner` is its handle on
+/// the memory) and freed by its `free_features`: `num_keypoints × 4` floats `x, y, scale,
+/// orientation` (COLMAP pixels: the centre of the top-left pixel is (0.5, 0.5); radians) and
+/// `num_keypoints × descriptor_dim` descriptor bytes, row-major (the matcher compares them as
+/// SIFT's: L2 on the bytes, ratio test).
+#[repr(C)]
+pub struct FeatureOutput {
+    pub keypoints: *const f32,
+    pub num_keypoints: usize,
+    pub descriptor_dim: usize,
+    pub descriptors: *const u8,
+    pub owner: *mut c_void,
+}
+
+/// Function table of a feature-extractor plugin (kind 2).
+#[repr(C)]
+pub struct FeatureExtractorVTable {
+    pub struct_size: u32,
+    /// Features of `image` into `out`. May be called from several threads at once with one state.
+    pub extract: unsafe extern "C" fn(
+        state: *const c_void,
+        image: *const FeatureImageView,
+        out: *mut FeatureOutput,
+        error: *mut ErrorBuffer,
+    ) -> i32,
+    /// Frees an output filled by `extract`.
+    pub free_features: unsafe extern "C" fn(state: *const c_void, out: *mut FeatureOutput),
+}
+
+unsafe impl Sync for FeatureExtractorVTable {}
+
+/// One observation of a deep track: a point of image `image_id` in COLMAP pixels.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackObservationView {
+    pub image_id: u32,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// Tracks returned by a tracker, allocated by the plugin (`owner`) and freed by its
+/// `free_tracks`: track `t` is `observations[track_offsets[t] .. track_offsets[t + 1]]`
+/// (`track_offsets` has `num_tracks + 1` entries, the first 0, the last `num_observations`).
+#[repr(C)]
+pub struct TrackList {
+    pub observations: *const TrackObservationView,
+    pub num_observations: usize,
+    pub track_offsets: *const usize,
+    pub num_tracks: usize,
+    pub owner: *mut c_void,
+}
+
+/// Function table of a tracker plugin (kind 6: deep tracks, VGGSfM in the paper §3.4).
+#[repr(C)]
+pub struct TrackerVTable {
+    pub struct_size: u32,
+    /// Tracks across the star whose images are `images` (`num_images` views, the centre first)
+    /// into `out`. `queries` are `num_queries × 2` doubles: candidate query points in the centre
+    /// image (its SIFT keypoints, COLMAP pixels; the tracker may subsample them or detect its
+    /// own). May be called from several threads at once with one state.
+    pub track: unsafe extern "C" fn(
+        state: *const c_void,
+        images: *const StarImageView,
+        num_images: usize,
+        queries: *const f64,
+        num_queries: usize,
+        out: *mut TrackList,
+        error: *mut ErrorBuffer,
+    ) -> i32,
+    /// Frees a list filled by `track`.
+    pub free_tracks: unsafe extern "C" fn(state: *const c_void, out: *mut TrackList),
+}
+
+unsafe impl Sync for TrackerVTable {}
+
 /// The state of a Rust plugin of any kind: built from its config table.
 pub trait PluginState: Send + Sync + Sized + 'static {
     /// Builds the plugin from its config table (e.g. `{ scale = 2.0 }`).
@@ -345,6 +438,30 @@ pub struct StarMemberOutput {
 pub trait LocalReconstructorPlugin: PluginState {
     /// The members of the star whose images are `images` (the centre first).
     fn reconstruct(&self, images: &[StarImage<'_>]) -> Result<Vec<StarMemberOutput>, String>;
+}
+
+/// The image of [`FeatureExtractorPlugin::extract`]: the safe view of a [`FeatureImageView`].
+#[derive(Debug, Clone, Copy)]
+pub struct FeatureImage<'a> {
+    pub name: &'a str,
+    pub path: &'a str,
+    pub width: u32,
+    pub height: u32,
+    /// `width × height` grey values in `[0, 1]`, row-major.
+    pub pixels: &'a [f32],
+}
+
+/// What a Rust feature-extractor plugin implements
+/// ([`export_feature_extractor_plugin!`](crate::export_feature_extractor_plugin)).
+pub trait FeatureExtractorPlugin: PluginState {
+    fn extract(&self, image: &FeatureImage<'_>) -> Result<crate::pipeline::stages::Features, String>;
+}
+
+/// What a Rust tracker plugin implements ([`export_tracker_plugin!`](crate::export_tracker_plugin)).
+pub trait TrackerPlugin: PluginState {
+    /// Tracks across the star `images` (the centre first) from candidate `queries` in the centre
+    /// image (COLMAP pixels); each track is `(image_id, [x, y])` observations.
+    fn track(&self, images: &[StarImage<'_>], queries: &[[f64; 2]]) -> Result<Vec<Vec<(u32, [f64; 2])>>, String>;
 }
 
 fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
@@ -539,6 +656,39 @@ pub unsafe extern "C" fn pair_scorer_score<T: PairScorerPlugin>(
     })
 }
 
+/// A host string (null = empty) as UTF-8.
+///
+/// # Safety
+/// `p` is null or a NUL-terminated string valid for `'a`.
+unsafe fn host_str<'a>(p: *const c_char, what: impl FnOnce() -> String) -> Result<&'a str, String> {
+    if p.is_null() {
+        return Ok("");
+    }
+    unsafe { CStr::from_ptr(p) }.to_str().map_err(|_| format!("{} is not UTF-8", what()))
+}
+
+/// The safe views of `num` [`StarImageView`]s (local reconstructor and tracker).
+///
+/// # Safety
+/// `images` points to `num` valid views whose strings are NUL-terminated (or null).
+unsafe fn star_images<'a>(images: *const StarImageView, num: usize) -> Result<Vec<StarImage<'a>>, String> {
+    let views: &[StarImageView] = if num == 0 { &[] } else { unsafe { std::slice::from_raw_parts(images, num) } };
+    views
+        .iter()
+        .map(|v| {
+            Ok(StarImage {
+                image_id: v.image_id,
+                camera_id: v.camera_id,
+                name: unsafe { host_str(v.name, || format!("image {}: name", v.image_id)) }?,
+                path: unsafe { host_str(v.path, || format!("image {}: path", v.image_id)) }?,
+                width: v.width,
+                height: v.height,
+                prior_focal_length: (v.prior_focal_length > 0.0).then_some(v.prior_focal_length),
+            })
+        })
+        .collect()
+}
+
 /// What a [`StarOutput`]'s `owner` holds: the views and the storage they point into.
 struct StarOutputOwner {
     views: Vec<StarMemberView>,
@@ -563,26 +713,7 @@ pub unsafe extern "C" fn local_reconstructor_reconstruct<T: LocalReconstructorPl
     }
     let plugin = unsafe { &*(state as *const T) };
     guarded(error, || {
-        let views: &[StarImageView] =
-            if num_images == 0 { &[] } else { unsafe { std::slice::from_raw_parts(images, num_images) } };
-        let text = |p: *const c_char, id: u32, what: &str| -> Result<&str, String> {
-            if p.is_null() {
-                return Ok("");
-            }
-            unsafe { CStr::from_ptr(p) }.to_str().map_err(|_| format!("image {id}: {what} is not UTF-8"))
-        };
-        let mut inputs = Vec::with_capacity(views.len());
-        for v in views {
-            inputs.push(StarImage {
-                image_id: v.image_id,
-                camera_id: v.camera_id,
-                name: text(v.name, v.image_id, "name")?,
-                path: text(v.path, v.image_id, "path")?,
-                width: v.width,
-                height: v.height,
-                prior_focal_length: (v.prior_focal_length > 0.0).then_some(v.prior_focal_length),
-            });
-        }
+        let inputs = unsafe { star_images(images, num_images) }?;
         let members = plugin.reconstruct(&inputs)?;
         let mut views = Vec::with_capacity(members.len());
         for m in &members {
@@ -645,6 +776,167 @@ pub unsafe extern "C" fn local_reconstructor_free_star<T: LocalReconstructorPlug
     out.members = std::ptr::null();
     out.len = 0;
     out.owner = std::ptr::null_mut();
+}
+
+/// What a [`FeatureOutput`]'s `owner` holds.
+struct FeatureOutputOwner {
+    keypoints: Vec<[f32; 4]>,
+    descriptors: Vec<u8>,
+}
+
+/// `extract` for a [`FeatureExtractorPlugin`]; checks that the descriptors fill
+/// `keypoints × descriptor_dim` bytes.
+///
+/// # Safety
+/// `state` was returned by [`plugin_create::<T>`]; `image` points to a valid view whose
+/// `pixels` hold `width × height` floats; `out` is writable.
+pub unsafe extern "C" fn feature_extractor_extract<T: FeatureExtractorPlugin>(
+    state: *const c_void,
+    image: *const FeatureImageView,
+    out: *mut FeatureOutput,
+    error: *mut ErrorBuffer,
+) -> i32 {
+    let (Some(v), false, false) = (unsafe { image.as_ref() }, state.is_null(), out.is_null()) else {
+        unsafe { ErrorBuffer::write(error, "null state, image or output pointer") };
+        return status::ERROR;
+    };
+    let plugin = unsafe { &*(state as *const T) };
+    guarded(error, || {
+        let n = v.width as usize * v.height as usize;
+        if n > 0 && v.pixels.is_null() {
+            return Err("null pixels".into());
+        }
+        let pixels: &[f32] = if n == 0 { &[] } else { unsafe { std::slice::from_raw_parts(v.pixels, n) } };
+        let input = FeatureImage {
+            name: unsafe { host_str(v.name, || "image name".into()) }?,
+            path: unsafe { host_str(v.path, || "image path".into()) }?,
+            width: v.width,
+            height: v.height,
+            pixels,
+        };
+        let f = plugin.extract(&input)?;
+        if f.descriptors.len() != f.keypoints.len() * f.descriptor_dim {
+            return Err(format!(
+                "{} keypoints of dimension {} need {} descriptor bytes, got {}",
+                f.keypoints.len(),
+                f.descriptor_dim,
+                f.keypoints.len() * f.descriptor_dim,
+                f.descriptors.len()
+            ));
+        }
+        let owner = Box::new(FeatureOutputOwner {
+            keypoints: f.keypoints.iter().map(|k| [k.xy.x, k.xy.y, k.scale, k.orientation]).collect(),
+            descriptors: f.descriptors,
+        });
+        let list = FeatureOutput {
+            keypoints: owner.keypoints.as_ptr() as *const f32,
+            num_keypoints: owner.keypoints.len(),
+            descriptor_dim: f.descriptor_dim,
+            descriptors: owner.descriptors.as_ptr(),
+            owner: Box::into_raw(owner) as *mut c_void,
+        };
+        unsafe { out.write(list) };
+        Ok(())
+    })
+}
+
+/// `free_features` for a [`FeatureExtractorPlugin`].
+///
+/// # Safety
+/// `out` is null or was filled by [`feature_extractor_extract::<T>`] and not yet freed.
+pub unsafe extern "C" fn feature_extractor_free<T: FeatureExtractorPlugin>(
+    _state: *const c_void,
+    out: *mut FeatureOutput,
+) {
+    let Some(out) = (unsafe { out.as_mut() }) else { return };
+    if !out.owner.is_null() {
+        let owner = out.owner as *mut FeatureOutputOwner;
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(owner) })));
+    }
+    *out = FeatureOutput {
+        keypoints: std::ptr::null(),
+        num_keypoints: 0,
+        descriptor_dim: 0,
+        descriptors: std::ptr::null(),
+        owner: std::ptr::null_mut(),
+    };
+}
+
+/// What a [`TrackList`]'s `owner` holds.
+struct TrackListOwner {
+    observations: Vec<TrackObservationView>,
+    offsets: Vec<usize>,
+}
+
+/// `track` for a [`TrackerPlugin`].
+///
+/// # Safety
+/// `state` was returned by [`plugin_create::<T>`]; `images` points to `num_images` valid views
+/// (strings NUL-terminated) and `queries` to `2 × num_queries` doubles; `out` is writable.
+pub unsafe extern "C" fn tracker_track<T: TrackerPlugin>(
+    state: *const c_void,
+    images: *const StarImageView,
+    num_images: usize,
+    queries: *const f64,
+    num_queries: usize,
+    out: *mut TrackList,
+    error: *mut ErrorBuffer,
+) -> i32 {
+    if state.is_null()
+        || out.is_null()
+        || (images.is_null() && num_images > 0)
+        || (queries.is_null() && num_queries > 0)
+    {
+        unsafe { ErrorBuffer::write(error, "null state, images, queries or output pointer") };
+        return status::ERROR;
+    }
+    let plugin = unsafe { &*(state as *const T) };
+    guarded(error, || {
+        let inputs = unsafe { star_images(images, num_images) }?;
+        let queries: &[[f64; 2]] = if num_queries == 0 {
+            &[]
+        } else {
+            unsafe { std::slice::from_raw_parts(queries as *const [f64; 2], num_queries) }
+        };
+        let tracks = plugin.track(&inputs, queries)?;
+        let mut owner = Box::new(TrackListOwner {
+            observations: Vec::with_capacity(tracks.iter().map(Vec::len).sum()),
+            offsets: Vec::with_capacity(tracks.len() + 1),
+        });
+        owner.offsets.push(0);
+        for t in &tracks {
+            owner.observations.extend(t.iter().map(|&(image_id, [x, y])| TrackObservationView { image_id, x, y }));
+            owner.offsets.push(owner.observations.len());
+        }
+        let list = TrackList {
+            observations: owner.observations.as_ptr(),
+            num_observations: owner.observations.len(),
+            track_offsets: owner.offsets.as_ptr(),
+            num_tracks: tracks.len(),
+            owner: Box::into_raw(owner) as *mut c_void,
+        };
+        unsafe { out.write(list) };
+        Ok(())
+    })
+}
+
+/// `free_tracks` for a [`TrackerPlugin`].
+///
+/// # Safety
+/// `out` is null or was filled by [`tracker_track::<T>`] and not yet freed.
+pub unsafe extern "C" fn tracker_free<T: TrackerPlugin>(_state: *const c_void, out: *mut TrackList) {
+    let Some(out) = (unsafe { out.as_mut() }) else { return };
+    if !out.owner.is_null() {
+        let owner = out.owner as *mut TrackListOwner;
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(owner) })));
+    }
+    *out = TrackList {
+        observations: std::ptr::null(),
+        num_observations: 0,
+        track_offsets: std::ptr::null(),
+        num_tracks: 0,
+        owner: std::ptr::null_mut(),
+    };
 }
 
 /// Exports a [`LossPlugin`] type as a gluemap plugin: generates the descriptor, the vtable and the
@@ -727,6 +1019,45 @@ macro_rules! export_local_reconstructor_plugin {
     };
 }
 
+/// Exports a [`FeatureExtractorPlugin`] type as a gluemap plugin (kind 2); see
+/// [`export_loss_plugin!`].
+#[macro_export]
+macro_rules! export_feature_extractor_plugin {
+    ($ty:ty, $name:expr, $description:expr) => {
+        $crate::__export_plugin!(
+            $ty,
+            $name,
+            $description,
+            FEATURE_EXTRACTOR,
+            $crate::plugin::abi::FeatureExtractorVTable,
+            $crate::plugin::abi::FeatureExtractorVTable {
+                struct_size: ::std::mem::size_of::<$crate::plugin::abi::FeatureExtractorVTable>() as u32,
+                extract: $crate::plugin::abi::feature_extractor_extract::<$ty>,
+                free_features: $crate::plugin::abi::feature_extractor_free::<$ty>,
+            }
+        );
+    };
+}
+
+/// Exports a [`TrackerPlugin`] type as a gluemap plugin (kind 6); see [`export_loss_plugin!`].
+#[macro_export]
+macro_rules! export_tracker_plugin {
+    ($ty:ty, $name:expr, $description:expr) => {
+        $crate::__export_plugin!(
+            $ty,
+            $name,
+            $description,
+            TRACKER,
+            $crate::plugin::abi::TrackerVTable,
+            $crate::plugin::abi::TrackerVTable {
+                struct_size: ::std::mem::size_of::<$crate::plugin::abi::TrackerVTable>() as u32,
+                track: $crate::plugin::abi::tracker_track::<$ty>,
+                free_tracks: $crate::plugin::abi::tracker_free::<$ty>,
+            }
+        );
+    };
+}
+
 /// The descriptor and `gluemap_plugin_entry` around one kind's vtable (used by the
 /// `export_*_plugin!` macros).
 #[doc(hidden)]
@@ -792,6 +1123,42 @@ mod tests {
                 "panic" => panic!("scorer bug"),
                 _ => Ok(evidence.iter().map(|e| e.num_inliers as f64 / e.num_matches.max(1) as f64).collect()),
             }
+        }
+    }
+
+    impl FeatureExtractorPlugin for Probe {
+        fn extract(&self, image: &FeatureImage<'_>) -> Result<crate::pipeline::stages::Features, String> {
+            use crate::pipeline::stages::{Features, Keypoint};
+            // One keypoint per pixel brighter than 0.5, its descriptor the pixel index.
+            let mut f = Features { descriptor_dim: 2, ..Features::default() };
+            for (k, &v) in image.pixels.iter().enumerate() {
+                if v > 0.5 {
+                    let (x, y) = ((k as u32 % image.width) as f32 + 0.5, (k as u32 / image.width) as f32 + 0.5);
+                    f.keypoints.push(Keypoint { xy: nalgebra::Vector2::new(x, y), scale: 1.0, orientation: 0.0 });
+                    f.descriptors.extend([k as u8, image.name.len() as u8]);
+                }
+            }
+            match self.mode.as_str() {
+                "short" => f.descriptors.pop().map(|_| f).ok_or_else(|| "no keypoints".into()),
+                "panic" => panic!("extractor bug"),
+                _ => Ok(f),
+            }
+        }
+    }
+
+    impl TrackerPlugin for Probe {
+        fn track(&self, images: &[StarImage<'_>], queries: &[[f64; 2]]) -> Result<Vec<Vec<(u32, [f64; 2])>>, String> {
+            if self.mode == "panic" {
+                panic!("tracker bug");
+            }
+            // Query q is seen in the first q + 1 images, shifted by the image's index.
+            Ok(queries
+                .iter()
+                .enumerate()
+                .map(|(q, &[x, y])| {
+                    images.iter().take(q + 1).enumerate().map(|(k, im)| (im.image_id, [x + k as f64, y])).collect()
+                })
+                .collect())
         }
     }
 
@@ -889,5 +1256,93 @@ mod tests {
             assert_eq!((code, msg.contains(want_msg)), (want_code, true), "{mode}: {msg}");
             unsafe { plugin_destroy::<Probe>(state) };
         }
+    }
+
+    #[test]
+    fn feature_extractor_entry_points_copy_the_image_and_check_descriptor_sizes() {
+        let pixels = [0.0f32, 0.9, 0.2, 0.7, 0.6, 0.1];
+        let image = FeatureImageView {
+            name: c"abc.png".as_ptr(),
+            path: std::ptr::null(),
+            width: 3,
+            height: 2,
+            pixels: pixels.as_ptr(),
+        };
+        let empty = || FeatureOutput {
+            keypoints: std::ptr::null(),
+            num_keypoints: 0,
+            descriptor_dim: 0,
+            descriptors: std::ptr::null(),
+            owner: std::ptr::null_mut(),
+        };
+        let state = create("ok");
+        let mut out = empty();
+        let (code, _) = with_error(|e| unsafe { feature_extractor_extract::<Probe>(state, &image, &mut out, e) });
+        assert_eq!(code, status::OK);
+        let kp = unsafe { std::slice::from_raw_parts(out.keypoints as *const [f32; 4], out.num_keypoints) };
+        assert_eq!(kp, &[[1.5, 0.5, 1.0, 0.0], [0.5, 1.5, 1.0, 0.0], [1.5, 1.5, 1.0, 0.0]]);
+        let desc = unsafe { std::slice::from_raw_parts(out.descriptors, out.num_keypoints * out.descriptor_dim) };
+        assert_eq!(desc, &[1, 7, 3, 7, 4, 7]);
+        unsafe { feature_extractor_free::<Probe>(state, &mut out) };
+        assert!(out.owner.is_null() && out.num_keypoints == 0);
+        unsafe { plugin_destroy::<Probe>(state) };
+        for (mode, want_code, want_msg) in
+            [("short", status::ERROR, "need 6 descriptor bytes, got 5"), ("panic", status::PANIC, "extractor bug")]
+        {
+            let state = create(mode);
+            let mut out = empty();
+            let (code, msg) = with_error(|e| unsafe { feature_extractor_extract::<Probe>(state, &image, &mut out, e) });
+            assert_eq!((code, msg.contains(want_msg)), (want_code, true), "{mode}: {msg}");
+            assert!(out.owner.is_null(), "{mode}: nothing to free");
+            unsafe { plugin_destroy::<Probe>(state) };
+        }
+    }
+
+    #[test]
+    fn tracker_entry_points_flatten_tracks_with_offsets() {
+        let names: Vec<CString> = ["c.png", "m.png", "n.png"].iter().map(|n| CString::new(*n).unwrap()).collect();
+        let views: Vec<StarImageView> = names
+            .iter()
+            .enumerate()
+            .map(|(k, n)| StarImageView {
+                image_id: 5 + k as u32,
+                camera_id: 1,
+                name: n.as_ptr(),
+                path: std::ptr::null(),
+                width: 64,
+                height: 48,
+                prior_focal_length: 0.0,
+            })
+            .collect();
+        let queries = [10.5f64, 20.5, 30.5, 40.5];
+        let empty = || TrackList {
+            observations: std::ptr::null(),
+            num_observations: 0,
+            track_offsets: std::ptr::null(),
+            num_tracks: 0,
+            owner: std::ptr::null_mut(),
+        };
+        let state = create("ok");
+        let mut out = empty();
+        let (code, _) = with_error(|e| unsafe {
+            tracker_track::<Probe>(state, views.as_ptr(), views.len(), queries.as_ptr(), 2, &mut out, e)
+        });
+        assert_eq!(code, status::OK);
+        assert_eq!(out.num_tracks, 2);
+        let offsets = unsafe { std::slice::from_raw_parts(out.track_offsets, out.num_tracks + 1) };
+        assert_eq!(offsets, &[0, 1, 3]);
+        let obs = unsafe { std::slice::from_raw_parts(out.observations, out.num_observations) };
+        assert_eq!(obs[0], TrackObservationView { image_id: 5, x: 10.5, y: 20.5 });
+        assert_eq!(obs[2], TrackObservationView { image_id: 6, x: 31.5, y: 40.5 });
+        unsafe { tracker_free::<Probe>(state, &mut out) };
+        assert!(out.owner.is_null() && out.num_tracks == 0);
+        unsafe { plugin_destroy::<Probe>(state) };
+        let state = create("panic");
+        let mut out = empty();
+        let (code, msg) = with_error(|e| unsafe {
+            tracker_track::<Probe>(state, views.as_ptr(), views.len(), queries.as_ptr(), 2, &mut out, e)
+        });
+        assert_eq!((code, msg.contains("tracker bug")), (status::PANIC, true), "{msg}");
+        unsafe { plugin_destroy::<Probe>(state) };
     }
 }

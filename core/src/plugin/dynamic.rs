@@ -8,17 +8,23 @@
 use std::ffi::{c_char, c_void, CStr, CString};
 use std::path::{Path, PathBuf};
 
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use nalgebra::Vector2;
+
 use super::abi::{
-    self, ErrorBuffer, LocalReconstructorVTable, LossVTable, PairEvidenceView, PairList, PairScorerVTable,
-    PluginDescriptor, RetrievalImageView, RetrieverVTable, StarImageView, StarOutput,
+    self, ErrorBuffer, FeatureExtractorVTable, FeatureImageView, FeatureOutput, LocalReconstructorVTable, LossVTable,
+    PairEvidenceView, PairList, PairScorerVTable, PluginDescriptor, RetrievalImageView, RetrieverVTable, StarImageView,
+    StarOutput, TrackList, TrackerVTable,
 };
 use super::{LocalReconstructorArgs, PluginError, PluginKind};
 use crate::optim::loss::{LossError, RobustLoss};
 use crate::pipeline::stages::{
-    DepthMap, ImagePair, LocalReconstructor, PairEvidence, PairScorer, RetrievalInput, Retriever, StageError, Star,
-    StarMember, StarReconstruction,
+    DepthMap, FeatureExtractor, Features, GrayImage, ImageFile, ImagePair, Keypoint, LocalReconstructor, PairEvidence,
+    PairScorer, RetrievalInput, Retriever, StageError, Star, StarMember, StarReconstruction, Track2D, Tracker,
 };
-use crate::scene::Rigid3;
+use crate::scene::{CorrespondenceGraph, Rigid3};
 
 /// A loaded, validated plugin library.
 pub struct LoadedPlugin {
@@ -181,29 +187,78 @@ impl LoadedPlugin {
         let mut options = args.options.clone();
         options.entry("base_dir").or_insert_with(|| toml::Value::String(args.base_dir.to_string_lossy().into_owned()));
         let instance = self.instantiate(&options)?;
-        let mut images = std::collections::HashMap::new();
-        if let Some(graph) = args.correspondences {
-            for im in graph.images.values() {
-                let cam = graph.cameras.get(&im.camera_id);
-                let path = args.images_dir.map(|d| d.join(&im.name)).unwrap_or_default();
-                let c = |s: String| CString::new(s).unwrap_or_default();
-                images.insert(
-                    im.image_id,
-                    StarImageInfo {
-                        camera_id: im.camera_id,
-                        name: c(im.name.clone()),
-                        path: c(path.to_string_lossy().into_owned()),
-                        width: cam.map_or(0, |c| c.width as u32),
-                        height: cam.map_or(0, |c| c.height as u32),
-                        prior_focal_length: cam
-                            .filter(|c| c.has_prior_focal_length)
-                            .map_or(0.0, |c| c.mean_focal_length()),
-                    },
-                );
-            }
-        }
+        let images = star_image_infos(args.correspondences.map(|g| &**g), args.images_dir);
         Ok(DynamicLocalReconstructor { instance, vtable, images })
     }
+
+    /// A feature extractor from its options table (`[features] options`, with the host's keys).
+    pub fn create_feature_extractor(&self, config: &toml::Table) -> Result<DynamicFeatureExtractor, PluginError> {
+        let vtable = self.vtable::<FeatureExtractorVTable>(PluginKind::FeatureExtractor, "feature extractor")?;
+        Ok(DynamicFeatureExtractor { instance: self.instantiate(config)?, vtable })
+    }
+
+    /// A tracker from its options table (`[local] tracker_options`, with the host's keys); the
+    /// stars it tracks are of `graph` (none at validation time), images below `images_dir`, and
+    /// its query candidates are the centre's keypoints in `graph`.
+    pub fn create_tracker(
+        &self,
+        config: &toml::Table,
+        graph: Option<&Arc<CorrespondenceGraph>>,
+        images_dir: Option<&Path>,
+    ) -> Result<DynamicTracker, PluginError> {
+        let vtable = self.vtable::<TrackerVTable>(PluginKind::Tracker, "tracker")?;
+        let instance = self.instantiate(config)?;
+        let images = star_image_infos(graph.map(|g| &**g), images_dir);
+        Ok(DynamicTracker { instance, vtable, images, graph: graph.cloned() })
+    }
+}
+
+/// What the host tells star plugins (local reconstructor, tracker) about each image of `graph`.
+fn star_image_infos(graph: Option<&CorrespondenceGraph>, images_dir: Option<&Path>) -> HashMap<u32, StarImageInfo> {
+    let Some(graph) = graph else { return HashMap::new() };
+    let c = |s: String| CString::new(s).unwrap_or_default();
+    graph
+        .images
+        .values()
+        .map(|im| {
+            let cam = graph.cameras.get(&im.camera_id);
+            let path = images_dir.map(|d| d.join(&im.name)).unwrap_or_default();
+            let info = StarImageInfo {
+                camera_id: im.camera_id,
+                name: c(im.name.clone()),
+                path: c(path.to_string_lossy().into_owned()),
+                width: cam.map_or(0, |c| c.width as u32),
+                height: cam.map_or(0, |c| c.height as u32),
+                prior_focal_length: cam.filter(|c| c.has_prior_focal_length).map_or(0.0, |c| c.mean_focal_length()),
+            };
+            (im.image_id, info)
+        })
+        .collect()
+}
+
+/// The [`StarImageView`]s of a star's members (the centre first); an unknown member is an error.
+fn star_views(
+    images: &HashMap<u32, StarImageInfo>,
+    star: &Star,
+    stage: &'static str,
+) -> Result<Vec<StarImageView>, StageError> {
+    star.members
+        .iter()
+        .map(|id| {
+            let info = images
+                .get(id)
+                .ok_or_else(|| StageError::Failed { stage, message: format!("image {id} of the star is unknown") })?;
+            Ok(StarImageView {
+                image_id: *id,
+                camera_id: info.camera_id,
+                name: info.name.as_ptr(),
+                path: info.path.as_ptr(),
+                width: info.width,
+                height: info.height,
+                prior_focal_length: info.prior_focal_length,
+            })
+        })
+        .collect()
 }
 
 /// A plugin state, destroyed by the plugin when dropped.
@@ -408,7 +463,7 @@ struct StarImageInfo {
 pub struct DynamicLocalReconstructor {
     instance: PluginInstance,
     vtable: &'static LocalReconstructorVTable,
-    images: std::collections::HashMap<u32, StarImageInfo>,
+    images: HashMap<u32, StarImageInfo>,
 }
 
 impl LocalReconstructor for DynamicLocalReconstructor {
@@ -418,22 +473,7 @@ impl LocalReconstructor for DynamicLocalReconstructor {
 
     fn reconstruct(&self, star: &Star) -> Result<StarReconstruction, StageError> {
         let failed = |message: String| StageError::Failed { stage: "local", message };
-        let views: Vec<StarImageView> = star
-            .members
-            .iter()
-            .map(|id| {
-                let info = self.images.get(id).ok_or_else(|| failed(format!("image {id} of the star is unknown")))?;
-                Ok(StarImageView {
-                    image_id: *id,
-                    camera_id: info.camera_id,
-                    name: info.name.as_ptr(),
-                    path: info.path.as_ptr(),
-                    width: info.width,
-                    height: info.height,
-                    prior_focal_length: info.prior_focal_length,
-                })
-            })
-            .collect::<Result<_, StageError>>()?;
+        let views = star_views(&self.images, star, "local")?;
         let mut out = StarOutput { members: std::ptr::null(), len: 0, owner: std::ptr::null_mut() };
         let (code, msg) = call_with_error_buffer(|err| unsafe {
             (self.vtable.reconstruct)(self.instance.state, views.as_ptr(), views.len(), &mut out, err)
@@ -493,5 +533,182 @@ impl DynamicLocalReconstructor {
             });
         }
         Ok(members)
+    }
+}
+
+/// A feature extractor from a `.so` ([`FeatureExtractorVTable`]): the decoded grey image goes
+/// out with the image's name and path; the features come back, are checked (finite keypoints,
+/// descriptor bytes = keypoints × dimension > 0) and copied before the plugin frees them.
+pub struct DynamicFeatureExtractor {
+    instance: PluginInstance,
+    vtable: &'static FeatureExtractorVTable,
+}
+
+impl FeatureExtractor for DynamicFeatureExtractor {
+    fn name(&self) -> &str {
+        &self.instance.name
+    }
+
+    fn extract(&self, image: &GrayImage) -> Result<Features, StageError> {
+        self.extract_file(image, &ImageFile { name: "", path: Path::new("") })
+    }
+
+    fn extract_file(&self, image: &GrayImage, file: &ImageFile<'_>) -> Result<Features, StageError> {
+        let failed = |message: String| StageError::Failed { stage: "features", message };
+        if image.data.len() != image.width as usize * image.height as usize {
+            return Err(failed(format!("{}×{} image with {} pixels", image.width, image.height, image.data.len())));
+        }
+        let name =
+            CString::new(file.name).map_err(|_| failed(format!("image name {:?} contains a NUL byte", file.name)))?;
+        let path = CString::new(file.path.to_string_lossy().into_owned()).unwrap_or_default();
+        let view = FeatureImageView {
+            name: name.as_ptr(),
+            path: path.as_ptr(),
+            width: image.width,
+            height: image.height,
+            pixels: image.data.as_ptr(),
+        };
+        let mut out = FeatureOutput {
+            keypoints: std::ptr::null(),
+            num_keypoints: 0,
+            descriptor_dim: 0,
+            descriptors: std::ptr::null(),
+            owner: std::ptr::null_mut(),
+        };
+        let (code, msg) =
+            call_with_error_buffer(|err| unsafe { (self.vtable.extract)(self.instance.state, &view, &mut out, err) });
+        if code != abi::status::OK {
+            return Err(failed(self.instance.error(code, msg)));
+        }
+        let result = self.copy_features(&out, image);
+        unsafe { (self.vtable.free_features)(self.instance.state, &mut out) };
+        result.map_err(failed)
+    }
+}
+
+impl DynamicFeatureExtractor {
+    fn copy_features(&self, out: &FeatureOutput, image: &GrayImage) -> Result<Features, String> {
+        let name = &self.instance.name;
+        let n = out.num_keypoints;
+        if n > 0 && (out.keypoints.is_null() || out.descriptors.is_null() || out.descriptor_dim == 0) {
+            return Err(format!("plugin {name} returned {n} keypoints without descriptors"));
+        }
+        let raw: &[[f32; 4]] =
+            if n == 0 { &[] } else { unsafe { std::slice::from_raw_parts(out.keypoints as *const [f32; 4], n) } };
+        let (w, h) = (image.width as f32, image.height as f32);
+        let mut keypoints = Vec::with_capacity(n);
+        for (k, &[x, y, scale, orientation]) in raw.iter().enumerate() {
+            if !(x.is_finite() && y.is_finite() && scale.is_finite() && orientation.is_finite())
+                || !(0.0..=w).contains(&x)
+                || !(0.0..=h).contains(&y)
+            {
+                return Err(format!(
+                    "plugin {name}: keypoint {k} ({x}, {y}) is not finite or lies outside the {w}×{h} image"
+                ));
+            }
+            keypoints.push(Keypoint { xy: Vector2::new(x, y), scale, orientation });
+        }
+        let bytes = n * out.descriptor_dim;
+        let descriptors = if bytes == 0 {
+            Vec::new()
+        } else {
+            unsafe { std::slice::from_raw_parts(out.descriptors, bytes) }.to_vec()
+        };
+        Ok(Features { keypoints, descriptor_dim: out.descriptor_dim.max(1), descriptors })
+    }
+}
+
+/// A tracker from a `.so` ([`TrackerVTable`]): the star's images go out as
+/// [`StarImageView`]s with the centre's keypoints as query candidates; the tracks come back,
+/// are checked (members of the star, finite points, at most one observation per image) and
+/// copied before the plugin frees them. Tracks with fewer than two observations are dropped.
+pub struct DynamicTracker {
+    instance: PluginInstance,
+    vtable: &'static TrackerVTable,
+    images: HashMap<u32, StarImageInfo>,
+    graph: Option<Arc<CorrespondenceGraph>>,
+}
+
+impl Tracker for DynamicTracker {
+    fn name(&self) -> &str {
+        &self.instance.name
+    }
+
+    fn track(&self, star: &Star) -> Result<Vec<Track2D>, StageError> {
+        let failed = |message: String| StageError::Failed { stage: "tracker", message };
+        let views = star_views(&self.images, star, "tracker")?;
+        let queries: Vec<[f64; 2]> = star
+            .center()
+            .and_then(|c| self.graph.as_ref()?.images.get(&c))
+            .map(|im| im.keypoints.iter().map(|k| [k.x, k.y]).collect())
+            .unwrap_or_default();
+        let mut out = TrackList {
+            observations: std::ptr::null(),
+            num_observations: 0,
+            track_offsets: std::ptr::null(),
+            num_tracks: 0,
+            owner: std::ptr::null_mut(),
+        };
+        let (code, msg) = call_with_error_buffer(|err| unsafe {
+            (self.vtable.track)(
+                self.instance.state,
+                views.as_ptr(),
+                views.len(),
+                queries.as_ptr() as *const f64,
+                queries.len(),
+                &mut out,
+                err,
+            )
+        });
+        if code != abi::status::OK {
+            return Err(failed(format!("star {:?}: {}", star.center(), self.instance.error(code, msg))));
+        }
+        let result = self.copy_tracks(star, &out);
+        unsafe { (self.vtable.free_tracks)(self.instance.state, &mut out) };
+        result.map_err(failed)
+    }
+}
+
+impl DynamicTracker {
+    fn copy_tracks(&self, star: &Star, out: &TrackList) -> Result<Vec<Track2D>, String> {
+        let name = &self.instance.name;
+        if out.num_tracks == 0 {
+            return Ok(Vec::new());
+        }
+        if out.track_offsets.is_null() || (out.num_observations > 0 && out.observations.is_null()) {
+            return Err(format!("plugin {name} returned {} tracks without their arrays", out.num_tracks));
+        }
+        let offsets = unsafe { std::slice::from_raw_parts(out.track_offsets, out.num_tracks + 1) };
+        let obs: &[abi::TrackObservationView] = if out.num_observations == 0 {
+            &[]
+        } else {
+            unsafe { std::slice::from_raw_parts(out.observations, out.num_observations) }
+        };
+        if offsets[0] != 0 || offsets[out.num_tracks] != obs.len() || offsets.windows(2).any(|w| w[0] > w[1]) {
+            return Err(format!("plugin {name}: track offsets do not cover its {} observations", obs.len()));
+        }
+        let mut tracks = Vec::with_capacity(out.num_tracks);
+        for (t, w) in offsets.windows(2).enumerate() {
+            let mut observations = Vec::with_capacity(w[1] - w[0]);
+            for o in &obs[w[0]..w[1]] {
+                if !star.members.contains(&o.image_id) {
+                    return Err(format!(
+                        "plugin {name}: track {t} observes image {}, not a member of the star",
+                        o.image_id
+                    ));
+                }
+                if !(o.x.is_finite() && o.y.is_finite()) {
+                    return Err(format!("plugin {name}: track {t} has a non-finite point in image {}", o.image_id));
+                }
+                if observations.iter().any(|(id, _)| *id == o.image_id) {
+                    return Err(format!("plugin {name}: track {t} observes image {} twice", o.image_id));
+                }
+                observations.push((o.image_id, Vector2::new(o.x, o.y)));
+            }
+            if observations.len() >= 2 {
+                tracks.push(Track2D { observations });
+            }
+        }
+        Ok(tracks)
     }
 }

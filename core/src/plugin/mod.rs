@@ -183,12 +183,17 @@ impl PluginRegistry {
         }
     }
 
-    /// A feature extractor by name (built-ins registered with [`register_builtin`]).
+    /// A feature extractor by name: a built-in registered with [`register_builtin`], or a loaded
+    /// plugin (created from `[features] options`).
     pub fn create_feature_extractor(
         &self,
         name: &str,
         cfg: &PipelineConfig,
     ) -> Result<Box<dyn FeatureExtractor>, PluginError> {
+        if let Some(p) = self.find_dynamic(PluginKind::FeatureExtractor, name) {
+            let options = plugin_options(&cfg.features.options, cfg);
+            return p.create_feature_extractor(&options).map(|r| Box::new(r) as Box<dyn FeatureExtractor>);
+        }
         match self.find_builtin(PluginKind::FeatureExtractor, name)? {
             BuiltinFactory::FeatureExtractor(create) => create(cfg),
             _ => unreachable!("find_builtin returns the asked kind"),
@@ -226,9 +231,21 @@ impl PluginRegistry {
         self.dynamic.iter().find(|p| p.kind == kind && p.name == name)
     }
 
-    /// A tracker by name (built-ins registered with [`register_builtin`]); `none` is not a
-    /// plugin but the absence of one, so callers check for it first.
-    pub fn create_tracker(&self, name: &str, cfg: &PipelineConfig) -> Result<Box<dyn Tracker>, PluginError> {
+    /// A tracker by name: a built-in registered with [`register_builtin`], or a loaded plugin
+    /// (created from `[local] tracker_options`; it tracks the stars of `graph`, whose images it
+    /// reads below `[run] images`, from the centre's keypoints; `graph` is None at validation).
+    /// `none` is not a plugin but the absence of one, so callers check for it first.
+    pub fn create_tracker(
+        &self,
+        name: &str,
+        cfg: &PipelineConfig,
+        graph: Option<&std::sync::Arc<crate::scene::CorrespondenceGraph>>,
+    ) -> Result<Box<dyn Tracker>, PluginError> {
+        if let Some(p) = self.find_dynamic(PluginKind::Tracker, name) {
+            let options = plugin_options(&cfg.local.tracker_options, cfg);
+            let images_dir = (!cfg.run.images.as_os_str().is_empty()).then(|| cfg.resolve(&cfg.run.images));
+            return p.create_tracker(&options, graph, images_dir.as_deref()).map(|t| Box::new(t) as Box<dyn Tracker>);
+        }
         match self.find_builtin(PluginKind::Tracker, name)? {
             BuiltinFactory::Tracker(create) => create(cfg),
             _ => unreachable!("find_builtin returns the asked kind"),

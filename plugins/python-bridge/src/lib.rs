@@ -1,6 +1,6 @@
-//! `python`: the Python bridge, a local-reconstructor plugin (C ABI v4, kind 5) that embeds a
+//! `python`: the Python bridge, a local-reconstructor plugin (C ABI v5, kind 5) that embeds a
 //! Python interpreter and hands each star to an adapter of the in-repo package
-//! `gluemap_adapters` (python/adapters): the feedforward backends (π³ today) and their
+//! `gluemap_adapters` (python/adapters): the feedforward backends (π³, VGGT, MapAnything) and their
 //! stand-ins. Built as a `cdylib` and loaded only when a config names it, so the
 //! `gluemap` binary itself never links libpython:
 //!
@@ -27,10 +27,9 @@
 use std::time::Instant;
 
 use gluemap_core::plugin::abi::{LocalReconstructorPlugin, MemberDepth, PluginState, StarImage, StarMemberOutput};
-use gluemap_python_embed::{describe, Adapter};
+use gluemap_python_embed::{describe, star_image_dicts, Adapter};
 use numpy::{PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
 
 /// The Python backend: an adapter object of `gluemap_adapters` (closed when destroyed: the Ray
 /// executor stops its actors and the Ray instance it started).
@@ -117,18 +116,7 @@ impl LocalReconstructorPlugin for PythonBackend {
     fn reconstruct(&self, images: &[StarImage<'_>]) -> Result<Vec<StarMemberOutput>, String> {
         let start = Instant::now();
         Python::attach(|py| -> PyResult<(Vec<StarMemberOutput>, f64)> {
-            let list = PyList::empty(py);
-            for im in images {
-                let d = PyDict::new(py);
-                d.set_item("image_id", im.image_id)?;
-                d.set_item("camera_id", im.camera_id)?;
-                d.set_item("name", im.name)?;
-                d.set_item("path", im.path)?;
-                d.set_item("width", im.width)?;
-                d.set_item("height", im.height)?;
-                d.set_item("prior_focal_length", im.prior_focal_length)?;
-                list.append(d)?;
-            }
+            let list = star_image_dicts(py, images)?;
             let t = Instant::now();
             let out = self.adapter.object.bind(py).call_method1("reconstruct_star", (list,))?;
             let adapter_seconds = t.elapsed().as_secs_f64();
@@ -156,5 +144,5 @@ impl LocalReconstructorPlugin for PythonBackend {
 gluemap_core::export_local_reconstructor_plugin!(
     PythonBackend,
     c"python",
-    c"Python bridge: a gluemap_adapters adapter (pi3, and the stand-ins standin-pi3, standin-gt) in an embedded interpreter"
+    c"Python bridge: a gluemap_adapters feedforward adapter (pi3, vggt, mapanything, and the standin-… stand-ins) in an embedded interpreter"
 );

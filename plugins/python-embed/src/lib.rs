@@ -1,5 +1,5 @@
 //! What the Python bridge plugins share (`plugins/python-bridge`: the local reconstructor,
-//! `plugins/python-retriever`: the retriever): the embedded interpreter set up for the
+//! `plugins/python-retriever`, `plugins/python-pair-scorer`, `plugins/python-tracker`): the embedded interpreter set up for the
 //! configured environment, the in-repo adapter package `gluemap_adapters` (python/adapters) on
 //! its path, and Python exceptions as text with their traceback.
 //!
@@ -165,4 +165,25 @@ impl Drop for Adapter {
 /// The run's image folder the host adds to retriever and pair-scorer options (`images_dir`).
 pub fn images_dir(config: &toml::Table) -> PathBuf {
     config.get("images_dir").and_then(|v| v.as_str()).unwrap_or_default().into()
+}
+
+/// A star's images as the adapters take them: one dict per image (`image_id`, `camera_id`,
+/// `name`, `path`, `width`, `height`, `prior_focal_length` or None), the centre first.
+pub fn star_image_dicts<'py>(
+    py: Python<'py>,
+    images: &[gluemap_core::plugin::abi::StarImage<'_>],
+) -> PyResult<Bound<'py, pyo3::types::PyList>> {
+    let list = pyo3::types::PyList::empty(py);
+    for im in images {
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("image_id", im.image_id)?;
+        d.set_item("camera_id", im.camera_id)?;
+        d.set_item("name", im.name)?;
+        d.set_item("path", im.path)?;
+        d.set_item("width", im.width)?;
+        d.set_item("height", im.height)?;
+        d.set_item("prior_focal_length", im.prior_focal_length)?;
+        list.append(d)?;
+    }
+    Ok(list)
 }

@@ -1,4 +1,4 @@
-//! `python` pair scorer: the Python bridge's pair-scorer plugin (C ABI v4, kind 4). It embeds a
+//! `python` pair scorer: the Python bridge's pair-scorer plugin (C ABI v5, kind 4). It embeds a
 //! Python interpreter (`gluemap_python_embed`) and asks a pair-scorer adapter of
 //! `gluemap_adapters` (python/adapters: `dgpp`, `standin-dgpp`) for one score in [0, 1] per
 //! verified pair. Built as a `cdylib` and loaded only when a config names it:

@@ -1,4 +1,4 @@
-//! `python` retriever: the Python bridge's retriever plugin (C ABI v4, kind 3). It embeds a
+//! `python` retriever: the Python bridge's retriever plugin (C ABI v5, kind 3). It embeds a
 //! Python interpreter (`gluemap_python_embed`) and asks a retriever adapter of
 //! `gluemap_adapters` (python/adapters: `salad`, `standin-salad`) for the candidate pairs.
 //! Built as a `cdylib` and loaded only when a config names it:

@@ -35,6 +35,16 @@ PAIR_SCORERS = {
     "standin-dgpp": ("gluemap_adapters.dgpp", "StandInDoppelgangersAdapter"),
 }
 
+# Trackers ([local] tracker = "python"): ``track(images, queries) -> (tracks, visible)``,
+# ``images`` the star's image dicts (centre first, as above), ``queries`` a float64 (Q, 2)
+# array of the centre's candidate query points in original pixels (COLMAP convention: the
+# centre of the top-left pixel is (0.5, 0.5)); ``tracks`` float64 (N, T, 2) in each member's
+# original pixels, ``visible`` bool (N, T); row 0 is the centre (the queries, visible).
+TRACKERS = {
+    "vggsfm": ("gluemap_adapters.vggsfm", "VGGSfMTrackerAdapter"),
+    "standin-vggsfm": ("gluemap_adapters.vggsfm", "StandInVGGSfMTrackerAdapter"),
+}
+
 # name -> (module, class)
 ADAPTERS = {
     "pi3": ("gluemap_adapters.pi3", "Pi3Adapter"),
@@ -64,19 +74,26 @@ def create_local_reconstructor(name, options):
     return getattr(importlib.import_module(module), cls)(**options)
 
 
+def _create(table, what, name, options):
+    if name not in table:
+        raise ValueError(f"unknown {what} adapter {name!r}; known: {', '.join(sorted(table))}")
+    module, cls = table[name]
+    return getattr(importlib.import_module(module), cls)(**options)
+
+
 def create_retriever(name, options):
     """The retriever adapter ``name`` from its options dict (``[retrieval.options]`` minus the
     bridge's own keys, plus ``base_dir`` and ``images_dir``)."""
-    if name not in RETRIEVERS:
-        raise ValueError(f"unknown retriever adapter {name!r}; known: {', '.join(sorted(RETRIEVERS))}")
-    module, cls = RETRIEVERS[name]
-    return getattr(importlib.import_module(module), cls)(**options)
+    return _create(RETRIEVERS, "retriever", name, options)
 
 
 def create_pair_scorer(name, options):
     """The pair-scorer adapter ``name`` from its options dict (``[pair_scoring.options]`` minus
     the bridge's own keys, plus ``base_dir`` and ``images_dir``)."""
-    if name not in PAIR_SCORERS:
-        raise ValueError(f"unknown pair-scorer adapter {name!r}; known: {', '.join(sorted(PAIR_SCORERS))}")
-    module, cls = PAIR_SCORERS[name]
-    return getattr(importlib.import_module(module), cls)(**options)
+    return _create(PAIR_SCORERS, "pair-scorer", name, options)
+
+
+def create_tracker(name, options):
+    """The tracker adapter ``name`` from its options dict (``[local.tracker_options]`` minus the
+    bridge's own keys, plus ``base_dir`` and ``images_dir``)."""
+    return _create(TRACKERS, "tracker", name, options)

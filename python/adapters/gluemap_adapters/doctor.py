@@ -13,7 +13,7 @@ import os
 import platform
 import sys
 
-from . import ADAPTERS, PAIR_SCORERS, RETRIEVERS
+from . import ADAPTERS, PAIR_SCORERS, RETRIEVERS, TRACKERS
 
 
 def _version(module):
@@ -38,6 +38,7 @@ def _torch_facts():
 
 
 def _weights(options, base_dir, section):
+    table = "[local.tracker_options]" if section == "tracker" else f"[{section}.options]"
     weights, repo = options.get("weights"), options.get("hf_repo")
     if weights:
         path = weights if os.path.isabs(weights) else os.path.join(base_dir, weights)
@@ -50,9 +51,9 @@ def _weights(options, base_dir, section):
         except Exception as e:  # noqa: BLE001
             return repo, f"cannot read the Hugging Face cache ({e})"
         return (repo, None) if repo in cached else (repo, f"{repo} is not in the local Hugging Face cache")
-    if section != "local":  # SALAD and DG++ load a checkpoint file only
-        return None, f"no weights configured: set [{section}.options] weights (a local checkpoint)"
-    return None, f"no weights configured: set [{section}.options] weights (a local checkpoint) or hf_repo (already cached)"
+    if section not in ("local", "tracker"):  # SALAD and DG++ load a checkpoint file only
+        return None, f"no weights configured: set {table} weights (a local checkpoint)"
+    return None, f"no weights configured: set {table} weights (a local checkpoint) or hf_repo (already cached)"
 
 
 # The upstream package each learned adapter imports, and where to get it.
@@ -62,6 +63,7 @@ UPSTREAM_MODULES = {
     "mapanything": ("mapanything.models", "github.com/facebookresearch/map-anything @ 6b0d13f"),
     "salad": ("vpr_model", "github.com/serizba/salad (a checkout named by source)"),
     "dgpp": ("mast3r.model", "github.com/thuanaislab/doppelgangers-plusplus @ d012c83 (a checkout named by source)"),
+    "vggsfm": ("vggsfm.models", "github.com/facebookresearch/vggsfm @ 7a296a8"),
 }
 
 
@@ -92,6 +94,8 @@ def check(name, options=None, base_dir="", slot="local-reconstructor"):
         if error:
             reasons.append(f"PyTorch missing ({error})")
         else:
+            if slot == "tracker" and options.get("module"):  # another home of TrackerPredictor
+                module = options["module"]
             source = options.get("source")
             if source:
                 folder = source if os.path.isabs(source) else os.path.join(base_dir, source)
@@ -101,13 +105,17 @@ def check(name, options=None, base_dir="", slot="local-reconstructor"):
             facts[module.split(".")[0]] = version
             if error:
                 reasons.append(f"{module} missing ({error}): install {upstream} or set source")
+            if slot == "tracker" and options.get("query_source") == "aliked":
+                facts["lightglue"], error = _version("lightglue")
+                if error:
+                    reasons.append(f"query_source = \"aliked\" needs LightGlue ({error})")
             if not facts["cuda"]:
                 device = options.get("device", "auto")
                 if device.startswith("cuda"):
                     reasons.append(f"device = {device!r} but no CUDA device is visible")
                 else:
                     notes.append("no CUDA: runs on the CPU (slow)")
-        section = {"retriever": "retrieval", "pair-scorer": "pair_scoring"}.get(slot, "local")
+        section = {"retriever": "retrieval", "pair-scorer": "pair_scoring", "tracker": "tracker"}.get(slot, "local")
         where, error = _weights(options, base_dir, section)
         facts["weights"] = where
         if error:
@@ -123,7 +131,8 @@ def report(options_by_adapter=None):
         "python_version": platform.python_version(),
         "adapters": [check(name, options_by_adapter.get(name)) for name in sorted(ADAPTERS)]
         + [check(name, options_by_adapter.get(name), slot="retriever") for name in sorted(RETRIEVERS)]
-        + [check(name, options_by_adapter.get(name), slot="pair-scorer") for name in sorted(PAIR_SCORERS)],
+        + [check(name, options_by_adapter.get(name), slot="pair-scorer") for name in sorted(PAIR_SCORERS)]
+        + [check(name, options_by_adapter.get(name), slot="tracker") for name in sorted(TRACKERS)],
     }
 
 

@@ -65,8 +65,14 @@ class GroundTruthScene:
         self.oom_above = int(oom_above)
         self._thumbs = {}
 
+    # The frames' layout on a canvas: the §2.1 backbones' (long side 518, sides multiples of 14).
+    patch = PATCH
+
+    def layout(self, width, height, canvas):
+        return layout_on_canvas(width, height, canvas, self.long_side, self.patch)
+
     def check_batch(self, n, h, w):
-        if h % PATCH or w % PATCH:
+        if self.patch > 1 and (h % self.patch or w % self.patch):
             raise ValueError(f"{self.what}: H, W = {h}, {w} must be multiples of {PATCH}")
         if self.oom_above and n > self.oom_above:
             raise OutOfMemoryError(f"{self.what}: {n} frames > oom_above = {self.oom_above}")
@@ -76,7 +82,7 @@ class GroundTruthScene:
             prepared = []
             for name, cam_id, q, t in self.images:
                 _, width, height, _ = self.cameras[cam_id]
-                lay = layout_on_canvas(width, height, canvas, self.long_side, PATCH)
+                lay = self.layout(width, height, canvas)
                 pixels = resize_to(load_rgb(os.path.join(self.folder, "images", name)), lay.net_width, lay.net_height)
                 frame = Frame(name, self.cameras[cam_id], quat_to_matrix(q), np.asarray(t), lay)
                 prepared.append((frame, _thumbnail(pixels.transpose(2, 0, 1))))
