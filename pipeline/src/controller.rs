@@ -424,11 +424,15 @@ impl Run<'_> {
             &mut report,
         )?;
         report.stage(StageReport::new("features", t, cached));
+        // A plugin's state (a model on a GPU, a Ray cluster's actors) lives from validation to
+        // the end of the stage that uses it, not through the later ones.
+        self.registry.release_instances(PluginKind::FeatureExtractor);
 
         // ---- matching
         let t = Instant::now();
         let (matching_hash, cached) = self.matching_stage(&out, &db, &features_hash, &mut report)?;
         report.stage(StageReport::new("matching", t, cached));
+        self.registry.release_instances(PluginKind::Retriever);
 
         // ---- view graph
         let t = Instant::now();
@@ -503,12 +507,15 @@ impl Run<'_> {
             });
         }
         report.stage(StageReport::new("view_graph", t, false));
+        self.registry.release_instances(PluginKind::PairScorer);
         let graph = Arc::new(graph);
 
         // ---- local
         let t = Instant::now();
         let (stars, local_hash, cached) = self.local_stage(&out, &graph, &vg, &vg_hash, &graph_hash, &mut report)?;
         report.stage(StageReport::new("local", t, cached));
+        self.registry.release_instances(PluginKind::LocalReconstructor);
+        self.registry.release_instances(PluginKind::Tracker);
 
         // ---- motion averaging
         let t = Instant::now();

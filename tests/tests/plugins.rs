@@ -322,3 +322,31 @@ fn feature_extractor_plugin_gives_the_built_in_features_through_the_abi() {
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("no feature-extractor named 'surf'") && err.contains("sift"), "{err}");
 }
+
+/// A plugin created again with the same options (validation, then the stage) reuses its state
+/// instead of creating a second one (a model loaded twice, a Ray cluster started twice); other
+/// options get their own state; the controller releases them after the stage.
+#[test]
+fn plugin_states_are_reused_for_the_same_options_until_released() {
+    let so = cdylib("gluemap_plugin_id_window_retriever");
+    let reg = PluginRegistry::with_dynamic(&[so], std::path::Path::new("/")).unwrap();
+    let mut cfg = PipelineConfig::default();
+    cfg.retrieval.options.insert("window".into(), toml::Value::Integer(3));
+    let kept = || reg.loaded()[0].kept_instances();
+    let a = reg.create_retriever("id_window", &cfg).unwrap();
+    let b = reg.create_retriever("id_window", &cfg).unwrap();
+    assert_eq!(kept(), 1, "the same options share one state");
+    cfg.retrieval.options.insert("window".into(), toml::Value::Integer(4));
+    let c = reg.create_retriever("id_window", &cfg).unwrap();
+    assert_eq!(kept(), 2);
+    reg.release_instances(PluginKind::Retriever);
+    assert_eq!(kept(), 0);
+    // Released states stay valid for the users that hold them.
+    use gluemap_core::pipeline::stages::{Features, RetrievalInput};
+    let f = Features::default();
+    let images: Vec<RetrievalInput<'_>> =
+        (1..=6).map(|id| RetrievalInput { image_id: id, name: "x", features: &f }).collect();
+    assert_eq!(a.candidate_pairs(&images).unwrap(), b.candidate_pairs(&images).unwrap());
+    assert_eq!(a.candidate_pairs(&images).unwrap().len(), 5 + 4 + 3);
+    assert_eq!(c.candidate_pairs(&images).unwrap().len(), 5 + 4 + 3 + 2);
+}

@@ -33,6 +33,9 @@ pub struct LoadedPlugin {
     pub description: String,
     pub kind: PluginKind,
     descriptor: &'static PluginDescriptor,
+    /// The states created so far, by their config text: creating the plugin again with the same
+    /// options (validation, then the stage) reuses the state instead of loading a model twice.
+    instances: std::sync::Mutex<Vec<(String, Arc<PluginInstance>)>>,
 }
 
 impl std::fmt::Debug for LoadedPlugin {
@@ -113,7 +116,7 @@ pub fn load_plugin(path: &Path) -> Result<LoadedPlugin, PluginError> {
     if descriptor.vtable.is_null() {
         return Err(PluginError::Invalid { path: path.to_path_buf(), message: "vtable is null".into() });
     }
-    Ok(LoadedPlugin { path: path.to_path_buf(), name, description, kind, descriptor })
+    Ok(LoadedPlugin { path: path.to_path_buf(), name, description, kind, descriptor, instances: Default::default() })
 }
 
 impl LoadedPlugin {
@@ -148,17 +151,38 @@ impl LoadedPlugin {
         Ok(unsafe { &*(self.descriptor.vtable as *const V) })
     }
 
-    /// A new plugin state from its config table.
-    fn instantiate(&self, config: &toml::Table) -> Result<PluginInstance, PluginError> {
-        let text = CString::new(toml::to_string(config).unwrap_or_default()).map_err(|_| PluginError::Invalid {
+    /// The plugin state for a config table: the one already created with the same table (until
+    /// [`Self::release_instances`]), else a new one. The ABI makes a state usable from many
+    /// threads, so one state may serve every user of those options.
+    fn instantiate(&self, config: &toml::Table) -> Result<Arc<PluginInstance>, PluginError> {
+        let text = toml::to_string(config).unwrap_or_default();
+        let mut instances = self.instances.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, instance)) = instances.iter().find(|(t, _)| *t == text) {
+            return Ok(instance.clone());
+        }
+        let c_text = CString::new(text.clone()).map_err(|_| PluginError::Invalid {
             path: self.path.clone(),
             message: "config contains a NUL byte".into(),
         })?;
-        let (state, msg) = call_with_error_buffer(|err| unsafe { (self.descriptor.create)(text.as_ptr(), err) });
+        let (state, msg) = call_with_error_buffer(|err| unsafe { (self.descriptor.create)(c_text.as_ptr(), err) });
         if state.is_null() {
             return Err(PluginError::Create { name: self.name.clone(), message: msg });
         }
-        Ok(PluginInstance { name: self.name.clone(), state, destroy: self.descriptor.destroy })
+        let instance = Arc::new(PluginInstance { name: self.name.clone(), state, destroy: self.descriptor.destroy });
+        instances.push((text, instance.clone()));
+        Ok(instance)
+    }
+
+    /// Forgets the kept states: each is destroyed once its last user is dropped (the controller
+    /// calls this after the stage that used them, so that a model's memory, or a Ray cluster's
+    /// actors, are not held through the later stages).
+    pub fn release_instances(&self) {
+        self.instances.lock().unwrap_or_else(|e| e.into_inner()).clear();
+    }
+
+    /// How many states are kept (one per distinct config table since the last release).
+    pub fn kept_instances(&self) -> usize {
+        self.instances.lock().unwrap_or_else(|e| e.into_inner()).len()
     }
 
     pub fn create_loss(&self, config: &toml::Table) -> Result<DynamicLoss, PluginError> {
@@ -291,7 +315,7 @@ impl Drop for PluginInstance {
 }
 
 pub struct DynamicLoss {
-    instance: PluginInstance,
+    instance: Arc<PluginInstance>,
     vtable: &'static LossVTable,
 }
 
@@ -324,7 +348,7 @@ impl std::fmt::Debug for DynamicLoss {
 
 /// A retriever from a `.so` (ABI kind 3) behind the [`Retriever`] trait.
 pub struct DynamicRetriever {
-    instance: PluginInstance,
+    instance: Arc<PluginInstance>,
     vtable: &'static RetrieverVTable,
 }
 
@@ -393,7 +417,7 @@ impl Retriever for DynamicRetriever {
 
 /// A pair scorer from a `.so` (ABI kind 4) behind the [`PairScorer`] trait.
 pub struct DynamicPairScorer {
-    instance: PluginInstance,
+    instance: Arc<PluginInstance>,
     vtable: &'static PairScorerVTable,
 }
 
@@ -461,7 +485,7 @@ struct StarImageInfo {
 /// as [`StarImageView`]s, the members come back as [`abi::StarMemberView`]s and are checked
 /// (ids of the star, finite poses, depth sizes) and copied before the plugin frees them.
 pub struct DynamicLocalReconstructor {
-    instance: PluginInstance,
+    instance: Arc<PluginInstance>,
     vtable: &'static LocalReconstructorVTable,
     images: HashMap<u32, StarImageInfo>,
 }
@@ -540,7 +564,7 @@ impl DynamicLocalReconstructor {
 /// out with the image's name and path; the features come back, are checked (finite keypoints,
 /// descriptor bytes = keypoints × dimension > 0) and copied before the plugin frees them.
 pub struct DynamicFeatureExtractor {
-    instance: PluginInstance,
+    instance: Arc<PluginInstance>,
     vtable: &'static FeatureExtractorVTable,
 }
 
@@ -623,7 +647,7 @@ impl DynamicFeatureExtractor {
 /// are checked (members of the star, finite points, at most one observation per image) and
 /// copied before the plugin frees them. Tracks with fewer than two observations are dropped.
 pub struct DynamicTracker {
-    instance: PluginInstance,
+    instance: Arc<PluginInstance>,
     vtable: &'static TrackerVTable,
     images: HashMap<u32, StarImageInfo>,
     graph: Option<Arc<CorrespondenceGraph>>,

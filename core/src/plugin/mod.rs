@@ -252,6 +252,17 @@ impl PluginRegistry {
         }
     }
 
+    /// The loaded plugins (in load order).
+    pub fn loaded(&self) -> &[LoadedPlugin] {
+        &self.dynamic
+    }
+
+    /// Forgets the states kept for the loaded plugins of `kind` (see
+    /// [`LoadedPlugin::release_instances`]): the next creation starts a new one.
+    pub fn release_instances(&self, kind: PluginKind) {
+        self.dynamic.iter().filter(|p| p.kind == kind).for_each(LoadedPlugin::release_instances);
+    }
+
     /// Whether a plugin of this kind and name is known (built-in or loaded).
     pub fn has(&self, kind: PluginKind, name: &str) -> bool {
         self.list().iter().any(|i| i.kind == kind && i.name == name)
