@@ -23,28 +23,35 @@ fn eval_auc1(gt: &Path, model: &Path) -> f64 {
     v["auc"]["1"].as_f64().unwrap()
 }
 
-#[test]
-fn exact_stars_give_virtual_tracks_that_agree_with_the_sift_model() {
-    let scene = turntable();
-    let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path().join("out");
-    let cfg = tmp.path().join("pipeline.toml");
-    // The analytic twin of the example (`gluemap synth --scene turntable --images 24 --size
-    // 640x480 --seed 0`), depth ray-cast at 128 px to keep the test short. Every pair of the
-    // turntable has hundreds of SIFT matches, so `min_sift_support` is raised to let every
-    // virtual track in.
+/// The analytic twin of the bundled turntable (`gluemap synth --scene turntable --images 24
+/// --size 640x480 --seed 0`) as exact stars, depth ray-cast at 128 px to keep the tests short;
+/// `tracks` is the `[tracks]` table. Returns the config file and the output folder.
+fn exact_turntable_config(dir: &Path, tracks: &str) -> (PathBuf, PathBuf) {
+    let out = dir.join("out");
+    let cfg = dir.join("pipeline.toml");
     std::fs::write(
         &cfg,
         format!(
-            "[run]\nimages = \"{}\"\noutput = \"{}\"\nthreads = 2\nseed = 0\n\
+            "[run]\nimages = \"{}\"\nground_truth = \"{}\"\noutput = \"{}\"\nthreads = 2\nseed = 0\n\
              [local]\nbackend = \"synthetic\"\n[local.options]\npreset = \"exact\"\nkind = \"turntable\"\n\
              num_images = 24\nwidth = 640\nheight = 480\ndepth_max_side = 128\n\
-             [tracks]\nuse = [\"sift\", \"virtual\"]\nmin_sift_support = 1000000\n",
-            scene.join("images").display(),
+             [tracks]\n{tracks}\n",
+            turntable().join("images").display(),
+            turntable().join("gt").display(),
             out.display()
         ),
     )
     .unwrap();
+    (cfg, out)
+}
+
+#[test]
+fn exact_stars_give_virtual_tracks_that_agree_with_the_sift_model() {
+    let scene = turntable();
+    let tmp = tempfile::tempdir().unwrap();
+    // Every pair of the turntable has hundreds of SIFT matches, so `min_sift_support` is raised
+    // to let every virtual track in.
+    let (cfg, out) = exact_turntable_config(tmp.path(), "use = [\"sift\", \"virtual\"]\nmin_sift_support = 1000000");
     let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
     let report = json(&out.join("report.json"));
@@ -131,4 +138,60 @@ fn unknown_track_kinds_and_a_run_without_sift_are_refused() {
         assert!(err.contains(needle), "{set}: {err}");
     }
     assert!(!tmp.path().join("o").exists(), "a refused config writes nothing");
+}
+
+/// Two `[local]` / `[motion_averaging]` keys through `gluemap --config`: `covisibility_stride`
+/// (non-centre depth rows on a sub-grid) changes the overlaps only a little, and the paper's
+/// edge filter (`min_overlap`) drops low-overlap star edges but keeps the graph in one piece.
+#[test]
+fn covisibility_stride_and_the_overlap_filter_act_through_the_config() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (cfg, out) = exact_turntable_config(tmp.path(), "use = [\"sift\"]");
+    let overlaps = |out: &Path| -> Vec<f64> {
+        gluemap_tests::cached_stars(out)
+            .iter()
+            .flat_map(|star| {
+                star["members"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .skip(1)
+                    .map(|m| m["overlap"].as_f64().unwrap())
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    };
+    let run = |sets: &[&str]| {
+        let mut args = vec!["--config", cfg.to_str().unwrap()];
+        for s in sets {
+            args.extend(["--set", s]);
+        }
+        let o = run_gluemap(&args);
+        assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+        json(&out.join("report.json"))
+    };
+    run(&["local.covisibility_stride=1"]);
+    let full = overlaps(&out);
+    let report = run(&["local.covisibility_stride=4"]);
+    let strided = overlaps(&out);
+    assert_eq!(full.len(), strided.len());
+    let diff: Vec<f64> = full.iter().zip(&strided).map(|(a, b)| (a - b).abs()).collect();
+    let mean = diff.iter().sum::<f64>() / diff.len() as f64;
+    let max = diff.iter().cloned().fold(0.0, f64::max);
+    eprintln!("covisibility stride 4 vs 1: {} overlaps, mean |difference| {mean:.4}, max {max:.4}", diff.len());
+    assert!(diff.iter().any(|d| *d > 0.0), "stride 4 computed the same overlaps as stride 1");
+    assert!(mean < 0.02, "stride 4 moves the overlaps by {mean} on average");
+    assert_eq!(report["evaluation"]["registered"], 24, "{}", report["evaluation"]);
+
+    // The filter at 0.5 drops star edges, keeps what connectivity needs: one model of 24.
+    let report = run(&["local.covisibility_stride=4", "motion_averaging.min_overlap=0.5"]);
+    let ma = &report["motion_averaging"];
+    let f = &ma["overlap_filter"];
+    eprintln!("overlap filter at 0.5: {f}");
+    assert!(f["removed"].as_u64().unwrap() > 0, "{ma}");
+    assert!(f["removed"].as_u64().unwrap() < f["edges"].as_u64().unwrap(), "{ma}");
+    assert_eq!(ma["components"], serde_json::json!([24]), "{ma}");
+    assert_eq!(report["evaluation"]["registered"], 24, "{}", report["evaluation"]);
+    let stages = report["stages"].as_array().unwrap();
+    assert!(stages.iter().any(|s| s["name"] == "local" && s["cached"] == true), "{report}");
 }

@@ -57,13 +57,7 @@ fn config(dir: &Path, name: &str, local: &str, extra: &str) -> PathBuf {
 }
 
 fn stars(out: &Path) -> Vec<serde_json::Value> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(out.join("cache/local/stars"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "json"))
-        .collect();
-    files.sort();
-    files.iter().map(|p| serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap()).collect()
+    gluemap_tests::cached_stars(out)
 }
 
 /// `gluemap synth --scene turntable` into `<dir>/scene`.
