@@ -689,6 +689,16 @@ unsafe fn star_images<'a>(images: *const StarImageView, num: usize) -> Result<Ve
         .collect()
 }
 
+/// Frees an output's `owner` (a `Box<O>` made by this module; null is a no-op), never unwinding.
+///
+/// # Safety
+/// `owner` is null or came from `Box::<O>::into_raw` and was not freed yet.
+unsafe fn drop_owner<O>(owner: *mut c_void) {
+    if !owner.is_null() {
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(owner as *mut O) })));
+    }
+}
+
 /// What a [`StarOutput`]'s `owner` holds: the views and the storage they point into.
 struct StarOutputOwner {
     views: Vec<StarMemberView>,
@@ -769,10 +779,7 @@ pub unsafe extern "C" fn local_reconstructor_free_star<T: LocalReconstructorPlug
     out: *mut StarOutput,
 ) {
     let Some(out) = (unsafe { out.as_mut() }) else { return };
-    if !out.owner.is_null() {
-        let owner = out.owner as *mut StarOutputOwner;
-        let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(owner) })));
-    }
+    unsafe { drop_owner::<StarOutputOwner>(out.owner) };
     out.members = std::ptr::null();
     out.len = 0;
     out.owner = std::ptr::null_mut();
@@ -849,10 +856,7 @@ pub unsafe extern "C" fn feature_extractor_free<T: FeatureExtractorPlugin>(
     out: *mut FeatureOutput,
 ) {
     let Some(out) = (unsafe { out.as_mut() }) else { return };
-    if !out.owner.is_null() {
-        let owner = out.owner as *mut FeatureOutputOwner;
-        let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(owner) })));
-    }
+    unsafe { drop_owner::<FeatureOutputOwner>(out.owner) };
     *out = FeatureOutput {
         keypoints: std::ptr::null(),
         num_keypoints: 0,
@@ -926,10 +930,7 @@ pub unsafe extern "C" fn tracker_track<T: TrackerPlugin>(
 /// `out` is null or was filled by [`tracker_track::<T>`] and not yet freed.
 pub unsafe extern "C" fn tracker_free<T: TrackerPlugin>(_state: *const c_void, out: *mut TrackList) {
     let Some(out) = (unsafe { out.as_mut() }) else { return };
-    if !out.owner.is_null() {
-        let owner = out.owner as *mut TrackListOwner;
-        let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(owner) })));
-    }
+    unsafe { drop_owner::<TrackListOwner>(out.owner) };
     *out = TrackList {
         observations: std::ptr::null(),
         num_observations: 0,
