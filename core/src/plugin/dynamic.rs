@@ -604,42 +604,38 @@ impl FeatureExtractor for DynamicFeatureExtractor {
         if code != abi::status::OK {
             return Err(failed(self.instance.error(code, msg)));
         }
-        let result = self.copy_features(&out, image);
+        let result = copy_features(&self.instance.name, &out, image);
         unsafe { (self.vtable.free_features)(self.instance.state, &mut out) };
         result.map_err(failed)
     }
 }
 
-impl DynamicFeatureExtractor {
-    fn copy_features(&self, out: &FeatureOutput, image: &GrayImage) -> Result<Features, String> {
-        let name = &self.instance.name;
-        let n = out.num_keypoints;
-        if n > 0 && (out.keypoints.is_null() || out.descriptors.is_null() || out.descriptor_dim == 0) {
-            return Err(format!("plugin {name} returned {n} keypoints without descriptors"));
-        }
-        let raw: &[[f32; 4]] =
-            if n == 0 { &[] } else { unsafe { std::slice::from_raw_parts(out.keypoints as *const [f32; 4], n) } };
-        let (w, h) = (image.width as f32, image.height as f32);
-        let mut keypoints = Vec::with_capacity(n);
-        for (k, &[x, y, scale, orientation]) in raw.iter().enumerate() {
-            if !(x.is_finite() && y.is_finite() && scale.is_finite() && orientation.is_finite())
-                || !(0.0..=w).contains(&x)
-                || !(0.0..=h).contains(&y)
-            {
-                return Err(format!(
-                    "plugin {name}: keypoint {k} ({x}, {y}) is not finite or lies outside the {w}×{h} image"
-                ));
-            }
-            keypoints.push(Keypoint { xy: Vector2::new(x, y), scale, orientation });
-        }
-        let bytes = n * out.descriptor_dim;
-        let descriptors = if bytes == 0 {
-            Vec::new()
-        } else {
-            unsafe { std::slice::from_raw_parts(out.descriptors, bytes) }.to_vec()
-        };
-        Ok(Features { keypoints, descriptor_dim: out.descriptor_dim.max(1), descriptors })
+/// Checks and copies a plugin's [`FeatureOutput`] for `image` (`name`: the plugin's, for messages).
+fn copy_features(name: &str, out: &FeatureOutput, image: &GrayImage) -> Result<Features, String> {
+    let n = out.num_keypoints;
+    if n > 0 && (out.keypoints.is_null() || out.descriptors.is_null() || out.descriptor_dim == 0) {
+        return Err(format!("plugin {name} returned {n} keypoints without descriptors"));
     }
+    let raw: &[[f32; 4]] =
+        if n == 0 { &[] } else { unsafe { std::slice::from_raw_parts(out.keypoints as *const [f32; 4], n) } };
+    let (w, h) = (image.width as f32, image.height as f32);
+    let mut keypoints = Vec::with_capacity(n);
+    for (k, &[x, y, scale, orientation]) in raw.iter().enumerate() {
+        if !(x.is_finite() && y.is_finite() && scale.is_finite() && orientation.is_finite())
+            || !(0.0..=w).contains(&x)
+            || !(0.0..=h).contains(&y)
+        {
+            return Err(format!(
+                "plugin {name}: keypoint {k} ({x}, {y}) is not finite or lies outside the {w}×{h} image"
+            ));
+        }
+        keypoints.push(Keypoint { xy: Vector2::new(x, y), scale, orientation });
+    }
+    let bytes = n * out.descriptor_dim;
+    let descriptors =
+        if bytes == 0 { Vec::new() } else { unsafe { std::slice::from_raw_parts(out.descriptors, bytes) }.to_vec() };
+    // An image without keypoints may come back with dimension 0; the database needs one ≥ 1.
+    Ok(Features { keypoints, descriptor_dim: out.descriptor_dim.max(1), descriptors })
 }
 
 /// A tracker from a `.so` ([`TrackerVTable`]): the star's images go out as
@@ -687,52 +683,114 @@ impl Tracker for DynamicTracker {
         if code != abi::status::OK {
             return Err(failed(format!("star {:?}: {}", star.center(), self.instance.error(code, msg))));
         }
-        let result = self.copy_tracks(star, &out);
+        let result = copy_tracks(&self.instance.name, star, &out);
         unsafe { (self.vtable.free_tracks)(self.instance.state, &mut out) };
         result.map_err(failed)
     }
 }
 
-impl DynamicTracker {
-    fn copy_tracks(&self, star: &Star, out: &TrackList) -> Result<Vec<Track2D>, String> {
-        let name = &self.instance.name;
-        if out.num_tracks == 0 {
-            return Ok(Vec::new());
+/// Checks and copies a plugin's [`TrackList`] for `star` (`name`: the plugin's, for messages).
+fn copy_tracks(name: &str, star: &Star, out: &TrackList) -> Result<Vec<Track2D>, String> {
+    if out.num_tracks == 0 {
+        return Ok(Vec::new());
+    }
+    if out.track_offsets.is_null() || (out.num_observations > 0 && out.observations.is_null()) {
+        return Err(format!("plugin {name} returned {} tracks without their arrays", out.num_tracks));
+    }
+    let offsets = unsafe { std::slice::from_raw_parts(out.track_offsets, out.num_tracks + 1) };
+    let obs: &[abi::TrackObservationView] = if out.num_observations == 0 {
+        &[]
+    } else {
+        unsafe { std::slice::from_raw_parts(out.observations, out.num_observations) }
+    };
+    if offsets[0] != 0 || offsets[out.num_tracks] != obs.len() || offsets.windows(2).any(|w| w[0] > w[1]) {
+        return Err(format!("plugin {name}: track offsets do not cover its {} observations", obs.len()));
+    }
+    let mut tracks = Vec::with_capacity(out.num_tracks);
+    for (t, w) in offsets.windows(2).enumerate() {
+        let mut observations = Vec::with_capacity(w[1] - w[0]);
+        for o in &obs[w[0]..w[1]] {
+            if !star.members.contains(&o.image_id) {
+                return Err(format!(
+                    "plugin {name}: track {t} observes image {}, not a member of the star",
+                    o.image_id
+                ));
+            }
+            if !(o.x.is_finite() && o.y.is_finite()) {
+                return Err(format!("plugin {name}: track {t} has a non-finite point in image {}", o.image_id));
+            }
+            if observations.iter().any(|(id, _)| *id == o.image_id) {
+                return Err(format!("plugin {name}: track {t} observes image {} twice", o.image_id));
+            }
+            observations.push((o.image_id, Vector2::new(o.x, o.y)));
         }
-        if out.track_offsets.is_null() || (out.num_observations > 0 && out.observations.is_null()) {
-            return Err(format!("plugin {name} returned {} tracks without their arrays", out.num_tracks));
+        if observations.len() >= 2 {
+            tracks.push(Track2D { observations });
         }
-        let offsets = unsafe { std::slice::from_raw_parts(out.track_offsets, out.num_tracks + 1) };
-        let obs: &[abi::TrackObservationView] = if out.num_observations == 0 {
-            &[]
-        } else {
-            unsafe { std::slice::from_raw_parts(out.observations, out.num_observations) }
+    }
+    Ok(tracks)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use abi::TrackObservationView;
+
+    fn features(kp: &[[f32; 4]], dim: usize, desc: &[u8]) -> FeatureOutput {
+        FeatureOutput {
+            keypoints: kp.as_ptr() as *const f32,
+            num_keypoints: kp.len(),
+            descriptor_dim: dim,
+            descriptors: if desc.is_empty() { std::ptr::null() } else { desc.as_ptr() },
+            owner: std::ptr::null_mut(),
+        }
+    }
+
+    #[test]
+    fn plugin_features_outside_the_image_or_without_descriptors_are_refused() {
+        let image = GrayImage { width: 10, height: 8, data: vec![0.0; 80] };
+        let ok = [[0.5f32, 0.5, 1.0, 0.0], [10.0, 8.0, 2.0, 1.0]];
+        let f = copy_features("p", &features(&ok, 2, &[1, 2, 3, 4]), &image).unwrap();
+        assert_eq!((f.keypoints.len(), f.descriptor_dim, f.descriptors), (2, 2, vec![1, 2, 3, 4]));
+        let outside = [[10.5f32, 0.5, 1.0, 0.0]];
+        let err = copy_features("p", &features(&outside, 1, &[1]), &image).unwrap_err();
+        assert!(err.contains("outside the 10×8 image"), "{err}");
+        let nan = [[f32::NAN, 0.5, 1.0, 0.0]];
+        assert!(copy_features("p", &features(&nan, 1, &[1]), &image).unwrap_err().contains("not finite"));
+        let err = copy_features("p", &features(&ok, 0, &[]), &image).unwrap_err();
+        assert!(err.contains("2 keypoints without descriptors"), "{err}");
+        // No keypoints is fine, with a usable dimension.
+        assert_eq!(copy_features("p", &features(&[], 0, &[]), &image).unwrap().descriptor_dim, 1);
+    }
+
+    fn tracks(obs: &[(u32, f64, f64)], offsets: &[usize]) -> Result<Vec<Track2D>, String> {
+        let views: Vec<TrackObservationView> =
+            obs.iter().map(|&(image_id, x, y)| TrackObservationView { image_id, x, y }).collect();
+        let list = TrackList {
+            observations: views.as_ptr(),
+            num_observations: views.len(),
+            track_offsets: offsets.as_ptr(),
+            num_tracks: offsets.len() - 1,
+            owner: std::ptr::null_mut(),
         };
-        if offsets[0] != 0 || offsets[out.num_tracks] != obs.len() || offsets.windows(2).any(|w| w[0] > w[1]) {
-            return Err(format!("plugin {name}: track offsets do not cover its {} observations", obs.len()));
+        copy_tracks("p", &Star { members: vec![3, 5, 7] }, &list)
+    }
+
+    #[test]
+    fn plugin_tracks_are_checked_against_the_star_and_their_offsets() {
+        // Two tracks; the second is seen once and dropped.
+        let got = tracks(&[(3, 1.0, 2.0), (5, 3.0, 4.0), (7, 5.0, 6.0)], &[0, 2, 3]).unwrap();
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].observations, vec![(3, Vector2::new(1.0, 2.0)), (5, Vector2::new(3.0, 4.0))]);
+        let err = tracks(&[(3, 1.0, 2.0), (4, 3.0, 4.0)], &[0, 2]).unwrap_err();
+        assert!(err.contains("observes image 4, not a member"), "{err}");
+        let err = tracks(&[(3, 1.0, 2.0), (3, 3.0, 4.0)], &[0, 2]).unwrap_err();
+        assert!(err.contains("observes image 3 twice"), "{err}");
+        let err = tracks(&[(3, f64::INFINITY, 2.0), (5, 3.0, 4.0)], &[0, 2]).unwrap_err();
+        assert!(err.contains("non-finite point"), "{err}");
+        for offsets in [&[0, 1][..], &[1, 2], &[0, 2, 1, 2]] {
+            let err = tracks(&[(3, 1.0, 2.0), (5, 3.0, 4.0)], offsets).unwrap_err();
+            assert!(err.contains("offsets do not cover"), "{offsets:?}: {err}");
         }
-        let mut tracks = Vec::with_capacity(out.num_tracks);
-        for (t, w) in offsets.windows(2).enumerate() {
-            let mut observations = Vec::with_capacity(w[1] - w[0]);
-            for o in &obs[w[0]..w[1]] {
-                if !star.members.contains(&o.image_id) {
-                    return Err(format!(
-                        "plugin {name}: track {t} observes image {}, not a member of the star",
-                        o.image_id
-                    ));
-                }
-                if !(o.x.is_finite() && o.y.is_finite()) {
-                    return Err(format!("plugin {name}: track {t} has a non-finite point in image {}", o.image_id));
-                }
-                if observations.iter().any(|(id, _)| *id == o.image_id) {
-                    return Err(format!("plugin {name}: track {t} observes image {} twice", o.image_id));
-                }
-                observations.push((o.image_id, Vector2::new(o.x, o.y)));
-            }
-            if observations.len() >= 2 {
-                tracks.push(Track2D { observations });
-            }
-        }
-        Ok(tracks)
     }
 }
