@@ -10,7 +10,10 @@ seeds 0..K-1 for both tools:
 * `colmap`         pycolmap.match_exhaustive on COLMAP's features, `ransac.random_seed = k`;
 * `ours`           `gluemap match --seed k` on our features (the full gluemap front end);
 * `ours_on_colmap` `gluemap match --seed k` on COLMAP's features (same input as `colmap`: isolates
-                   matching + verification from feature extraction).
+                   matching + verification from feature extraction);
+* `ours_on_colmap_no_polish` the same with `--no-polish`;
+* `ours_no_polish` `gluemap match --seed k --no-polish` on our features (COLMAP's LO-RANSAC models);
+* `ours_ivf`       `gluemap match --seed k --search ivf` on our features (the inverted-file search).
 
 Scoring is run.py's `pair_error` (one routine for every tool) over ALL pairs of ground-truth images,
 unverified pairs counting as infinite error — one fixed pair set for every tool and seed, so the
@@ -78,9 +81,14 @@ def colmap_match(db: Path, seed: int, threads: int):
     pycolmap.match_exhaustive(db, matching_options=mo, verification_options=vo, device=pycolmap.Device.cpu)
 
 
-def ours_match(binary: Path, db: Path, seed: int, threads: int):
+# Extra `gluemap match` arguments of each gluemap tool.
+OURS_FLAGS = {"ours": [], "ours_on_colmap": [], "ours_on_colmap_no_polish": ["--no-polish"],
+              "ours_no_polish": ["--no-polish"], "ours_ivf": ["--search", "ivf"]}
+
+
+def ours_match(binary: Path, db: Path, seed: int, threads: int, extra=()):
     subprocess.run([str(binary), "match", "-q", "--database", str(db), "--pairs", "exhaustive", "--threads",
-                    str(threads), "--seed", str(seed)], check=True)
+                    str(threads), "--seed", str(seed), *extra], check=True)
 
 
 def main():
@@ -91,7 +99,8 @@ def main():
     ap.add_argument("--gluemap", type=Path, default=frontend.REPO / "target" / "release" / "gluemap")
     ap.add_argument("--work", type=Path, default=Path("/tmp/gluemap_frontend_bench"))
     ap.add_argument("--out", type=Path, default=HERE)
-    ap.add_argument("--tools", nargs="*", default=["colmap", "ours", "ours_on_colmap"])
+    ap.add_argument("--tools", nargs="*", default=["colmap", "ours", "ours_on_colmap"],
+                    choices=["colmap", *OURS_FLAGS])
     ap.add_argument("--tag", default="", help="suffix of the scratch databases (parallel runs of variants)")
     args = ap.parse_args()
     results = {}
@@ -107,12 +116,12 @@ def main():
             aucs, secs = [], []
             for seed in range(args.seeds):
                 db = sw / f"{tool}{args.tag}_{seed}.db"
-                fresh_copy(w / ("ours.db" if tool == "ours" else "colmap.db"), db)
+                fresh_copy(w / ("colmap.db" if tool == "colmap" or tool.startswith("ours_on_colmap") else "ours.db"), db)
                 t0 = time.perf_counter()
                 if tool == "colmap":
                     colmap_match(db, seed, args.threads)
                 else:
-                    ours_match(args.gluemap, db, seed, args.threads)
+                    ours_match(args.gluemap, db, seed, args.threads, OURS_FLAGS[tool])
                 secs.append(time.perf_counter() - t0)
                 aucs.append(auc5_all_pairs(scene, db))
                 frontend.log(f"{name} {tool} seed {seed}: AUC@5 {aucs[-1]:.2f} ({secs[-1]:.1f} s)")

@@ -6,14 +6,18 @@
 //! ```text
 //! cargo run --release -p gluemap-core --example match_bench -- DIR [KERNEL ...] [--check]
 //! ```
-//! `--dump I J FILE` also writes the matches of files I and J (0-based, sorted order) as
+//! `--ivf P1,P2,...` also runs the inverted-file search with those probe counts and reports the
+//! share of the exact matches it finds (`IVF_LIST_SIZE` overrides the mean list size). `--dump I J FILE` also writes the matches of files I and J (0-based, sorted order) as
 //! little-endian u32 pairs, to compare with COLMAP's own `matches` blob.
 //! KERNEL: `amx`, `vnni`, `avx2`, `scalar` (default: the detected one). `--check` compares every pair
 //! with the first kernel given (slow for scalar).
 
 use std::time::Instant;
 
-use gluemap_core::matching::{match_descriptors, Kernel, PreparedDescriptors, SiftMatchingOptions};
+use gluemap_core::matching::{
+    match_descriptors, match_indexed, Codebook, IndexedDescriptors, IvfOptions, Kernel, PreparedDescriptors,
+    SiftMatchingOptions,
+};
 
 /// User + system CPU seconds of this process (all threads), from /proc/self/stat (Linux).
 fn cpu_seconds() -> Option<f64> {
@@ -55,6 +59,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let pairs: Vec<(usize, usize)> =
         (0..files.len()).flat_map(|i| (i + 1..files.len()).map(move |j| (i, j))).take(max_pairs).collect();
     let options = SiftMatchingOptions::default();
+    // `--ivf 4,8,16`: also the inverted-file search with these probe counts (recall against the
+    // exact matches of the same kernel).
+    let ivf_probes: Option<Vec<usize>> = match args.iter().position(|a| a == "--ivf") {
+        Some(p) => Some(
+            args.get(p + 1).ok_or("--ivf needs probe counts")?.split(',').map(str::parse).collect::<Result<_, _>>()?,
+        ),
+        None => None,
+    };
     if let Some(p) = args.iter().position(|a| a == "--dump") {
         let (i, j): (usize, usize) = (args[p + 1].parse()?, args[p + 2].parse()?);
         let a = PreparedDescriptors::new(&descriptors[i], 128)?;
@@ -90,6 +102,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             madds / total / 1e9,
             cpu * 1e3 / pairs.len() as f64
         );
+        if let Some(probes) = &ivf_probes {
+            for &num_probes in probes {
+                ivf_run(&descriptors, &pairs, &results, kernel, num_probes, &options)?;
+            }
+        }
         match &first {
             None => first = Some(results),
             Some(reference) if check => {
@@ -99,5 +116,56 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             Some(_) => {}
         }
     }
+    Ok(())
+}
+
+/// The inverted-file search on the same pairs: the codebook trained as the pipeline trains it
+/// (`Codebook::train_on_images`), then recall against the exact `reference`.
+fn ivf_run(
+    descriptors: &[Vec<u8>],
+    pairs: &[(usize, usize)],
+    reference: &[Vec<[u32; 2]>],
+    kernel: Kernel,
+    num_probes: usize,
+    options: &SiftMatchingOptions,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let list_size =
+        std::env::var("IVF_LIST_SIZE").ok().and_then(|v| v.parse().ok()).unwrap_or(IvfOptions::default().list_size);
+    let ivf = IvfOptions { num_probes, list_size, ..IvfOptions::default() };
+    let mean = descriptors.iter().map(|d| d.len() / 128).sum::<usize>() as f64 / descriptors.len() as f64;
+    let t = Instant::now();
+    let images: Vec<&[u8]> = descriptors.iter().map(Vec::as_slice).collect();
+    let book = Codebook::train_on_images(&images, 128, mean, &ivf, 0)?;
+    let nlist = book.num_lists();
+    let train = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let indexed: Vec<IndexedDescriptors> = descriptors
+        .iter()
+        .map(|d| IndexedDescriptors::with_kernel(d, 128, &book, num_probes, kernel))
+        .collect::<Result<_, _>>()?;
+    let index = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let cpu0 = cpu_seconds();
+    let results: Vec<Vec<[u32; 2]>> =
+        pairs.iter().map(|&(i, j)| match_indexed(&indexed[i], &indexed[j], options)).collect();
+    let total = t.elapsed().as_secs_f64();
+    let cpu = cpu_seconds().zip(cpu0).map(|(b, a)| b - a).unwrap_or(f64::NAN);
+    let (mut found, mut common, mut exact) = (0usize, 0usize, 0usize);
+    for (r, e) in results.iter().zip(reference) {
+        let set: std::collections::HashSet<&[u32; 2]> = e.iter().collect();
+        found += r.len();
+        exact += e.len();
+        common += r.iter().filter(|m| set.contains(m)).count();
+    }
+    println!(
+        "  ivf {nlist} lists, {num_probes} probes: train {:.0} ms, index {:.0} ms; match {:.3} s total, {:.1} ms/pair, \
+         CPU {:.1} ms/pair; {found} matches, {common} of the {exact} exact ({:.2} %)",
+        train * 1e3,
+        index * 1e3,
+        total,
+        total * 1e3 / pairs.len() as f64,
+        cpu * 1e3 / pairs.len() as f64,
+        100.0 * common as f64 / exact.max(1) as f64
+    );
     Ok(())
 }

@@ -39,7 +39,7 @@ use crate::features::{
     extract_features, open_or_create_database, parse_camera_params, CameraMode, FeatureExtractionOptions,
 };
 use crate::image_list::list_images;
-use crate::matching::{candidate_pairs, images_with_features, match_and_verify, MatchingOptions};
+use crate::matching::{candidate_pairs, images_with_features, match_and_verify, DescriptorSearch, MatchingOptions};
 use crate::progress::Progress;
 use crate::refinement::{
     deep_stats_json, refine_components, virtual_tracks_of_components, with_deep_tracks, RefinedComponent,
@@ -123,6 +123,13 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
         .map_err(|e| PipelineError::bad(format!("[features] {e}")))?;
     CameraMode::parse(&cfg.features.intrinsics_mode)
         .map_err(|e| PipelineError::bad(format!("[features] intrinsics_mode: {e}")))?;
+    matching_search(cfg)?;
+    if !["prior", "known"].contains(&cfg.run.database_intrinsics.as_str()) {
+        return Err(PipelineError::bad(format!(
+            "[run] database_intrinsics = \"{}\": known values are prior, known",
+            cfg.run.database_intrinsics
+        )));
+    }
     let registry = PluginRegistry::with_dynamic(&cfg.plugins.load, &cfg.base_dir)?;
     // Every slot resolves by name before any work (an unknown name names the known ones).
     registry.create_feature_extractor(&cfg.features.extractor, cfg)?;
@@ -406,7 +413,14 @@ impl Run<'_> {
         }
         let features_key = key(
             "features",
-            config_hash(cfg, &["features"], &[("masks", cfg.run.masks.display().to_string())]),
+            config_hash(
+                cfg,
+                &["features"],
+                &[
+                    ("masks", cfg.run.masks.display().to_string()),
+                    ("database_intrinsics", cfg.run.database_intrinsics.clone()),
+                ],
+            ),
             &[&names_hash.hex(), &identity.images, &identity.database],
         );
         let features_cache = StageCache::new(&out, "features");
@@ -662,8 +676,11 @@ impl Run<'_> {
             })?;
         }
         stage_cache.begin(stage_key, fresh)?;
-        // Known intrinsics: the imported database's cameras with a prior focal length, or all
-        // cameras when [features] camera_params is given.
+        // Known intrinsics: all cameras when [features] camera_params is given, and with
+        // [run] database_intrinsics = "known" the imported database's cameras with a prior focal
+        // length. By default an imported prior is what an EXIF focal length is in our own
+        // extraction: a starting value that calibration and bundle adjustment refine (COLMAP's
+        // and GLOMAP's mappers refine it too; COLMAP sets the flag for EXIF guesses as well).
         let mut known = BTreeSet::new();
         if let Some(src) = source_db {
             if !db_path.exists() {
@@ -679,7 +696,7 @@ impl Run<'_> {
             }
         }
         let db = open_or_create_database(db_path)?;
-        if source_db.is_some() {
+        if source_db.is_some() && cfg.run.database_intrinsics == "known" {
             known.extend(
                 db.read_all_cameras()
                     .bad_input()?
@@ -777,6 +794,7 @@ impl Run<'_> {
         options.matching.max_distance = cfg.matching.max_distance;
         options.matching.cross_check = cfg.matching.cross_check;
         options.geometry.min_num_inliers = cfg.matching.min_num_inliers as usize;
+        options.search = matching_search(cfg)?;
         if !cfg.matching.polish {
             options.geometry.polish = None;
         }
@@ -791,7 +809,8 @@ impl Run<'_> {
         );
         report.counts.candidate_pairs = summary.num_candidates;
         report.matching = serde_json::json!({
-            "kernel": summary.kernel, "candidate_pairs": summary.num_candidates, "processed": summary.processed,
+            "kernel": summary.kernel, "search": summary.search,
+            "candidate_pairs": summary.num_candidates, "processed": summary.processed,
             "verified": summary.verified, "inlier_matches": summary.inlier_matches,
             "already_in_database": summary.already_in_database,
         });
@@ -1182,4 +1201,11 @@ mod tests {
         // Nothing more to add once every image is held.
         assert_eq!(add_two_view_stars(&mut set, &graph, 2), 0);
     }
+}
+
+/// `[matching] search` and its `ivf_*` keys, checked.
+fn matching_search(cfg: &PipelineConfig) -> Result<DescriptorSearch, PipelineError> {
+    let m = &cfg.matching;
+    DescriptorSearch::from_config(&m.search, m.ivf_list_size, m.ivf_num_probes)
+        .map_err(|e| PipelineError::bad(format!("[matching] {e}")))
 }

@@ -21,7 +21,10 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::mpsc::sync_channel;
 
 use gluemap_core::geometry::two_view::{estimate_two_view_geometry, TwoViewGeometryOptions};
-use gluemap_core::matching::{match_descriptors, PreparedDescriptors, SiftMatchingOptions};
+use gluemap_core::matching::{
+    match_descriptors, match_indexed, Codebook, IndexedDescriptors, IvfOptions, PreparedDescriptors,
+    SiftMatchingOptions,
+};
 use gluemap_core::pipeline::stages::{Features, ImagePair, Keypoint, RetrievalInput, Retriever};
 use gluemap_core::scene::{Camera, CameraId, ImageId};
 use gluemap_interop::database::{
@@ -43,12 +46,55 @@ pub struct MatchingOptions {
     pub seed: u64,
     /// Images per block of the bounded-memory schedule.
     pub block_size: usize,
+    /// Which descriptor pairs are compared.
+    pub search: DescriptorSearch,
 }
 
 impl Default for MatchingOptions {
     fn default() -> Self {
         let geometry = TwoViewGeometryOptions { compute_relative_pose: true, ..TwoViewGeometryOptions::default() };
-        Self { matching: SiftMatchingOptions::default(), geometry, seed: 0, block_size: 200 }
+        Self {
+            matching: SiftMatchingOptions::default(),
+            geometry,
+            seed: 0,
+            block_size: 200,
+            search: DescriptorSearch::Exact,
+        }
+    }
+}
+
+/// `[matching] search`: every descriptor pair, or the candidates of an inverted file.
+#[derive(Debug, Clone, PartialEq)]
+pub enum DescriptorSearch {
+    /// COLMAP's brute-force matcher, bit for bit (`match_descriptors`).
+    Exact,
+    /// Inverted-file candidates (`match_indexed`), one codebook per run seeded by `seed`.
+    Ivf(IvfOptions),
+}
+
+impl DescriptorSearch {
+    /// From `[matching] search`, `ivf_list_size` and `ivf_num_probes`.
+    pub fn from_config(search: &str, list_size: u32, num_probes: u32) -> Result<Self, String> {
+        match search {
+            "exact" => Ok(DescriptorSearch::Exact),
+            "ivf" => {
+                if list_size == 0 {
+                    return Err("ivf_list_size must be at least 1".into());
+                }
+                if num_probes == 0 || num_probes as usize > gluemap_core::matching::ivf::MAX_PROBES {
+                    return Err(format!(
+                        "ivf_num_probes = {num_probes}: must be 1 to {}",
+                        gluemap_core::matching::ivf::MAX_PROBES
+                    ));
+                }
+                Ok(DescriptorSearch::Ivf(IvfOptions {
+                    list_size: list_size as usize,
+                    num_probes: num_probes as usize,
+                    ..IvfOptions::default()
+                }))
+            }
+            other => Err(format!("search = \"{other}\": known values are exact, ivf")),
+        }
     }
 }
 
@@ -56,6 +102,8 @@ impl Default for MatchingOptions {
 pub struct MatchingSummary {
     /// The descriptor kernel that ran (`Kernel::detect`: AMX, AVX-512 VNNI, AVX2 or scalar).
     pub kernel: String,
+    /// The descriptor search: `exact`, or `ivf (L lists, P probes)`.
+    pub search: String,
     pub num_candidates: usize,
     pub processed: usize,
     pub already_in_database: usize,
@@ -178,7 +226,63 @@ pub fn candidate_pairs(
 struct MatchImage {
     camera_id: CameraId,
     points: Vec<Vector2<f64>>,
-    prepared: PreparedDescriptors,
+    descriptors: SearchableDescriptors,
+}
+
+/// An image's descriptors prepared for the run's [`DescriptorSearch`].
+enum SearchableDescriptors {
+    Exact(PreparedDescriptors),
+    Ivf(IndexedDescriptors),
+}
+
+impl SearchableDescriptors {
+    fn new(f: &Features, codebook: Option<&(Codebook, usize)>) -> Result<Self, String> {
+        match codebook {
+            None => PreparedDescriptors::new(&f.descriptors, f.descriptor_dim).map(Self::Exact),
+            Some((book, probes)) => {
+                IndexedDescriptors::new(&f.descriptors, f.descriptor_dim, book, *probes).map(Self::Ivf)
+            }
+        }
+        .map_err(|e| e.to_string())
+    }
+
+    fn match_with(&self, other: &Self, options: &SiftMatchingOptions) -> Vec<[u32; 2]> {
+        match (self, other) {
+            (Self::Exact(a), Self::Exact(b)) => match_descriptors(a, b, options),
+            (Self::Ivf(a), Self::Ivf(b)) => match_indexed(a, b, options),
+            _ => unreachable!("one search per run"),
+        }
+    }
+}
+
+/// Most images whose descriptors are read to train the codebook (evenly spaced by id).
+const CODEBOOK_MAX_IMAGES: usize = 256;
+
+/// The run's inverted-file codebook (`ivf`): lists from the mean descriptor count of all
+/// images, trained on descriptors drawn evenly from up to [`CODEBOOK_MAX_IMAGES`] images
+/// (`Codebook::train_on_images`), seeded with `seed`. None when no image has descriptors.
+fn train_codebook(
+    db: &Database,
+    rows: &BTreeMap<ImageId, ImageRow>,
+    ivf: &IvfOptions,
+    seed: u64,
+) -> Result<Option<Codebook>, PipelineError> {
+    let mut total = 0u64;
+    for id in rows.keys() {
+        total += db.num_keypoints_for_image(*id).bad_input()?.unwrap_or(0);
+    }
+    if total == 0 {
+        return Ok(None);
+    }
+    let step = rows.len().div_ceil(CODEBOOK_MAX_IMAGES).max(1);
+    let features: Vec<Features> =
+        rows.values().step_by(step).map(|row| read_features(db, row)).collect::<Result<_, _>>()?;
+    let dim = features.iter().map(|f| f.descriptor_dim).find(|&d| d > 0).unwrap_or(0);
+    let images: Vec<&[u8]> =
+        features.iter().filter(|f| f.descriptor_dim == dim).map(|f| f.descriptors.as_slice()).collect();
+    let book = Codebook::train_on_images(&images, dim, total as f64 / rows.len() as f64, ivf, seed)
+        .map_err(|e| PipelineError::bad(format!("{}: descriptor codebook: {e}", db.path().display())))?;
+    Ok(Some(book))
 }
 
 /// The result of one pair, ready to be written.
@@ -213,8 +317,12 @@ pub fn match_and_verify(
         db.read_all_cameras().bad_input()?.into_iter().map(|c| (c.camera_id, c)).collect();
     let rows: BTreeMap<ImageId, ImageRow> = images_with_features(db)?.into_iter().map(|r| (r.image_id, r)).collect();
     let kernel = gluemap_core::matching::Kernel::detect();
-    let mut summary =
-        MatchingSummary { kernel: format!("{kernel:?}"), num_candidates: candidates.len(), ..Default::default() };
+    let mut summary = MatchingSummary {
+        kernel: format!("{kernel:?}"),
+        search: "exact".into(),
+        num_candidates: candidates.len(),
+        ..Default::default()
+    };
 
     // Resume: skip pairs with both rows; reuse stored matches of pairs without a geometry.
     let have_geometry: BTreeSet<u64> = db.read_two_view_geometry_stats().failed_in(STAGE)?.keys().copied().collect();
@@ -230,8 +338,27 @@ pub fn match_and_verify(
         todo.push((pair, db.read_matches(pair.first, pair.second).failed_in(STAGE)?));
     }
 
+    // The inverted file's codebook, trained once (only when there are descriptors to match).
+    let needs_matching = todo.iter().any(|(_, stored)| stored.is_none());
+    let codebook: Option<(Codebook, usize)> = match &options.search {
+        DescriptorSearch::Ivf(ivf) if needs_matching => {
+            train_codebook(db, &rows, ivf, options.seed)?.map(|book| (book, ivf.num_probes))
+        }
+        _ => None,
+    };
+    match (&options.search, &codebook) {
+        (_, Some((book, probes))) => {
+            summary.search = format!("ivf ({} lists, {} probes)", book.num_lists(), probes.min(&book.num_lists()))
+        }
+        (DescriptorSearch::Ivf(_), None) => summary.search = "ivf (nothing to match)".into(),
+        (DescriptorSearch::Exact, None) => {}
+    }
     if !todo.is_empty() {
-        tracing::info!("matching: {} pairs with the {kernel:?} descriptor kernel", todo.len());
+        tracing::info!(
+            "matching: {} pairs with the {kernel:?} descriptor kernel, {} search",
+            todo.len(),
+            summary.search
+        );
     }
     // Block schedule: image index → block; pairs grouped by (block of first, block of second).
     let index: HashMap<ImageId, usize> = rows.keys().enumerate().map(|(k, &id)| (id, k)).collect();
@@ -259,9 +386,11 @@ pub fn match_and_verify(
             .into_par_iter()
             .map(|(id, f, camera_id)| {
                 let points = f.keypoints.iter().map(|k| Vector2::new(k.xy.x as f64, k.xy.y as f64)).collect();
-                let prepared = PreparedDescriptors::new(&f.descriptors, f.descriptor_dim)
-                    .map(|prepared| MatchImage { camera_id, points, prepared })
-                    .map_err(|e| e.to_string());
+                let prepared = SearchableDescriptors::new(&f, codebook.as_ref()).map(|descriptors| MatchImage {
+                    camera_id,
+                    points,
+                    descriptors,
+                });
                 (id, prepared)
             })
             .collect();
@@ -274,7 +403,7 @@ pub fn match_and_verify(
             let (a, b) = (&loaded[&pair.first], &loaded[&pair.second]);
             let matches = match stored {
                 Some(m) => m.0.clone(),
-                None => match_descriptors(&a.prepared, &b.prepared, &options.matching),
+                None => a.descriptors.match_with(&b.descriptors, &options.matching),
             };
             let mut geometry_options = options.geometry.clone();
             geometry_options.ransac.random_seed = options.seed ^ pair_id_from_image_ids(pair.first, pair.second);

@@ -1,7 +1,8 @@
 //! Integration tests of `gluemap_core::eval` on the real ground-truth scenes
 //! (`../shared/data/*/gt`) and a synthetic one:
 //!
-//! * every GT model evaluated against itself scores AUC 100 under all three protocols;
+//! * every GT model evaluated against itself scores AUC 100 under all three protocols, and with
+//!   one camera turned by 2° the closed-form COLMAP AUC of that error pattern (a check that can fail);
 //! * perturbed models (seeded rotation and centre noise, a global similarity, some images
 //!   unregistered) give the same AUCs (to 0.01), pair counts, medians and ATE as the independent
 //!   numpy implementation `tests/python/eval_reference.py`.
@@ -197,7 +198,7 @@ fn zero_baseline_pairs(images: &[(u32, String, Rigid3)]) -> usize {
 }
 
 #[test]
-fn gt_against_itself_scores_100_under_every_protocol() {
+fn gt_against_itself_scores_100_and_one_turned_camera_its_closed_form() {
     let tmp = tempfile::tempdir().unwrap();
     let scenes = scenes(tmp.path());
     for (name, _, images) in &scenes {
@@ -220,6 +221,56 @@ fn gt_against_itself_scores_100_under_every_protocol() {
         if zero > 0 {
             eprintln!("{name}: {zero} GT pair(s) with a zero baseline");
         }
+        one_camera_turned_scores_the_closed_form(name, images);
+    }
+}
+
+/// A check that can fail: the GT with one camera `k` turned by θ = 2° about an axis (its centre
+/// kept). Under COLMAP's protocol every pair with `k` then has rotation error exactly θ and a
+/// translation-direction error of at most θ (`t₂₁ = R₂(c₁ − c₂)` turns only when `k` is the second
+/// camera), so its error is θ, and every other pair's is 0. With `P` pairs, `m = N − 1` of them at
+/// θ, COLMAP's trapezoidal AUC of the recall curve is, in closed form,
+/// `(P − m) / P` for `t < θ` and `(θ · (2P − 2m + 1) / (2P) + t − θ) / t` for `t ≥ θ`.
+/// `k` is the camera farthest from its nearest neighbour (no zero-baseline pair involves it).
+fn one_camera_turned_scores_the_closed_form(name: &str, images: &[(u32, String, Rigid3)]) {
+    let centres: Vec<_> = images.iter().map(|(_, _, p)| p.center()).collect();
+    let isolation = |i: usize| {
+        (0..centres.len()).filter(|&j| j != i).map(|j| (centres[i] - centres[j]).norm()).fold(f64::INFINITY, f64::min)
+    };
+    let k = (0..centres.len()).max_by(|&a, &b| isolation(a).total_cmp(&isolation(b))).unwrap();
+    let theta = 2.0f64;
+    let turn = UnitQuaternion::from_axis_angle(
+        &nalgebra::Unit::new_normalize(Vector3::new(0.3, -1.0, 0.5)),
+        theta.to_radians(),
+    );
+    let turned: Vec<(u32, String, Option<Rigid3>)> = images
+        .iter()
+        .enumerate()
+        .map(|(i, (id, n, p))| {
+            let p = if i == k {
+                let r = turn * p.rotation;
+                Rigid3::new(r, -(r * p.center()))
+            } else {
+                *p
+            };
+            (*id, n.clone(), Some(p))
+        })
+        .collect();
+    let gt = build(&images.iter().map(|(i, n, p)| (*i, n.clone(), Some(*p))).collect::<Vec<_>>());
+    let r = evaluate(&gt, &build(&turned), Protocol::Colmap, &THRESHOLDS).unwrap();
+    let n = images.len() as f64;
+    let (pairs, m) = (n * (n - 1.0) / 2.0, n - 1.0);
+    assert_eq!(r.n_pairs as f64, pairs, "{name}");
+    for &(t, a) in &r.auc {
+        let expected = if t < theta {
+            100.0 * (pairs - m) / pairs
+        } else {
+            100.0 * (theta * (2.0 * pairs - 2.0 * m + 1.0) / (2.0 * pairs) + t - theta) / t
+        };
+        assert!(
+            (a - expected).abs() < 1e-6,
+            "{name}, camera {k} turned by {theta}°: AUC@{t} = {a}, closed form {expected}"
+        );
     }
 }
 

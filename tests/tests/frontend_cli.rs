@@ -156,6 +156,83 @@ fn features_and_match_feed_pycolmaps_mapper() {
     assert_eq!(best, 4, "pycolmap's incremental mapper on our database: {stdout}");
 }
 
+/// All matches of a database, by pair id.
+fn all_matches(db: &Path) -> std::collections::BTreeMap<u64, Vec<[u32; 2]>> {
+    let d = Database::open_read_only(db).unwrap();
+    let mut rows = d.read_all_images().unwrap();
+    rows.sort_by_key(|r| r.image_id);
+    let mut out = std::collections::BTreeMap::new();
+    for (k, a) in rows.iter().enumerate() {
+        for b in &rows[k + 1..] {
+            let m = d.read_matches(a.image_id, b.image_id).unwrap().expect("every pair was matched");
+            out.insert(pair_id_from_image_ids(a.image_id, b.image_id), m.0);
+        }
+    }
+    out
+}
+
+/// `gluemap match --search ivf` on four fountain-P11 images: with the default lists and probes it
+/// finds ≥ 97 % of the exact matcher's matches and verifies the same pairs; probing every list
+/// (4 lists of ~1000 descriptors) gives the exact matches themselves; the log names the search;
+/// zero probes is a usage error (exit 2) that leaves the database as it was.
+#[test]
+fn ivf_search_finds_nearly_all_exact_matches_and_all_of_them_when_every_list_is_probed() {
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    for n in ["0003.jpg", "0004.jpg", "0005.jpg", "0006.jpg"] {
+        std::fs::copy(fountain(n), images.join(n)).unwrap();
+    }
+    let features = dir.path().join("features.db");
+    let out = run_gluemap(&[
+        "features",
+        "--images",
+        images.to_str().unwrap(),
+        "--database",
+        features.to_str().unwrap(),
+        "--max-image-size",
+        "768",
+        "--max-num-features",
+        "4096",
+    ]);
+    assert_eq!(out.status.code(), Some(0));
+    let matched = |name: &str, extra: &[&str]| -> (PathBuf, String) {
+        let db = dir.path().join(name);
+        std::fs::copy(&features, &db).unwrap();
+        let mut args = vec!["match", "--database", db.to_str().unwrap(), "--seed", "1"];
+        args.extend_from_slice(extra);
+        let out = run_gluemap(&args);
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert_eq!(out.status.code(), Some(0), "{err}");
+        (db, err)
+    };
+    let (exact_db, exact_log) = matched("exact.db", &[]);
+    let (ivf_db, ivf_log) = matched("ivf.db", &["--search", "ivf"]);
+    let (all_db, _) = matched("all.db", &["--search", "ivf", "--ivf-list-size", "1000", "--ivf-probes", "64"]);
+    assert!(exact_log.contains("exact search"), "{exact_log}");
+    assert!(ivf_log.contains("ivf (") && ivf_log.contains("10 probes"), "{ivf_log}");
+    let (exact, ivf) = (all_matches(&exact_db), all_matches(&ivf_db));
+    let (mut total, mut common, mut found) = (0, 0, 0);
+    for (pair, e) in &exact {
+        let set: std::collections::HashSet<&[u32; 2]> = e.iter().collect();
+        total += e.len();
+        found += ivf[pair].len();
+        common += ivf[pair].iter().filter(|m| set.contains(m)).count();
+    }
+    assert!(total > 2000, "{total} exact matches");
+    assert!(common as f64 >= 0.97 * total as f64, "ivf found {common} of {total} exact matches");
+    assert!(found as f64 <= 1.02 * total as f64, "ivf: {found} matches against {total} exact");
+    let verified = |db: &Path| Database::open_read_only(db).unwrap().num_verified_image_pairs().unwrap();
+    assert_eq!((verified(&exact_db), verified(&ivf_db)), (6, 6));
+    assert_eq!(all_matches(&all_db), exact, "probing every list must give the exact matches");
+    // A usage error leaves the features database untouched.
+    let before = std::fs::read(&features).unwrap();
+    let out = run_gluemap(&["match", "--database", features.to_str().unwrap(), "--search", "ivf", "--ivf-probes", "0"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("ivf_num_probes = 0"));
+    assert_eq!(std::fs::read(&features).unwrap(), before);
+}
+
 /// A COLMAP 4 database whose descriptors are not SIFT (here ALIKED, `descriptors.type = 1`) is
 /// refused by `match` with exit 2 and a message naming the database, the image and the type;
 /// nothing is matched.

@@ -234,14 +234,24 @@ fn bad_input_exits_2_and_keeps_the_users_files() {
     assert!(err.contains("gltf") && err.contains("undistorted, nerfstudio, ply"), "{err}");
     assert!(!tmp.path().join("o5").exists());
     // An unknown executor, and Ray for a backend that is not the Python bridge.
-    for (local, needle) in [
-        ("executor = \"spark\"", "known values are local, ray"),
-        ("executor = \"ray\"", "needs backend = \"python\""),
-    ] {
+    for (local, needle) in
+        [("executor = \"spark\"", "known values are local, ray"), ("executor = \"ray\"", "needs backend = \"python\"")]
+    {
         let (code, err) = run(&turntable().join("images"), &tmp.path().join("o6"), &format!("[local]\n{local}\n"));
         assert_eq!(code, Some(2));
         assert!(err.contains(needle), "{err}");
         assert!(!tmp.path().join("o6").exists());
+    }
+    // An unknown descriptor search, and probes out of range, name the key.
+    for (matching, needle) in [
+        ("search = \"fast\"", "known values are exact, ivf"),
+        ("search = \"ivf\"\nivf_num_probes = 0", "ivf_num_probes = 0"),
+    ] {
+        let (code, err) =
+            run(&turntable().join("images"), &tmp.path().join("o7"), &format!("[matching]\n{matching}\n"));
+        assert_eq!(code, Some(2));
+        assert!(err.contains("[matching]") && err.contains(needle), "{err}");
+        assert!(!tmp.path().join("o7").exists());
     }
     // A database that is not a COLMAP database.
     let bogus = tmp.path().join("bogus.db");

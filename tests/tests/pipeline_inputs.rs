@@ -3,7 +3,8 @@
 //!
 //! * an existing database (`[run] database`) is imported, its features and matches reused, the
 //!   relative poses it lacks recovered from E/F, and the source file left byte-identical;
-//! * `[features] camera_params` stay fixed (and move with `refine_known_intrinsics`);
+//! * `[features] camera_params` stay fixed (and move with `refine_known_intrinsics`); an imported
+//!   focal prior is refined unless `[run] database_intrinsics = "known"`;
 //! * masks drop the keypoints on 0 pixels;
 //! * images of two sizes get one camera per size;
 //! * `[run] ground_truth` scores the run as `gluemap eval` does;
@@ -131,6 +132,72 @@ fn an_imported_database_is_reused_and_its_missing_poses_recovered() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("holds a different run"), "{err}");
     assert!(tree_bytes(&first) == before, "the other run's folder was changed");
+}
+
+/// An imported camera flagged `prior_focal_length = 1` holds a focal length that COLMAP writes
+/// for EXIF guesses and for calibrations alike. By default (`[run] database_intrinsics =
+/// "prior"`) it is a starting value that the run refines, as COLMAP's mappers refine it: a prior
+/// 12 % short of the true focal length ends within 2 % of it. With `database_intrinsics =
+/// "known"` it is held fixed, exactly; an unknown value is refused (exit 2).
+#[test]
+fn imported_focal_priors_are_refined_unless_declared_known() {
+    let tmp = tempfile::tempdir().unwrap();
+    let images = turntable_subset(tmp.path(), 8);
+    let first = tmp.path().join("first");
+    let cfg = write_config(
+        &tmp.path().join("first.toml"),
+        &format!("images = \"{}\"\noutput = \"{}\"", images.display(), first.display()),
+        "",
+    );
+    run_ok(&cfg);
+    let true_focal = 686.242_214_563_058_7;
+    let prior = 0.88 * true_focal;
+    let source = tmp.path().join("prior.db");
+    std::fs::copy(first.join("database.db"), &source).unwrap();
+    {
+        let conn = rusqlite::Connection::open(&source).unwrap();
+        let (id, blob): (i64, Vec<u8>) =
+            conn.query_row("SELECT camera_id, params FROM cameras", [], |r| Ok((r.get(0)?, r.get(1)?))).unwrap();
+        let mut params: Vec<f64> = blob.chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect();
+        params[0] = prior;
+        let blob: Vec<u8> = params.iter().flat_map(|p| p.to_le_bytes()).collect();
+        conn.execute(
+            "UPDATE cameras SET params = ?1, prior_focal_length = 1 WHERE camera_id = ?2",
+            rusqlite::params![blob, id],
+        )
+        .unwrap();
+    }
+    let run = |name: &str, intrinsics: &str| {
+        let out = tmp.path().join(name);
+        let cfg = write_config(
+            &tmp.path().join(format!("{name}.toml")),
+            &format!(
+                "images = \"{}\"\ndatabase = \"{}\"\noutput = \"{}\"{intrinsics}",
+                images.display(),
+                source.display(),
+                out.display()
+            ),
+            "",
+        );
+        (out, cfg)
+    };
+    let (prior_out, cfg) = run("as_prior", "");
+    run_ok(&cfg);
+    let rec = model(&prior_out);
+    assert_eq!(rec.registered_image_ids().len(), 8);
+    let focal = rec.cameras.values().next().unwrap().params[0];
+    assert!((focal - true_focal).abs() < 0.02 * true_focal, "prior {prior} refined to {focal}, true {true_focal}");
+    let (known_out, cfg) = run("as_known", "\ndatabase_intrinsics = \"known\"");
+    run_ok(&cfg);
+    for cam in model(&known_out).cameras.values() {
+        assert_eq!(cam.params[0], prior, "a known focal length moved");
+    }
+    let (bad_out, cfg) = run("bad", "\ndatabase_intrinsics = \"calibrated\"");
+    let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("database_intrinsics") && err.contains("prior, known"), "{err}");
+    assert!(!bad_out.exists());
 }
 
 #[test]

@@ -23,7 +23,7 @@ use clap::{Args, ValueEnum};
 use gluemap_core::pipeline::config::PipelineConfig;
 use gluemap_core::plugin::PluginRegistry;
 use gluemap_interop::database::Database;
-use gluemap_pipeline::matching::{candidate_pairs, match_and_verify, MatchingOptions};
+use gluemap_pipeline::matching::{candidate_pairs, match_and_verify, DescriptorSearch, MatchingOptions};
 use gluemap_pipeline::progress::Progress;
 
 use crate::commands::features::pipeline_error;
@@ -60,6 +60,24 @@ pub struct MatchArgs {
     /// (Cauchy IRLS on the Sampson errors, core/src/geometry/epipolar_polish.rs).
     #[arg(long)]
     no_polish: bool,
+    /// Descriptor search: `exact` compares every descriptor pair (COLMAP's brute-force matcher,
+    /// bit for bit); `ivf` only the candidates of an inverted file trained on this database
+    /// (~99 % of the exact matches, several times faster; COLMAP's default matcher is an
+    /// inverted file too). As `[matching] search`.
+    #[arg(long, value_enum, default_value_t = SearchMode::Exact)]
+    search: SearchMode,
+    /// `--search ivf`: mean descriptors per list (`[matching] ivf_list_size`).
+    #[arg(long, default_value_t = 64)]
+    ivf_list_size: u32,
+    /// `--search ivf`: lists each descriptor probes (`[matching] ivf_num_probes`).
+    #[arg(long, default_value_t = 10)]
+    ivf_probes: u32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SearchMode {
+    Exact,
+    Ivf,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -110,7 +128,13 @@ pub fn run(args: MatchArgs) -> Result<(), CliError> {
     let threads =
         args.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().failed()?;
-    let mut options = MatchingOptions { seed: args.seed, ..MatchingOptions::default() };
+    let search = match args.search {
+        SearchMode::Exact => "exact",
+        SearchMode::Ivf => "ivf",
+    };
+    let search = DescriptorSearch::from_config(search, args.ivf_list_size, args.ivf_probes)
+        .map_err(|e| CliError::usage(&format!("--search: {e}")))?;
+    let mut options = MatchingOptions { seed: args.seed, search, ..MatchingOptions::default() };
     if args.no_polish {
         options.geometry.polish = None;
     }
@@ -124,9 +148,10 @@ pub fn run(args: MatchArgs) -> Result<(), CliError> {
         })
         .map_err(pipeline_error)?;
     tracing::info!(
-        "match: {} pairs processed with the {} kernel ({} verified, {} inlier matches), {} already in the database; {:.1} s",
+        "match: {} pairs processed with the {} kernel, {} search ({} verified, {} inlier matches), {} already in the database; {:.1} s",
         summary.processed,
         summary.kernel,
+        summary.search,
         summary.verified,
         summary.inlier_matches,
         summary.already_in_database,

@@ -21,6 +21,7 @@
 //! (`vpmaddwd` on i16) and scalar, chosen at run time; all produce identical results (tested
 //! against [`mod@reference`], itself checked against pycolmap's brute-force matcher, see README.md).
 
+pub mod ivf;
 mod kernels;
 pub mod reference;
 pub(crate) mod top2;
@@ -29,6 +30,7 @@ use rayon::prelude::*;
 
 use top2::Top2;
 
+pub use ivf::{match_indexed, Codebook, IndexedDescriptors, IvfOptions};
 pub use reference::match_descriptors_reference;
 
 /// COLMAP's `SiftMatchingOptions` (pycolmap 4.2.1 defaults) as far as the matcher itself uses them.
@@ -63,6 +65,9 @@ pub enum MatchingError {
     DimensionMismatch(usize, usize),
 }
 
+/// Environment variable that forces a descriptor kernel (see [`Kernel::detect`]).
+pub const KERNEL_ENV: &str = "GLUEMAP_MATCHING_KERNEL";
+
 /// The inner loop used for the dot products; [`Kernel::detect`] picks the fastest available.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Kernel {
@@ -78,9 +83,40 @@ pub enum Kernel {
 }
 
 impl Kernel {
-    /// The fastest kernel this CPU runs.
+    /// The fastest kernel this CPU runs, unless the environment variable
+    /// [`KERNEL_ENV`] names another available one (`amx`, `avx512vnni`, `avx2`, `scalar`): the
+    /// way to measure, on a CPU with AVX-512, what a CPU with AVX2 only gets. A name that is
+    /// unknown or not available here is ignored with a warning.
     pub fn detect() -> Kernel {
-        [Kernel::Amx, Kernel::Avx512Vnni, Kernel::Avx2].into_iter().find(|k| k.is_available()).unwrap_or(Kernel::Scalar)
+        let fastest = [Kernel::Amx, Kernel::Avx512Vnni, Kernel::Avx2]
+            .into_iter()
+            .find(|k| k.is_available())
+            .unwrap_or(Kernel::Scalar);
+        let Ok(name) = std::env::var(KERNEL_ENV) else { return fastest };
+        match Kernel::from_name(&name) {
+            Some(k) if k.is_available() => k,
+            Some(k) => {
+                tracing::warn!("{KERNEL_ENV}={name}: the {k:?} kernel is not available on this CPU; using {fastest:?}");
+                fastest
+            }
+            None => {
+                tracing::warn!(
+                    "{KERNEL_ENV}={name}: known kernels are amx, avx512vnni, avx2, scalar; using {fastest:?}"
+                );
+                fastest
+            }
+        }
+    }
+
+    /// The kernel of a lower-case name (`amx`, `avx512vnni` or `vnni`, `avx2`, `scalar`).
+    pub fn from_name(name: &str) -> Option<Kernel> {
+        match name.trim().to_ascii_lowercase().as_str() {
+            "amx" => Some(Kernel::Amx),
+            "avx512vnni" | "vnni" => Some(Kernel::Avx512Vnni),
+            "avx2" => Some(Kernel::Avx2),
+            "scalar" => Some(Kernel::Scalar),
+            _ => None,
+        }
     }
 
     pub fn is_available(self) -> bool {
@@ -100,6 +136,17 @@ impl Kernel {
             _ => false,
         }
     }
+}
+
+/// `descriptors` must be whole rows of a positive dimension `dim`.
+pub(crate) fn check_rows(descriptors: &[u8], dim: usize) -> Result<(), MatchingError> {
+    if dim == 0 {
+        return Err(MatchingError::ZeroDimension);
+    }
+    if !descriptors.len().is_multiple_of(dim) {
+        return Err(MatchingError::RaggedDescriptors { len: descriptors.len(), dim });
+    }
+    Ok(())
 }
 
 /// Rows are padded to a multiple of this (zero descriptors: dot product 0, never a match).
@@ -152,20 +199,28 @@ impl PreparedDescriptors {
 
     /// Prepares for a given kernel (benchmarks and tests compare kernels with it).
     pub fn with_kernel(descriptors: &[u8], dim: usize, kernel: Kernel) -> Result<Self, MatchingError> {
-        if dim == 0 {
-            return Err(MatchingError::ZeroDimension);
-        }
-        if !descriptors.len().is_multiple_of(dim) {
-            return Err(MatchingError::RaggedDescriptors { len: descriptors.len(), dim });
-        }
+        check_rows(descriptors, dim)?;
         if !kernel.is_available() {
             return Err(MatchingError::KernelUnavailable(kernel));
         }
         let num = descriptors.len() / dim;
+        Ok(Self::from_rows(descriptors.chunks_exact(dim), num, dim, kernel, true))
+    }
+
+    /// Prepares `num` rows of `dim` bytes (shapes and kernel already checked by the caller); the
+    /// query-side layouts are built only with `query_side` (a set only ever swept as the
+    /// database side, `b`, needs the packed copy alone).
+    pub(crate) fn from_rows<'a>(
+        rows: impl Iterator<Item = &'a [u8]>,
+        num: usize,
+        dim: usize,
+        kernel: Kernel,
+        query_side: bool,
+    ) -> Self {
         let rows_padded = num.div_ceil(ROW_PAD) * ROW_PAD;
         let dim_padded = dim.div_ceil(dim_pad(kernel)) * dim_pad(kernel);
         let mut raw = vec![0u8; rows_padded * dim_padded];
-        for (dst, src) in raw.chunks_exact_mut(dim_padded).zip(descriptors.chunks_exact(dim)) {
+        for (dst, src) in raw.chunks_exact_mut(dim_padded).zip(rows).take(num) {
             dst[..dim].copy_from_slice(src);
         }
         let mut prepared = PreparedDescriptors {
@@ -178,8 +233,8 @@ impl PreparedDescriptors {
             packed: Vec::new(),
             bias: Vec::new(),
         };
-        kernels::pack(&mut prepared);
-        Ok(prepared)
+        kernels::pack(&mut prepared, query_side);
+        prepared
     }
 
     /// Number of descriptors.

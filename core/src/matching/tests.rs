@@ -3,10 +3,10 @@ use rand_chacha::ChaCha8Rng;
 
 use super::*;
 
-const KERNELS: [Kernel; 4] = [Kernel::Scalar, Kernel::Avx2, Kernel::Avx512Vnni, Kernel::Amx];
+pub(super) const KERNELS: [Kernel; 4] = [Kernel::Scalar, Kernel::Avx2, Kernel::Avx512Vnni, Kernel::Amx];
 
 /// Unit-norm-ish descriptors scaled to 512 and clamped, like COLMAP's uint8 SIFT.
-fn sift_like(rng: &mut ChaCha8Rng, n: usize, dim: usize) -> Vec<u8> {
+pub(super) fn sift_like(rng: &mut ChaCha8Rng, n: usize, dim: usize) -> Vec<u8> {
     let mut out = Vec::with_capacity(n * dim);
     for _ in 0..n {
         let v: Vec<f32> = (0..dim).map(|_| rng.random::<f32>().powi(3)).collect();
@@ -17,7 +17,7 @@ fn sift_like(rng: &mut ChaCha8Rng, n: usize, dim: usize) -> Vec<u8> {
 }
 
 /// `b` = a shuffled, perturbed copy of part of `a` plus distractors, so true matches exist.
-fn perturbed(rng: &mut ChaCha8Rng, a: &[u8], dim: usize, n_b: usize, noise: i32) -> Vec<u8> {
+pub(super) fn perturbed(rng: &mut ChaCha8Rng, a: &[u8], dim: usize, n_b: usize, noise: i32) -> Vec<u8> {
     let n_a = a.len() / dim;
     let mut b = sift_like(rng, n_b, dim);
     for j in 0..n_b {

@@ -27,6 +27,10 @@ pub struct RunConfig {
     pub images: PathBuf,
     pub output: PathBuf,
     pub database: PathBuf,
+    /// How the imported database's focal lengths with `prior_focal_length = 1` are used:
+    /// `prior` (a starting value, calibrated and refined like EXIF focal lengths, as COLMAP's
+    /// mappers do) or `known` (held fixed like `[features] camera_params`).
+    pub database_intrinsics: String,
     pub masks: PathBuf,
     pub ground_truth: PathBuf,
     pub seed: u64,
@@ -40,6 +44,7 @@ impl Default for RunConfig {
             images: PathBuf::new(),
             output: PathBuf::new(),
             database: PathBuf::new(),
+            database_intrinsics: "prior".into(),
             masks: PathBuf::new(),
             ground_truth: PathBuf::new(),
             seed: 0,
@@ -97,11 +102,27 @@ pub struct MatchingConfig {
     pub cross_check: bool,
     pub min_num_inliers: u32,
     pub polish: bool,
+    /// `exact` (every descriptor pair, COLMAP's brute-force matcher) or `ivf` (inverted-file
+    /// candidates, as COLMAP's default FAISS matcher; core/src/matching/ivf.rs).
+    pub search: String,
+    /// `ivf`: mean descriptors per list of the codebook.
+    pub ivf_list_size: u32,
+    /// `ivf`: lists probed per descriptor.
+    pub ivf_num_probes: u32,
 }
 
 impl Default for MatchingConfig {
     fn default() -> Self {
-        Self { max_ratio: 0.8, max_distance: 0.7, cross_check: true, min_num_inliers: 15, polish: true }
+        Self {
+            max_ratio: 0.8,
+            max_distance: 0.7,
+            cross_check: true,
+            min_num_inliers: 15,
+            polish: true,
+            search: "exact".into(),
+            ivf_list_size: 64,
+            ivf_num_probes: 10,
+        }
     }
 }
 
@@ -427,6 +448,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("run", "images", "Folder of input images (searched recursively; names are paths relative to it)."),
     ("run", "output", "Output folder: database.db, sparse/<k>/, cache/, report.json."),
     ("run", "database", "Existing COLMAP database to import instead of extracting features (empty: extract)."),
+    ("run", "database_intrinsics", "Imported cameras with prior_focal_length = 1: prior (their focal length is a starting value, calibrated and refined like an EXIF focal length, as COLMAP's mappers refine it) | known (held fixed, like features.camera_params)."),
     ("run", "masks", "Folder of masks (COLMAP's convention: <masks>/<image name>.png, same size; keypoints on 0 pixels are dropped). Empty: no masks."),
     ("run", "ground_truth", "A COLMAP model of the true cameras (matched by image name): the run scores its models against it (relative-pose AUC@1/3/5, colmap protocol) and reports the result. Empty: no scoring."),
     ("run", "seed", "Seed of every random choice (RANSAC, sampling, noise)."),
@@ -451,6 +473,9 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("matching", "cross_check", "Keep only mutual nearest neighbours."),
     ("matching", "min_num_inliers", "Minimum inliers for a verified pair."),
     ("matching", "polish", "Robust polish of the verified F / E (gluemap's step after LO-RANSAC); false = COLMAP's models exactly."),
+    ("matching", "search", "Descriptor search: exact (every pair of descriptors, COLMAP's brute-force matcher) | ivf (an inverted file over a codebook trained per run: ~99 % of the exact matches for a fraction of the work, as COLMAP's default FAISS matcher)."),
+    ("matching", "ivf_list_size", "ivf: mean descriptors per list (lists = mean descriptors per image / this)."),
+    ("matching", "ivf_num_probes", "ivf: lists each descriptor probes (more: closer to exact, slower)."),
     ("retrieval", "", "Candidate image pairs."),
     ("retrieval", "retriever", "Retriever plugin: auto (exhaustive up to exhaustive_max_images, else global-descriptor kNN), exhaustive, sequential, or a plugin name."),
     ("retrieval", "exhaustive_max_images", "auto: match all pairs up to this many images."),
@@ -510,7 +535,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("bundle_adjustment", "principal_point_min_gain", "... and only if freeing it lowers the RMS reprojection error by at least this fraction (otherwise it stays at the image centre, COLMAP's default)."),
     ("bundle_adjustment", "register_missing_images", "After the refinement, register the images no model holds (dropped by the view graph or the averaging) against the model's points (P3P + RANSAC, ≥ 30 inliers and ≥ 25%), then refine again with them."),
     ("bundle_adjustment", "relocalize_images", "After the refinement, re-estimate every registered image's pose by P3P + RANSAC from its matches to the model's points; where that pose has at least 1.25x the image's observations as inliers and turns the camera by at least 1 and at most 45 degrees (a view the refinement left in a wrong basin; a larger turn is taken for a symmetry and left alone), move the image there and refine again (at most 2 passes; report.json lists them under refinement[k].relocalized)."),
-    ("bundle_adjustment", "refine_known_intrinsics", "Also refine cameras whose intrinsics are known (imported database priors, features.camera_params)."),
+    ("bundle_adjustment", "refine_known_intrinsics", "Also refine cameras whose intrinsics are known (features.camera_params; imported priors with run.database_intrinsics = known)."),
     ("tracks", "", "Tracks of the augmented bundle adjustment (paper Sec. 3.4)."),
     ("tracks", "use", "Track kinds: any of sift, deep (from [local] tracker), virtual (from the backend's depth); sift is required. A kind whose source is missing (classical backend: no depth; tracker none: no deep tracks) adds nothing."),
     ("tracks", "deep_snap_radius_px", "Deep-track observations within this distance of a SIFT keypoint are snapped to it (paper: 1 px); the others become new keypoints."),

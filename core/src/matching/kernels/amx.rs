@@ -74,13 +74,11 @@ pub(super) fn pack(p: &mut PreparedDescriptors) {
     let k4 = p.dim_padded / 4;
     let tiles = p.rows_padded / LANES;
     let mut packed = vec![Align64([0; 64]); tiles * k4];
-    for t in 0..tiles {
+    let words = super::packed_words(&mut packed);
+    for (r, row) in p.raw.chunks_exact(p.dim_padded).enumerate() {
+        let (t, c) = (r / LANES, r % LANES);
         for g in 0..k4 {
-            let v = &mut packed[t * k4 + g].0;
-            for c in 0..LANES {
-                let row = &p.raw[(t * LANES + c) * p.dim_padded..][..p.dim_padded];
-                v[c * 4..c * 4 + 4].copy_from_slice(&row[4 * g..4 * g + 4]);
-            }
+            words[(t * k4 + g) * LANES + c] = super::word(row, g);
         }
     }
     p.packed = packed;

@@ -14,27 +14,79 @@ const R: usize = 4;
 const C: usize = 2;
 const LANES: usize = 8;
 
-pub(super) fn pack(p: &mut PreparedDescriptors) {
+/// The i16 pair `(row[2q], row[2q + 1])` as one 32-bit word.
+#[inline(always)]
+fn pair_word(row: &[u8], q: usize) -> u32 {
+    (row[2 * q] as u32) | ((row[2 * q + 1] as u32) << 16)
+}
+
+pub(super) fn pack(p: &mut PreparedDescriptors, query_side: bool) {
     let k2 = p.dim_padded / 2;
     let tiles = p.rows_padded / LANES;
-    // Two 32-byte vectors per 64-byte block; k2 is even because dim_padded is a multiple of 4.
+    // Two 32-byte vectors (8 words each) per 64-byte block; k2 is even because dim_padded is a
+    // multiple of 4. Vector `t·k2 + q` holds descriptor `c` of tile `t` in word `c`.
     let mut packed = vec![Align64([0; 64]); tiles * k2 / 2];
+    let words = super::packed_words(&mut packed);
+    // SAFETY: a PreparedDescriptors of this kernel exists only on CPUs with AVX2; `raw` holds
+    // `tiles · LANES` rows of `dim_padded` bytes and `words` `tiles · k2 · LANES` words.
+    unsafe { pack_tiles(&p.raw, p.dim_padded, tiles, words) };
+    p.packed = packed;
+    // Query side: the i16 pairs as i32 words (reuses the `bias` buffer, unused by this kernel).
+    if query_side {
+        p.bias =
+            p.raw.chunks_exact(p.dim_padded).flat_map(|row| (0..k2).map(move |q| pair_word(row, q) as i32)).collect();
+    }
+}
+
+/// The database layout, 8 pairs of dimensions at a time: the 8 rows' next 16 bytes widened to
+/// i16 (8 words each) and transposed 8 × 8, so that vector `q` holds word `q` of all 8 rows.
+#[target_feature(enable = "avx2")]
+unsafe fn pack_tiles(raw: &[u8], dim_padded: usize, tiles: usize, words: &mut [u32]) {
+    let k2 = dim_padded / 2;
+    assert!(raw.len() >= tiles * LANES * dim_padded && words.len() >= tiles * k2 * LANES);
+    let blocks = k2 / 8;
     for t in 0..tiles {
-        for q in 0..k2 {
-            let v = t * k2 + q;
-            let bytes = &mut packed[v / 2].0[(v % 2) * 32..][..32];
+        let tile = &raw[t * LANES * dim_padded..][..LANES * dim_padded];
+        for qb in 0..blocks {
+            let v: [__m256i; 8] = std::array::from_fn(|c| {
+                _mm256_cvtepu8_epi16(_mm_loadu_si128(tile.as_ptr().add(c * dim_padded + 16 * qb) as *const __m128i))
+            });
+            let t0 = _mm256_unpacklo_epi32(v[0], v[1]);
+            let t1 = _mm256_unpackhi_epi32(v[0], v[1]);
+            let t2 = _mm256_unpacklo_epi32(v[2], v[3]);
+            let t3 = _mm256_unpackhi_epi32(v[2], v[3]);
+            let t4 = _mm256_unpacklo_epi32(v[4], v[5]);
+            let t5 = _mm256_unpackhi_epi32(v[4], v[5]);
+            let t6 = _mm256_unpacklo_epi32(v[6], v[7]);
+            let t7 = _mm256_unpackhi_epi32(v[6], v[7]);
+            let u0 = _mm256_unpacklo_epi64(t0, t2);
+            let u1 = _mm256_unpackhi_epi64(t0, t2);
+            let u2 = _mm256_unpacklo_epi64(t1, t3);
+            let u3 = _mm256_unpackhi_epi64(t1, t3);
+            let u4 = _mm256_unpacklo_epi64(t4, t6);
+            let u5 = _mm256_unpackhi_epi64(t4, t6);
+            let u6 = _mm256_unpacklo_epi64(t5, t7);
+            let u7 = _mm256_unpackhi_epi64(t5, t7);
+            let out = [
+                _mm256_permute2x128_si256(u0, u4, 0x20),
+                _mm256_permute2x128_si256(u1, u5, 0x20),
+                _mm256_permute2x128_si256(u2, u6, 0x20),
+                _mm256_permute2x128_si256(u3, u7, 0x20),
+                _mm256_permute2x128_si256(u0, u4, 0x31),
+                _mm256_permute2x128_si256(u1, u5, 0x31),
+                _mm256_permute2x128_si256(u2, u6, 0x31),
+                _mm256_permute2x128_si256(u3, u7, 0x31),
+            ];
+            for (j, o) in out.into_iter().enumerate() {
+                _mm256_storeu_si256(words.as_mut_ptr().add((t * k2 + 8 * qb + j) * LANES) as *mut __m256i, o);
+            }
+        }
+        for q in 8 * blocks..k2 {
             for c in 0..LANES {
-                let row = &p.raw[(t * LANES + c) * p.dim_padded..][..p.dim_padded];
-                bytes[c * 4] = row[2 * q];
-                bytes[c * 4 + 1] = 0;
-                bytes[c * 4 + 2] = row[2 * q + 1];
-                bytes[c * 4 + 3] = 0;
+                words[(t * k2 + q) * LANES + c] = pair_word(&tile[c * dim_padded..][..dim_padded], q);
             }
         }
     }
-    p.packed = packed;
-    // Query side: the i16 pairs as i32 words (reuses the `bias` buffer, unused by this kernel).
-    p.bias = p.raw.chunks_exact(2).map(|w| (w[0] as i32) | ((w[1] as i32) << 16)).collect();
 }
 
 #[inline(always)]

@@ -26,14 +26,31 @@ pub(crate) fn amx_available() -> bool {
     amx::available()
 }
 
-/// Builds the database-side layout of `p.kernel` from `p.raw`.
-pub(crate) fn pack(p: &mut PreparedDescriptors) {
+/// The 32-bit words of a packed layout (x86 only: little-endian, and `Align64` is 64-byte
+/// aligned, so the view is aligned).
+#[cfg(target_arch = "x86_64")]
+fn packed_words(packed: &mut [super::Align64]) -> &mut [u32] {
+    // SAFETY: `Align64` is `repr(C, align(64))` around `[u8; 64]`: 16 properly aligned u32s,
+    // every bit pattern valid; the view borrows `packed` mutably for its lifetime.
+    unsafe { std::slice::from_raw_parts_mut(packed.as_mut_ptr() as *mut u32, packed.len() * 16) }
+}
+
+/// Bytes `4g .. 4g + 4` of `row` as one little-endian word.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn word(row: &[u8], g: usize) -> u32 {
+    u32::from_le_bytes([row[4 * g], row[4 * g + 1], row[4 * g + 2], row[4 * g + 3]])
+}
+
+/// Builds the database-side layout of `p.kernel` from `p.raw`, and with `query_side` the
+/// query-side one too.
+pub(crate) fn pack(p: &mut PreparedDescriptors, query_side: bool) {
     match p.kernel {
         Kernel::Scalar => {}
         #[cfg(target_arch = "x86_64")]
-        Kernel::Avx512Vnni => vnni::pack(p),
+        Kernel::Avx512Vnni => vnni::pack(p, query_side),
         #[cfg(target_arch = "x86_64")]
-        Kernel::Avx2 => avx2::pack(p),
+        Kernel::Avx2 => avx2::pack(p, query_side),
         #[cfg(target_arch = "x86_64")]
         Kernel::Amx => amx::pack(p),
         #[cfg(not(target_arch = "x86_64"))]

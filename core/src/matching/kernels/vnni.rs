@@ -22,23 +22,24 @@ const R: usize = 4;
 const C: usize = 4;
 const LANES: usize = 16;
 
-pub(super) fn pack(p: &mut PreparedDescriptors) {
+/// Database side: per tile of 16 descriptors and group `g` of 4 dimensions, one 64-byte vector
+/// of the 16 descriptors' bytes `4g .. 4g + 4` minus 128 (as i8: `x − 128 = x ^ 0x80`). Query
+/// side: `128 · Σ a` per row.
+pub(super) fn pack(p: &mut PreparedDescriptors, query_side: bool) {
     let k4 = p.dim_padded / 4;
     let tiles = p.rows_padded / LANES;
     let mut packed = vec![Align64([0; 64]); tiles * k4];
-    for t in 0..tiles {
+    let words = super::packed_words(&mut packed);
+    for (r, row) in p.raw.chunks_exact(p.dim_padded).enumerate() {
+        let (t, c) = (r / LANES, r % LANES);
         for g in 0..k4 {
-            let v = &mut packed[t * k4 + g].0;
-            for c in 0..LANES {
-                let row = &p.raw[(t * LANES + c) * p.dim_padded..][..p.dim_padded];
-                for q in 0..4 {
-                    v[c * 4 + q] = (row[4 * g + q] as i32 - 128) as i8 as u8;
-                }
-            }
+            words[(t * k4 + g) * LANES + c] = super::word(row, g) ^ 0x8080_8080;
         }
     }
     p.packed = packed;
-    p.bias = p.raw.chunks_exact(p.dim_padded).map(|r| 128 * r.iter().map(|&x| x as i32).sum::<i32>()).collect();
+    if query_side {
+        p.bias = p.raw.chunks_exact(p.dim_padded).map(|r| 128 * r.iter().map(|&x| x as i32).sum::<i32>()).collect();
+    }
 }
 
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
