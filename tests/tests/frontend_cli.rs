@@ -174,7 +174,9 @@ fn all_matches(db: &Path) -> std::collections::BTreeMap<u64, Vec<[u32; 2]>> {
 /// `gluemap match --search ivf` on four fountain-P11 images: with the default lists and probes it
 /// finds ≥ 97 % of the exact matcher's matches and verifies the same pairs; probing every list
 /// (4 lists of ~1000 descriptors) gives the exact matches themselves; the log names the search;
-/// zero probes is a usage error (exit 2) that leaves the database as it was.
+/// `GLUEMAP_MATCHING_KERNEL=avx2` runs the AVX2 kernel with the exact matches, and an unknown
+/// name is warned about once; zero probes is a usage error (exit 2) that leaves the database as
+/// it was.
 #[test]
 fn ivf_search_finds_nearly_all_exact_matches_and_all_of_them_when_every_list_is_probed() {
     let dir = tempfile::tempdir().unwrap();
@@ -225,6 +227,28 @@ fn ivf_search_finds_nearly_all_exact_matches_and_all_of_them_when_every_list_is_
     let verified = |db: &Path| Database::open_read_only(db).unwrap().num_verified_image_pairs().unwrap();
     assert_eq!((verified(&exact_db), verified(&ivf_db)), (6, 6));
     assert_eq!(all_matches(&all_db), exact, "probing every list must give the exact matches");
+    // GLUEMAP_MATCHING_KERNEL forces a kernel the CPU has (the log names it; the matches are the
+    // exact ones); a name it does not know is reported once and the fastest kernel runs.
+    if std::is_x86_feature_detected!("avx2") {
+        let forced = |name: &str, value: &str| -> (PathBuf, String) {
+            let db = dir.path().join(name);
+            std::fs::copy(&features, &db).unwrap();
+            let out = std::process::Command::new(gluemap_tests::gluemap_binary())
+                .args(["match", "--database", db.to_str().unwrap(), "--seed", "1"])
+                .env("GLUEMAP_MATCHING_KERNEL", value)
+                .output()
+                .unwrap();
+            let err = String::from_utf8_lossy(&out.stderr).into_owned();
+            assert_eq!(out.status.code(), Some(0), "{err}");
+            (db, err)
+        };
+        let (avx2_db, log) = forced("avx2.db", "avx2");
+        assert!(log.contains("with the Avx2 descriptor kernel"), "{log}");
+        assert_eq!(all_matches(&avx2_db), exact, "the AVX2 kernel gave other matches");
+        let (_, log) = forced("bogus.db", "sse9");
+        assert_eq!(log.matches("GLUEMAP_MATCHING_KERNEL=sse9").count(), 1, "{log}");
+        assert!(log.contains("known kernels are amx, avx512vnni, avx2, scalar"), "{log}");
+    }
     // A usage error leaves the features database untouched.
     let before = std::fs::read(&features).unwrap();
     let out = run_gluemap(&["match", "--database", features.to_str().unwrap(), "--search", "ivf", "--ivf-probes", "0"]);

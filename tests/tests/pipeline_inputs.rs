@@ -200,6 +200,25 @@ fn imported_focal_priors_are_refined_unless_declared_known() {
     assert!(!bad_out.exists());
 }
 
+/// `[matching] search = "ivf"` runs through `gluemap --config`: the report names the search and
+/// the run reconstructs every view.
+#[test]
+fn the_inverted_file_search_runs_from_the_config() {
+    let tmp = tempfile::tempdir().unwrap();
+    let images = turntable_subset(tmp.path(), 8);
+    let out = tmp.path().join("ivf");
+    let cfg = write_config(
+        &tmp.path().join("ivf.toml"),
+        &format!("images = \"{}\"\noutput = \"{}\"", images.display(), out.display()),
+        "[matching]\nsearch = \"ivf\"\n",
+    );
+    let log = run_ok(&cfg);
+    let search = report(&out)["matching"]["search"].as_str().unwrap_or_default().to_string();
+    assert!(search.starts_with("ivf (") && search.ends_with(" probes)"), "report.json matching.search = {search:?}");
+    assert!(log.contains(&format!("{search} search")), "{log}");
+    assert_eq!(model(&out).registered_image_ids().len(), 8);
+}
+
 #[test]
 fn known_intrinsics_stay_fixed_and_masks_drop_keypoints() {
     let tmp = tempfile::tempdir().unwrap();

@@ -86,8 +86,14 @@ impl Kernel {
     /// The fastest kernel this CPU runs, unless the environment variable
     /// [`KERNEL_ENV`] names another available one (`amx`, `avx512vnni`, `avx2`, `scalar`): the
     /// way to measure, on a CPU with AVX-512, what a CPU with AVX2 only gets. A name that is
-    /// unknown or not available here is ignored with a warning.
+    /// unknown or not available here is ignored with a warning. Decided once per process (every
+    /// image is prepared for the same kernel, and a bad name is reported once).
     pub fn detect() -> Kernel {
+        static DETECTED: std::sync::OnceLock<Kernel> = std::sync::OnceLock::new();
+        *DETECTED.get_or_init(Kernel::detect_now)
+    }
+
+    fn detect_now() -> Kernel {
         let fastest = [Kernel::Amx, Kernel::Avx512Vnni, Kernel::Avx2]
             .into_iter()
             .find(|k| k.is_available())

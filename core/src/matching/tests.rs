@@ -65,7 +65,8 @@ fn kernels_equal_reference_on_sift_like_descriptors() {
 fn kernels_equal_reference_with_many_ties_and_full_range_bytes() {
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     // Bytes from {0, 1, 2}: equal dot products everywhere; and bytes up to 255 (no norm bound).
-    for (max_byte, dim) in [(2u8, 128), (2, 12), (255, 128), (255, 7)] {
+    // dim 20: the AVX2 packer's 8-pair blocks and its remainder in one row (10 pairs).
+    for (max_byte, dim) in [(2u8, 128), (2, 12), (255, 128), (255, 7), (255, 20)] {
         let a: Vec<u8> = (0..97 * dim).map(|_| rng.random_range(0..=max_byte)).collect();
         let b: Vec<u8> = (0..70 * dim).map(|_| rng.random_range(0..=max_byte)).collect();
         // Loose thresholds so that ratio and distance decisions, not the defaults, decide; a
@@ -113,4 +114,14 @@ fn bad_input_is_an_error_and_empty_sets_match_nothing() {
     let one = PreparedDescriptors::new(&[7u8; 128], 128).unwrap();
     assert!(match_descriptors(&empty, &one, &SiftMatchingOptions::default()).is_empty());
     assert!(match_descriptors(&one, &empty, &SiftMatchingOptions::default()).is_empty());
+}
+
+#[test]
+fn kernel_names_parse() {
+    assert_eq!(Kernel::from_name("avx2"), Some(Kernel::Avx2));
+    assert_eq!(Kernel::from_name(" AVX512VNNI "), Some(Kernel::Avx512Vnni));
+    assert_eq!(Kernel::from_name("vnni"), Some(Kernel::Avx512Vnni));
+    assert_eq!(Kernel::from_name("amx"), Some(Kernel::Amx));
+    assert_eq!(Kernel::from_name("scalar"), Some(Kernel::Scalar));
+    assert_eq!(Kernel::from_name("sse2"), None);
 }
