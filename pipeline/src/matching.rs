@@ -348,7 +348,7 @@ pub fn match_and_verify(
     };
     match (&options.search, &codebook) {
         (_, Some((book, probes))) => {
-            summary.search = format!("ivf ({} lists, {} probes)", book.num_lists(), probes.min(&book.num_lists()))
+            summary.search = format!("ivf ({} lists, {} probes)", book.num_lists(), book.probes(*probes))
         }
         (DescriptorSearch::Ivf(_), None) => summary.search = "ivf (nothing to match)".into(),
         (DescriptorSearch::Exact, None) => {}

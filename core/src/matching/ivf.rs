@@ -169,6 +169,12 @@ impl Codebook {
         self.centroids.len() / self.dim
     }
 
+    /// The lists a descriptor probes when `num_probes` are asked for: at least 1, at most every
+    /// list and at most [`MAX_PROBES`].
+    pub fn probes(&self, num_probes: usize) -> usize {
+        num_probes.clamp(1, self.num_lists().min(MAX_PROBES))
+    }
+
     pub fn dim(&self) -> usize {
         self.dim
     }
@@ -289,7 +295,7 @@ impl IndexedDescriptors {
             return Err(MatchingError::KernelUnavailable(kernel));
         }
         let nlist = codebook.num_lists();
-        let probes = num_probes.clamp(1, nlist.min(MAX_PROBES));
+        let probes = codebook.probes(num_probes);
         let num = descriptors.len() / dim;
         // Nearest lists of every descriptor, best first (the first one is its own list).
         let mut nearest = vec![0u32; num * probes];
