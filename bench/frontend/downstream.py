@@ -19,7 +19,8 @@ Scoring: `gluemap eval --gt <scene>/gt` (COLMAP's benchmark protocol: all pairs,
 180°, AUC@1/3/5). Also recorded per run: verified pairs (geometries with ≥ 1 inlier) and the
 sum of their inliers. Writes `downstream.json` (every run, raw) and `downstream.md` (mean, sd,
 min, max per scene, front end and mapper) into --out; the JSON is rewritten after every run and
-runs already in it are skipped, so an interrupted benchmark resumes.
+runs already in it are skipped, so an interrupted benchmark resumes (`--redo SCENE ...` drops a
+scene's runs first). Each run records the `gluemap --version` and the date it was measured with.
 
     .venv/bin/python bench/frontend/downstream.py --gluemap target/bench-fast/gluemap --seeds 5
 """
@@ -162,6 +163,8 @@ def main():
     ap.add_argument("--work", type=Path, default=Path("/tmp/gluemap_downstream"))
     ap.add_argument("--out", type=Path, default=HERE)
     ap.add_argument("--tables-only", action="store_true", help="rewrite downstream.md from downstream.json")
+    ap.add_argument("--redo", nargs="*", default=[], metavar="SCENE",
+                    help="drop these scenes' runs from downstream.json first and measure them again")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "downstream.json"
@@ -169,6 +172,10 @@ def main():
     if args.tables_only:
         write_tables(results, args.out)
         return
+    for name in args.redo:
+        results["scenes"].pop(name, None)
+    version = subprocess.run([str(args.gluemap), "--version"], check=True, capture_output=True,
+                             text=True).stdout.strip()
     results["env"] = dict(threads=args.threads, date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
 
     def save():
@@ -198,7 +205,8 @@ def main():
                     seeds.colmap_match(db, seed, args.threads)
                 else:
                     seeds.ours_match(args.gluemap, db, seed, args.threads)
-                run = dict(match_s=time.perf_counter() - t0)
+                run = dict(match_s=time.perf_counter() - t0, gluemap_version=version,
+                           date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
                 run["verified_pairs"], run["inliers"] = verified(db)
                 run["colmap_global"] = colmap_global(args.gluemap, scene, db, w / f"global_{tool}", args.threads)
                 run["gluemap"] = gluemap_pipeline(args.gluemap, scene, db, w / f"gluemap_{tool}", args.threads)

@@ -107,6 +107,7 @@ pub(crate) fn raw_descriptor(
         }
         let row = &grad.data[(2 * (yi + dyi) * w) as usize..(2 * (yi + dyi + 1) * w) as usize];
         let samples = &row[(2 * (xi + start)) as usize..(2 * (xi + end + 1)) as usize];
+        prefetch_next_row(grad, samples, w as usize, yi + dyi + 2 < h);
         sample_row(samples, (xi + start) as f64, x, dyd, ct0, st0, sbp, angle0, expn, scratch);
         accumulate_row(scratch, &mut padded);
     }
@@ -125,6 +126,26 @@ pub(crate) fn raw_descriptor(
     }
     normalize_l2_vlfeat(descr);
     true
+}
+
+/// Asks for the gradient samples two rows below `samples` (the same columns): the window's rows
+/// are a row stride (tens of KB) apart, too short for the hardware prefetcher to follow.
+#[inline(always)]
+fn prefetch_next_row(grad: &Gradient, samples: &[f32], w: usize, has_row: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if has_row {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let base = samples.as_ptr();
+        let end = base.wrapping_add(samples.len());
+        let mut p = base.wrapping_add(4 * w);
+        let stop = end.wrapping_add(4 * w);
+        let limit = grad.data.as_ptr_range().end;
+        while p < stop && p < limit {
+            // SAFETY: a prefetch never faults; the address lies inside the gradient buffer.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(p as *const i8) };
+            p = p.wrapping_add(16);
+        }
+    }
 }
 
 /// Phase 1 of a descriptor row: per sample the rotated normalised position `(nx, ny)`, the
@@ -214,7 +235,7 @@ unsafe fn sample_row_avx2(
     let v_scale = _mm256_set1_pd(256.0 / 25.0);
     let v_tab_max = _mm256_set1_pd(256.0);
     let v_zero_d = _mm256_setzero_pd();
-    let v_half_d = _mm256_set1_pd(0.5);
+    let v_half_f = _mm_set1_ps(0.5);
     let v_lim = _mm_set1_ps(2.5);
     let v_abs = _mm_castsi128_ps(_mm_set1_epi32(0x7fff_ffff));
     let v_three = _mm_set1_epi32(3);
@@ -253,16 +274,17 @@ unsafe fn sample_row_avx2(
         let b = _mm256_i32gather_pd::<8>(tab.as_ptr(), _mm_add_epi32(idx, v_one_i));
         let win = _mm256_cvtpd_ps(_mm256_add_pd(a, _mm256_mul_pd(r, _mm256_sub_pd(b, a))));
         let inside = _mm_and_ps(_mm_cmplt_ps(_mm_and_ps(nx, v_abs), v_lim), _mm_cmplt_ps(_mm_and_ps(ny, v_abs), v_lim));
-        let nx_d = _mm256_cvtps_pd(nx);
-        let ny_d = _mm256_cvtps_pd(ny);
-        let fbx = _mm_floor_ps(_mm256_cvtpd_ps(_mm256_sub_pd(nx_d, v_half_d)));
-        let fby = _mm_floor_ps(_mm256_cvtpd_ps(_mm256_sub_pd(ny_d, v_half_d)));
+        // VLFeat forms nx - 0.5 and nx - (binx + 0.5) in double and rounds them to single: both
+        // differences of small single-precision values are exact in double, so the single-precision
+        // subtraction (correctly rounded) gives the same values.
+        let fbx = _mm_floor_ps(_mm_sub_ps(nx, v_half_f));
+        let fby = _mm_floor_ps(_mm_sub_ps(ny, v_half_f));
         let fbt = _mm_floor_ps(nt);
         let binx = _mm_cvttps_epi32(fbx);
         let biny = _mm_cvttps_epi32(fby);
         let bint = _mm_cvttps_epi32(fbt);
-        let rx = _mm256_cvtpd_ps(_mm256_sub_pd(nx_d, _mm256_add_pd(_mm256_cvtepi32_pd(binx), v_half_d)));
-        let ry = _mm256_cvtpd_ps(_mm256_sub_pd(ny_d, _mm256_add_pd(_mm256_cvtepi32_pd(biny), v_half_d)));
+        let rx = _mm_sub_ps(nx, _mm_add_ps(fbx, v_half_f));
+        let ry = _mm_sub_ps(ny, _mm_add_ps(fby, v_half_f));
         let rt = _mm_sub_ps(nt, _mm_cvtepi32_ps(bint));
         let base = _mm_and_ps(_mm_mul_ps(win, m), inside);
         let inside_i = _mm_castps_si128(inside);
@@ -322,6 +344,75 @@ thread_local! {
 /// bins in VLFeat's order (dbinx, dbiny, dbint).
 #[inline]
 fn accumulate_row(s: &DescriptorScratch, hist: &mut [f32; PAD_NBP * PAD_NBP * NBO as usize]) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::scale_space::has_avx2() && !FORCE_SCALAR.with(|f| f.get()) {
+        // SAFETY: the CPU supports AVX2 (checked at run time).
+        return unsafe { accumulate_row_avx2(s, hist) };
+    }
+    accumulate_row_scalar(s, hist)
+}
+
+/// [`accumulate_row_scalar`] with the four spatial cells a sample touches held in AVX2 registers,
+/// one 8-lane vector of orientation bins each, while consecutive samples share their lower-left
+/// cell (they are written back before a different cell is loaded, so an overlap between the old and
+/// the new four is read after it was stored). A sample adds `w_xy·(w_t0 at t0, w_t1 at t1, +0
+/// elsewhere)`: every bin receives the scalar path's products in the same order, and adding +0 to
+/// a non-negative bin leaves it unchanged, so the histogram is bit-identical to the scalar one.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn accumulate_row_avx2(s: &DescriptorScratch, hist: &mut [f32; PAD_NBP * PAD_NBP * NBO as usize]) {
+    use std::arch::x86_64::*;
+    const ROW: usize = PAD_NBP * NBO as usize;
+    const COL: usize = NBO as usize;
+    let h = hist.as_mut_ptr();
+    let iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let mut current = usize::MAX;
+    let (mut a00, mut a10, mut a01, mut a11) =
+        (_mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps(), _mm256_setzero_ps());
+    for k in 0..s.base.len() {
+        let base = *s.base.get_unchecked(k);
+        if base == 0.0 {
+            continue;
+        }
+        // The cell index is at most (4·6 + 4)·8 for samples inside the bins, so the four vectors
+        // at c, c+COL, c+ROW, c+ROW+COL lie inside the 6×6×8 histogram.
+        let c = *s.cell.get_unchecked(k) as usize;
+        if c != current {
+            if current != usize::MAX {
+                _mm256_storeu_ps(h.add(current), a00);
+                _mm256_storeu_ps(h.add(current + COL), a10);
+                _mm256_storeu_ps(h.add(current + ROW), a01);
+                _mm256_storeu_ps(h.add(current + ROW + COL), a11);
+            }
+            current = c;
+            a00 = _mm256_loadu_ps(h.add(c));
+            a10 = _mm256_loadu_ps(h.add(c + COL));
+            a01 = _mm256_loadu_ps(h.add(c + ROW));
+            a11 = _mm256_loadu_ps(h.add(c + ROW + COL));
+        }
+        let (rx, ry, rt) = (*s.rx.get_unchecked(k), *s.ry.get_unchecked(k), *s.rt.get_unchecked(k));
+        let wt0 = (1.0 - rt).abs();
+        let wt1 = (0.0 - rt).abs();
+        let m0 = _mm256_castsi256_ps(_mm256_cmpeq_epi32(iota, _mm256_set1_epi32(*s.t0.get_unchecked(k))));
+        let m1 = _mm256_castsi256_ps(_mm256_cmpeq_epi32(iota, _mm256_set1_epi32(*s.t1.get_unchecked(k))));
+        let wt = _mm256_or_ps(_mm256_and_ps(m0, _mm256_set1_ps(wt0)), _mm256_and_ps(m1, _mm256_set1_ps(wt1)));
+        let (wx0, wx1) = (base * (1.0 - rx).abs(), base * (0.0 - rx).abs());
+        let (wy0, wy1) = ((1.0 - ry).abs(), (0.0 - ry).abs());
+        a00 = _mm256_add_ps(a00, _mm256_mul_ps(_mm256_set1_ps(wx0 * wy0), wt));
+        a01 = _mm256_add_ps(a01, _mm256_mul_ps(_mm256_set1_ps(wx0 * wy1), wt));
+        a10 = _mm256_add_ps(a10, _mm256_mul_ps(_mm256_set1_ps(wx1 * wy0), wt));
+        a11 = _mm256_add_ps(a11, _mm256_mul_ps(_mm256_set1_ps(wx1 * wy1), wt));
+    }
+    if current != usize::MAX {
+        _mm256_storeu_ps(h.add(current), a00);
+        _mm256_storeu_ps(h.add(current + COL), a10);
+        _mm256_storeu_ps(h.add(current + ROW), a01);
+        _mm256_storeu_ps(h.add(current + ROW + COL), a11);
+    }
+}
+
+/// The portable accumulation (see [`accumulate_row`]).
+fn accumulate_row_scalar(s: &DescriptorScratch, hist: &mut [f32; PAD_NBP * PAD_NBP * NBO as usize]) {
     const ROW: usize = PAD_NBP * NBO as usize;
     const COL: usize = NBO as usize;
     for k in 0..s.base.len() {

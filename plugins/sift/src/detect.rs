@@ -97,6 +97,11 @@ fn scan_row(
         t32 = f32::from_bits(t32.to_bits() + 1);
     }
     let mut x0 = 1;
+    #[cfg(target_arch = "x86_64")]
+    if crate::scale_space::has_avx2() && !FORCE_SCALAR.with(|f| f.get()) {
+        // SAFETY: the CPU supports AVX2 (checked at run time).
+        x0 = unsafe { scan_row_avx2(&g, centre, t32, &mut report) };
+    }
     while x0 < w - 1 {
         let x1 = (x0 + 32).min(w - 1);
         // Branch-free test of a whole chunk (vectorizes); most chunks hold no candidate.
@@ -108,6 +113,64 @@ fn scan_row(
         }
         x0 = x1;
     }
+}
+
+thread_local! {
+    /// Test hook: run the scalar scan even where AVX2 is available.
+    static FORCE_SCALAR: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// [`check_pixel`] for eight pixels at a time with AVX2, over `x = 1, 9, 17, …` while the block
+/// `x..x+8` and its right neighbours lie in the row; returns the first x left for the scalar scan.
+/// Only comparisons and the same single-precision DoG subtractions: the reported pixels are
+/// exactly the scalar ones, in the same (increasing) order. `t32` is the single-precision form of
+/// the threshold (`v ≥ t32 ⟺ v ≥ thr` in double precision, likewise `v ≤ -t32 ⟺ v ≤ -thr`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::needless_range_loop)]
+unsafe fn scan_row_avx2(g: &[[&[f32]; 3]; 4], centre: &[f32], t32: f32, report: &mut impl FnMut(usize)) -> usize {
+    use std::arch::x86_64::*;
+    let w = centre.len();
+    let v_t = _mm256_set1_ps(t32);
+    let v_mt = _mm256_set1_ps(-t32);
+    let mut x = 1;
+    while x + 9 <= w {
+        let c = centre.as_ptr().add(x);
+        let v = _mm256_loadu_ps(c);
+        let l = _mm256_loadu_ps(c.sub(1));
+        let r = _mm256_loadu_ps(c.add(1));
+        let is_max = _mm256_cmp_ps::<_CMP_GE_OQ>(v, v_t);
+        let is_min = _mm256_andnot_ps(is_max, _mm256_cmp_ps::<_CMP_LE_OQ>(v, v_mt));
+        let mut gt =
+            _mm256_and_ps(is_max, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(v, l), _mm256_cmp_ps::<_CMP_GT_OQ>(v, r)));
+        let mut lt =
+            _mm256_and_ps(is_min, _mm256_and_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(v, l), _mm256_cmp_ps::<_CMP_LT_OQ>(v, r)));
+        if _mm256_movemask_ps(_mm256_or_ps(gt, lt)) != 0 {
+            'outer: for k in 0..3usize {
+                for rr in 0..3usize {
+                    if k == 1 && rr == 1 {
+                        continue; // the centre row: its neighbours l, r were tested above
+                    }
+                    let (ra, rb) = (g[k][rr].as_ptr().add(x), g[k + 1][rr].as_ptr().add(x));
+                    for off in [-1isize, 0, 1] {
+                        let n = _mm256_sub_ps(_mm256_loadu_ps(rb.offset(off)), _mm256_loadu_ps(ra.offset(off)));
+                        gt = _mm256_and_ps(gt, _mm256_cmp_ps::<_CMP_GT_OQ>(v, n));
+                        lt = _mm256_and_ps(lt, _mm256_cmp_ps::<_CMP_LT_OQ>(v, n));
+                    }
+                    if _mm256_movemask_ps(_mm256_or_ps(gt, lt)) == 0 {
+                        break 'outer;
+                    }
+                }
+            }
+            let mut mask = _mm256_movemask_ps(_mm256_or_ps(gt, lt)) as u32;
+            while mask != 0 {
+                report(x + mask.trailing_zeros() as usize);
+                mask &= mask - 1;
+            }
+        }
+        x += 8;
+    }
+    x
 }
 
 /// The full 26-neighbour test of pixel x (row buffers as in [`scan_row`]).
@@ -260,6 +323,42 @@ fn solve3(a: &mut [[f64; 3]; 3], b: &mut [f64; 3]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The AVX2 scan reports exactly the scalar scan's extrema, in the same order, on noise levels
+    /// full of extrema of both signs, near-threshold values and ties, for row widths that leave
+    /// every tail length (w - 1 - 8k = 0..7) to the scalar part.
+    #[test]
+    fn vector_and_scalar_scans_report_the_same_extrema() {
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+        };
+        let mut total = 0;
+        for w in [3usize, 9, 10, 17, 40, 41, 42, 43, 44, 45, 46, 47] {
+            let h = 6;
+            // Quantised values make exact ties (a strict extremum must beat an equal neighbour).
+            let levels: Vec<Plane> = (0..5)
+                .map(|_| Plane { w, h, data: (0..w * h).map(|_| (next() * 64.0).round() / 256.0).collect() })
+                .collect();
+            for thr in [0.01, 0.05, 0.2] {
+                for li in 1..=2 {
+                    for y in 1..h - 1 {
+                        let mut centre = vec![0.0f32; w];
+                        let mut fast = Vec::new();
+                        scan_row(&levels, li, w, y, thr, &mut centre, |x| fast.push(x));
+                        FORCE_SCALAR.with(|f| f.set(true));
+                        let mut slow = Vec::new();
+                        scan_row(&levels, li, w, y, thr, &mut centre, |x| slow.push(x));
+                        FORCE_SCALAR.with(|f| f.set(false));
+                        assert_eq!(fast, slow, "w {w} thr {thr} level {li} row {y}");
+                        total += slow.len();
+                    }
+                }
+            }
+        }
+        assert!(total > 100, "too few extrema to compare: {total}");
+    }
 
     #[test]
     fn solve3_solves_a_pivoting_system_and_gives_up_on_singular_ones() {

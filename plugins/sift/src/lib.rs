@@ -22,9 +22,10 @@
 //! with pycolmap to floating-point round-off (see README.md for the measured agreement).
 //!
 //! Speed: every image-sized pass (blur, up/downsampling, gradients, extremum scan) runs in rayon
-//! row bands with loops LLVM vectorizes (an AVX2 copy is chosen at run time on x86-64);
-//! orientations and descriptors run in parallel per keypoint, and only for the levels that survive
-//! the `max_num_features` truncation.
+//! row bands with loops LLVM vectorizes (an AVX2 copy is chosen at run time on x86-64); the
+//! extremum scan, the descriptor's sampling and its histogram accumulation have hand-written AVX2
+//! code that gives the scalar code's bits (tested); orientations and descriptors run in parallel
+//! per keypoint, and only for the levels that survive the `max_num_features` truncation.
 //!
 //! Pixel convention of the output: COLMAP's (centre of the top-left pixel at (0.5, 0.5)), in the
 //! pixels of the image passed in (downscaling to `max_image_size` happens inside).

@@ -57,7 +57,9 @@ impl std::fmt::Debug for BufferPool {
 }
 
 impl BufferPool {
-    /// A zeroed buffer of `len` values: the smallest pooled one that is large enough, or a new one.
+    /// A buffer of `len` values: the smallest pooled one that is large enough, or a new (zeroed)
+    /// one. A pooled buffer keeps its old values (it is not cleared: every caller overwrites all of
+    /// it, and zeroing tens of MB per image cost 3 % of the extraction).
     pub(crate) fn take(&self, len: usize) -> Vec<f32> {
         let pooled = {
             let mut bufs = self.bufs.lock().unwrap_or_else(|e| e.into_inner());
@@ -70,12 +72,12 @@ impl BufferPool {
             pick.map(|i| bufs.swap_remove(i))
         };
         let mut v = pooled.unwrap_or_default();
-        v.clear();
+        v.truncate(len);
         v.resize(len, 0.0);
         v
     }
 
-    /// A zeroed `w × h` plane.
+    /// A `w × h` plane of unspecified values (see [`BufferPool::take`]).
     pub(crate) fn plane(&self, w: usize, h: usize) -> Plane {
         Plane { w, h, data: self.take(w * h) }
     }
@@ -414,11 +416,14 @@ mod tests {
         assert_eq!(down.row(0), &[0.0, 1.0, 3.0]);
         let odd = Plane { w: 5, h: 3, data: (0..15).map(|v| v as f32).collect() };
         let d = downsample2(&odd, &pool);
-        // Pooled buffers come back zeroed and sized.
+        // Pooled buffers come back sized (with their old values), growing with zeros.
         pool.give(vec![1.0; 1000]);
         let v = pool.take(10);
-        assert_eq!(v, vec![0.0; 10]);
+        assert_eq!(v, vec![1.0; 10]);
         assert!(v.capacity() >= 1000);
+        pool.give(v);
+        let v = pool.take(20);
+        assert_eq!(&v[10..], &[0.0; 10]);
         assert_eq!((d.w, d.h), (2, 1));
         assert_eq!(d.data, vec![0.0, 2.0]);
     }
