@@ -104,8 +104,11 @@ pub fn python_script(name: &str) -> PathBuf {
 }
 
 /// The `gluemap` binary of the profile the calling test was built with
-/// (`target/<profile>/gluemap`), built once per test process with `cargo build -p gluemap-cli`:
-/// `cargo test -p gluemap-tests` alone does not build another package's binary.
+/// (`target/<profile>/gluemap`), built once per test process with
+/// `cargo build --workspace --bin gluemap`: `cargo test -p gluemap-tests` alone does not build
+/// another package's binary. `--workspace` resolves features as `cargo test --workspace` does
+/// (checked with `--unit-graph`), so after that command (CI) this is a no-op; `-p gluemap-cli`
+/// resolved them for the CLI alone and rebuilt the whole stack into the same binary path.
 pub fn gluemap_binary() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     // target/<profile>/deps/<test>-… → target/<profile>/gluemap
@@ -116,7 +119,7 @@ pub fn gluemap_binary() -> PathBuf {
         let profile = profile_dir.file_name().and_then(|s| s.to_str()).unwrap_or("debug").to_string();
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.current_dir(repo_root()).args(["build", "-q", "-p", "gluemap-cli", "--bin", "gluemap"]);
+        cmd.current_dir(repo_root()).args(["build", "-q", "--workspace", "--bin", "gluemap"]);
         if profile != "debug" {
             cmd.args(["--profile", &profile]);
         }
