@@ -82,7 +82,7 @@ pub(crate) fn raw_descriptor(
     let st0 = angle0.sin();
     let ct0 = angle0.cos();
     let sbp = magnif * sigma + f64::EPSILON;
-    let wr = (2f64.sqrt() * sbp * (NBP + 1) as f64 / 2.0 + 0.5).floor() as i64;
+    let wr = descriptor_window_radius(sigma, magnif);
     let mut padded = [0.0f32; PAD_NBP * PAD_NBP * NBO as usize];
     let half = 2.5 * sbp;
     for dyi in (-wr).max(1 - yi)..=wr.min(h - yi - 2) {
@@ -126,6 +126,14 @@ pub(crate) fn raw_descriptor(
     }
     normalize_l2_vlfeat(descr);
     true
+}
+
+/// Half-side `W = ⌊√2 · SBP · (4+1)/2 + ½⌋`, `SBP = mσ`, of the square a descriptor of a keypoint
+/// of octave scale `σ` visits.
+#[inline]
+pub(crate) fn descriptor_window_radius(sigma: f64, magnif: f64) -> i64 {
+    let sbp = magnif * sigma + f64::EPSILON;
+    (2f64.sqrt() * sbp * (NBP + 1) as f64 / 2.0 + 0.5).floor() as i64
 }
 
 /// Asks for the gradient samples two rows below `samples` (the same columns): the window's rows
@@ -327,16 +335,11 @@ fn sample_row(
     s.t0.resize(n, 0);
     s.t1.resize(n, 0);
     #[cfg(target_arch = "x86_64")]
-    if crate::scale_space::has_avx2() && !FORCE_SCALAR.with(|f| f.get()) {
+    if crate::scale_space::use_avx2_kernels() {
         // SAFETY: the CPU supports AVX2 (checked at run time); the scratch holds n entries.
         return unsafe { sample_row_avx2(samples, first_x, x, dy, ct0, st0, sbp, angle0, expn, s) };
     }
     sample_row_scalar(samples, first_x, x, dy, ct0, st0, sbp, angle0, expn, s, 0)
-}
-
-thread_local! {
-    /// Test hook: run the scalar path even where AVX2 is available.
-    static FORCE_SCALAR: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
 /// Phase 2 of a descriptor row: trilinear accumulation into the padded 6×6×8 histogram,
@@ -345,7 +348,7 @@ thread_local! {
 #[inline]
 fn accumulate_row(s: &DescriptorScratch, hist: &mut [f32; PAD_NBP * PAD_NBP * NBO as usize]) {
     #[cfg(target_arch = "x86_64")]
-    if crate::scale_space::has_avx2() && !FORCE_SCALAR.with(|f| f.get()) {
+    if crate::scale_space::use_avx2_kernels() {
         // SAFETY: the CPU supports AVX2 (checked at run time).
         return unsafe { accumulate_row_avx2(s, hist) };
     }
@@ -489,6 +492,7 @@ pub(crate) fn to_colmap_bytes(d: &[f32; DESCRIPTOR_DIM], out: &mut [u8]) {
 mod tests {
     use super::*;
     use crate::orientation::compute_gradient;
+    use crate::scale_space::with_scalar_kernels;
     use crate::scale_space::Plane;
 
     /// The row restriction must not change the result: compare with the full VLFeat square.
@@ -584,10 +588,9 @@ mod tests {
             let mut scratch = DescriptorScratch::default();
             let mut v = [0.0f32; DESCRIPTOR_DIM];
             assert!(raw_descriptor(&g, &expn, x, y, s, a, 3.0, &mut scratch, &mut v));
-            FORCE_SCALAR.with(|f| f.set(true));
             let mut sc = [0.0f32; DESCRIPTOR_DIM];
-            assert!(raw_descriptor(&g, &expn, x, y, s, a, 3.0, &mut scratch, &mut sc));
-            FORCE_SCALAR.with(|f| f.set(false));
+            let scalar = with_scalar_kernels(|| raw_descriptor(&g, &expn, x, y, s, a, 3.0, &mut scratch, &mut sc));
+            assert!(scalar);
             assert_eq!(v, sc);
         }
     }

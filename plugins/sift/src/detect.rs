@@ -98,7 +98,7 @@ fn scan_row(
     }
     let mut x0 = 1;
     #[cfg(target_arch = "x86_64")]
-    if crate::scale_space::has_avx2() && !FORCE_SCALAR.with(|f| f.get()) {
+    if crate::scale_space::use_avx2_kernels() {
         // SAFETY: the CPU supports AVX2 (checked at run time).
         x0 = unsafe { scan_row_avx2(&g, centre, t32, &mut report) };
     }
@@ -113,11 +113,6 @@ fn scan_row(
         }
         x0 = x1;
     }
-}
-
-thread_local! {
-    /// Test hook: run the scalar scan even where AVX2 is available.
-    static FORCE_SCALAR: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
 /// [`check_pixel`] for eight pixels at a time with AVX2, over `x = 1, 9, 17, …` while the block
@@ -347,10 +342,10 @@ mod tests {
                         let mut centre = vec![0.0f32; w];
                         let mut fast = Vec::new();
                         scan_row(&levels, li, w, y, thr, &mut centre, |x| fast.push(x));
-                        FORCE_SCALAR.with(|f| f.set(true));
                         let mut slow = Vec::new();
-                        scan_row(&levels, li, w, y, thr, &mut centre, |x| slow.push(x));
-                        FORCE_SCALAR.with(|f| f.set(false));
+                        crate::scale_space::with_scalar_kernels(|| {
+                            scan_row(&levels, li, w, y, thr, &mut centre, |x| slow.push(x))
+                        });
                         assert_eq!(fast, slow, "w {w} thr {thr} level {li} row {y}");
                         total += slow.len();
                     }

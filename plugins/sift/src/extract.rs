@@ -25,7 +25,7 @@ use rayon::prelude::*;
 use crate::descriptor::{colmap_normalize, raw_descriptor, to_colmap_bytes, DescriptorScratch, DESCRIPTOR_DIM};
 use crate::detect::{detect_octave, Detection, ScaleParams};
 use crate::fastmath::ExpnTable;
-use crate::orientation::{compute_gradient, keypoint_orientations, Gradient};
+use crate::orientation::{compute_gradient_rows, keypoint_orientations, rows_read_by, Gradient};
 use crate::scale_space::{downsample2, gaussian_kernel, resize, smooth, upsample2, BufferPool, Plane};
 use crate::{SiftError, SiftOptions};
 
@@ -228,6 +228,7 @@ fn describe(octaves: Vec<OctaveResult>, opts: &SiftOptions, pool: &BufferPool) -
     let (p, _, _) = scale_params(opts);
     let mut octaves: Vec<Option<OctaveResult>> = octaves.into_iter().map(Some).collect();
     let mut current: Option<usize> = None;
+    let mut rows_needed: Vec<bool> = Vec::new();
     for &(oi, a, b) in &groups[first_kept..] {
         if current != Some(oi) {
             if let Some(prev) = current {
@@ -242,8 +243,13 @@ fn describe(octaves: Vec<OctaveResult>, opts: &SiftOptions, pool: &BufferPool) -
         if grad.data.capacity() < 2 * level.w * level.h {
             pool.give(std::mem::replace(&mut grad.data, pool.take(2 * level.w * level.h)));
         }
-        compute_gradient(level, &mut grad);
         let xper = 2f64.powi(oct.o);
+        rows_needed.clear();
+        rows_needed.resize(level.h, false);
+        for det in &oct.detections[a..b] {
+            rows_read_by(det.y as f64 / xper, det.sigma as f64 / xper, MAGNIF, &mut rows_needed);
+        }
+        compute_gradient_rows(level, &mut grad, &rows_needed);
         let grad_ref = &grad;
         let expn_ref = &expn;
         let feats: Vec<Vec<RawFeature>> = oct.detections[a..b]
@@ -311,7 +317,7 @@ fn finish(raw: Vec<Vec<RawFeature>>, opts: &SiftOptions, scale_x: f32, scale_y: 
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A deterministic textured test image: Gaussian blobs of varied size, contrast and position.
@@ -353,6 +359,48 @@ mod tests {
             assert_eq!(a.scale, b.scale * 2.0);
             assert_eq!(a.orientation, b.orientation);
         }
+    }
+
+    /// Orientations and descriptors read only the gradient rows [`rows_read_by`] marks: with every
+    /// other row NaN they are bit-identical to the ones on the full gradient field (keypoints near
+    /// all four borders, small and large scales, several angles).
+    #[test]
+    fn keypoints_read_only_the_gradient_rows_marked_for_them() {
+        use crate::orientation::compute_gradient;
+        let (w, h) = (90, 120);
+        let level = Plane { w, h, data: blobs(w, h, 50, 3) };
+        let mut full = Gradient { w: 0, h: 0, data: Vec::new() };
+        compute_gradient(&level, &mut full);
+        let expn = ExpnTable::new();
+        let mut scratch = DescriptorScratch::default();
+        let mut skipped = 0;
+        for &(x, y, sigma) in
+            &[(45.2, 60.7, 1.3), (3.0, 2.4, 1.1), (80.6, 117.2, 2.0), (44.0, 10.5, 3.7), (20.1, 95.9, 0.8)]
+        {
+            let mut rows = vec![false; h];
+            rows_read_by(y, sigma, MAGNIF, &mut rows);
+            skipped += rows.iter().filter(|&&r| !r).count();
+            let mut part = Gradient { w: 0, h: 0, data: vec![f32::NAN; 2 * w * h] };
+            compute_gradient_rows(&level, &mut part, &rows);
+            for (y, &r) in rows.iter().enumerate() {
+                if !r {
+                    part.data[2 * w * y..2 * w * (y + 1)].fill(f32::NAN);
+                }
+            }
+            let (mut a_full, mut a_part) = ([0.0f64; 4], [0.0f64; 4]);
+            let n = keypoint_orientations(&full, &expn, x, y, sigma, &mut a_full);
+            assert_eq!(n, keypoint_orientations(&part, &expn, x, y, sigma, &mut a_part));
+            assert!(n > 0, "keypoint ({x}, {y}) has an orientation");
+            assert_eq!(a_full, a_part);
+            for angle in a_full[..n].iter().copied().chain([0.0, 2.5]) {
+                let (mut d_full, mut d_part) = ([0.0f32; DESCRIPTOR_DIM], [0.0f32; DESCRIPTOR_DIM]);
+                let ok = raw_descriptor(&full, &expn, x, y, sigma, angle, MAGNIF, &mut scratch, &mut d_full);
+                assert_eq!(ok, raw_descriptor(&part, &expn, x, y, sigma, angle, MAGNIF, &mut scratch, &mut d_part));
+                assert!(d_full.iter().all(|v| v.is_finite()));
+                assert_eq!(d_full, d_part, "keypoint ({x}, {y}, {sigma}), angle {angle}");
+            }
+        }
+        assert!(skipped > 3 * h, "the windows leave most rows out: {skipped} of {}", 5 * h);
     }
 
     /// The truncation rule, checked on the groups themselves: the kept detections are the last

@@ -237,6 +237,29 @@ pub(crate) fn has_avx2() -> bool {
     }
 }
 
+/// Whether the hand-written AVX2 kernels (extremum scan, descriptor sampling and accumulation)
+/// run: the CPU has AVX2 and no test asked for the scalar reference on this thread
+/// ([`with_scalar_kernels`]). The auto-vectorized loops (blur, gradient) only need [`has_avx2`].
+#[inline]
+pub(crate) fn use_avx2_kernels() -> bool {
+    has_avx2() && !FORCE_SCALAR_KERNELS.with(|f| f.get())
+}
+
+thread_local! {
+    /// Test hook of [`with_scalar_kernels`].
+    static FORCE_SCALAR_KERNELS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f` with the scalar reference kernels on this thread (tests compare them bit for bit
+/// with the AVX2 ones).
+#[cfg(test)]
+pub(crate) fn with_scalar_kernels<R>(f: impl FnOnce() -> R) -> R {
+    FORCE_SCALAR_KERNELS.with(|c| c.set(true));
+    let r = f();
+    FORCE_SCALAR_KERNELS.with(|c| c.set(false));
+    r
+}
+
 fn vertical_row(src: &[f32], w: usize, h: usize, y: usize, kernel: &[f32], out: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     if has_avx2() {
