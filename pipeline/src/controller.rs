@@ -452,6 +452,17 @@ impl Run<'_> {
         let t = Instant::now();
         let mut graph = load_correspondence_graph(&db, cfg.matching.min_num_inliers as usize)?;
         drop(db);
+        let merged_cameras = cfg.view_graph.merge_identical_cameras.then(|| {
+            let m = crate::shared_cameras::merge_identical_cameras(&mut graph, &known_cameras);
+            if !m.merged.is_empty() {
+                tracing::info!(
+                    "identical cameras merged: {} cameras become {} ([view_graph] merge_identical_cameras)",
+                    m.cameras_before,
+                    m.cameras_after()
+                );
+            }
+            m
+        });
         report.counts.images = graph.images.len();
         report.counts.verified_pairs = graph.pairs.len();
         if graph.pairs.is_empty() {
@@ -512,6 +523,9 @@ impl Run<'_> {
         report.view_graph = vg.summary_json();
         if let (Some(c), Some(obj)) = (&calibration, report.view_graph.as_object_mut()) {
             obj.insert("calibration".into(), c.to_json());
+        }
+        if let (Some(m), Some(obj)) = (&merged_cameras, report.view_graph.as_object_mut()) {
+            obj.insert("merged_cameras".into(), m.to_json());
         }
         for (&id, reason) in &vg.left_out {
             report.left_out.push(LeftOut {

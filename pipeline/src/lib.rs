@@ -22,6 +22,7 @@ pub mod progress;
 pub mod refinement;
 pub mod report;
 pub mod report_html;
+pub mod shared_cameras;
 pub mod star_depth;
 pub mod star_files;
 pub mod star_io;

@@ -7,6 +7,9 @@
 //!   focal prior is refined unless `[run] database_intrinsics = "known"`;
 //! * masks drop the keypoints on 0 pixels;
 //! * images of two sizes get one camera per size;
+//! * an imported database with one camera per image (COLMAP's default) is reconstructed on one
+//!   camera when those cameras are identical (`[view_graph] merge_identical_cameras`), and keeps
+//!   them apart when the option is off;
 //! * `[run] ground_truth` scores the run as `gluemap eval` does;
 //! * an output folder that holds a different run is refused and left untouched.
 
@@ -57,6 +60,55 @@ fn eval_json(gt: &Path, model: &Path) -> serde_json::Value {
 
 fn report(out: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn identical_cameras_of_an_imported_database_become_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let images = turntable_subset(tmp.path(), 8);
+    // A database as COLMAP's extractor makes it: one camera per image, all with the same guess.
+    let first = tmp.path().join("per_image");
+    let cfg = write_config(
+        &tmp.path().join("per_image.toml"),
+        &format!("images = \"{}\"\noutput = \"{}\"", images.display(), first.display()),
+        "[features]\nintrinsics_mode = \"per-image\"\n\n[view_graph]\nmerge_identical_cameras = false",
+    );
+    run_ok(&cfg);
+    assert_eq!(model(&first).cameras.len(), 8, "per-image cameras without the merge");
+    let source = tmp.path().join("colmap.db");
+    std::fs::copy(first.join("database.db"), &source).unwrap();
+    assert_eq!(Database::open_read_only(&source).unwrap().num_cameras().unwrap(), 8);
+
+    for (name, merge) in [("merged", true), ("separate", false)] {
+        let out = tmp.path().join(name);
+        let cfg = write_config(
+            &tmp.path().join(format!("{name}.toml")),
+            &format!(
+                "images = \"{}\"\ndatabase = \"{}\"\noutput = \"{}\"\nground_truth = \"{}\"",
+                images.display(),
+                source.display(),
+                out.display(),
+                gt().display()
+            ),
+            &format!("[view_graph]\nmerge_identical_cameras = {merge}"),
+        );
+        let log = run_ok(&cfg);
+        let m = model(&out);
+        assert_eq!(m.registered_image_ids().len(), 8, "{name}");
+        let merged = &report(&out)["view_graph"]["merged_cameras"];
+        if merge {
+            assert!(log.contains("8 cameras become 1"), "{log}");
+            assert_eq!(m.cameras.len(), 1, "{name}: {:?}", m.cameras.keys().collect::<Vec<_>>());
+            let only = *m.cameras.keys().next().unwrap();
+            assert!(m.images.values().all(|im| im.camera_id == only));
+            assert_eq!((merged["cameras_before"].as_u64(), merged["cameras_after"].as_u64()), (Some(8), Some(1)));
+        } else {
+            assert_eq!(m.cameras.len(), 8, "{name}");
+            assert!(merged.is_null(), "{merged}");
+        }
+        // The output database keeps the imported cameras.
+        assert_eq!(Database::open_read_only(out.join("database.db")).unwrap().num_cameras().unwrap(), 8);
+    }
 }
 
 #[test]

@@ -183,6 +183,10 @@ impl Default for PairScoringConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct ViewGraphConfig {
     pub max_neighbors: u32,
+    /// Images whose cameras are equal in everything the database stores (model, size, every
+    /// parameter, the prior flag) share one camera (`pipeline::shared_cameras`): COLMAP gives every
+    /// image its own camera by default.
+    pub merge_identical_cameras: bool,
     /// View-graph calibration: focal lengths of cameras without a prior from the verified
     /// fundamental matrices, then the relative poses re-estimated with them (GLOMAP's
     /// `ViewGraphCalibrator`; `estimators::view_graph_calibration`).
@@ -200,6 +204,7 @@ impl Default for ViewGraphConfig {
     fn default() -> Self {
         Self {
             max_neighbors: 25,
+            merge_identical_cameras: true,
             calibrate_focal_lengths: true,
             relative_pose_max_error_px: 1.0,
             relative_pose_min_inliers: 30,
@@ -492,6 +497,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("pair_scoring", "options", "Options table of a plugin pair scorer (from [plugins] load), passed to it as TOML."),
     ("view_graph", "", "Stars: each image with its best neighbours."),
     ("view_graph", "max_neighbors", "Neighbours per star (paper: 25)."),
+    ("view_graph", "merge_identical_cameras", "Images whose cameras are identical in the database (model, size, every parameter, prior flag) share one camera in the reconstruction, as [features] intrinsics_mode = shared does for extracted images; COLMAP's extractor gives every image its own camera by default. The output database keeps its cameras."),
     ("view_graph", "calibrate_focal_lengths", "Estimate the focal length of cameras without a prior from the verified fundamental matrices and re-estimate the relative poses with it (GLOMAP's view-graph calibration)."),
     ("view_graph", "relative_pose_max_error_px", "Inlier threshold (pixels) of the relative-pose re-estimation after calibration."),
     ("view_graph", "relative_pose_min_inliers", "Pairs with fewer inliers after re-estimation are dropped."),
