@@ -3,7 +3,8 @@
 tool's front end, for K RANSAC seeds of the verification, on every dev scene.
 
 Per scene the features are extracted once per tool (COLMAP: `pycolmap.extract_features`, ours:
-`gluemap features`, both SIMPLE_RADIAL, one camera per image); then for each seed k:
+`gluemap features`, both SIMPLE_RADIAL, one camera per image — COLMAP's default — or, with
+`--camera-mode single`, one camera for all images of the scene); then for each seed k:
 
 * `colmap` front end: `pycolmap.match_exhaustive` with `ransac.random_seed = k` on COLMAP's features;
 * `ours` front end:   `gluemap match --pairs exhaustive --seed k` on our features;
@@ -23,6 +24,10 @@ runs already in it are skipped, so an interrupted benchmark resumes (`--redo SCE
 scene's runs first). Each run records the `gluemap --version` and the date it was measured with.
 
     .venv/bin/python bench/frontend/downstream.py --gluemap target/bench-fast/gluemap --seeds 5
+
+With `--camera-mode single` the results go to `downstream_single.json` / `.md` (and the work
+folder `<work>_single`): every dev scene was shot with one camera, and without EXIF a camera per
+image leaves each focal length to be found on its own.
 """
 
 import argparse
@@ -41,8 +46,9 @@ import run as frontend  # noqa: E402  (bench/frontend/run.py)
 import seeds  # noqa: E402  (bench/frontend/seeds.py)
 
 
-def extract(tool, binary, images, db, threads):
-    """Features only (no matches) of `tool` into `db`, unless it is already there."""
+def extract(tool, binary, images, db, threads, camera_mode="per-image"):
+    """Features only (no matches) of `tool` into `db`, unless it is already there; `camera_mode`
+    is `per-image` or `single`."""
     if db.exists():
         return None
     tmp = db.with_suffix(".tmp.db")
@@ -57,11 +63,12 @@ def extract(tool, binary, images, db, threads):
         ext.use_gpu = False
         reader = pycolmap.ImageReaderOptions()
         reader.camera_model = "SIMPLE_RADIAL"
-        pycolmap.extract_features(tmp, images, camera_mode=pycolmap.CameraMode.PER_IMAGE, reader_options=reader,
+        mode = pycolmap.CameraMode.SINGLE if camera_mode == "single" else pycolmap.CameraMode.PER_IMAGE
+        pycolmap.extract_features(tmp, images, camera_mode=mode, reader_options=reader,
                                   extraction_options=ext, device=pycolmap.Device.cpu)
     else:
         subprocess.run([str(binary), "features", "-q", "--images", str(images), "--database", str(tmp),
-                        "--camera-mode", "per-image", "--threads", str(threads)], check=True)
+                        "--camera-mode", camera_mode, "--threads", str(threads)], check=True)
     tmp.rename(db)
     return time.perf_counter() - t0
 
@@ -89,14 +96,15 @@ def colmap_global(binary, scene, db, out, threads):
                 time_s=r["time_s"])
 
 
-def gluemap_pipeline(binary, scene, db, out, threads):
+def gluemap_pipeline(binary, scene, db, out, threads, extra_toml=""):
+    """`gluemap --config` on `db` (default config plus `extra_toml`), scored with the scene's GT."""
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
     cfg = out / "pipeline.toml"
     cfg.write_text(
         f'[run]\nimages = "{scene / "images"}"\ndatabase = "{db}"\noutput = "{out / "run"}"\n'
-        f'ground_truth = "{scene / "gt"}"\nseed = 0\nthreads = {threads}\n'
+        f'ground_truth = "{scene / "gt"}"\nseed = 0\nthreads = {threads}\n' + extra_toml
     )
     t0 = time.perf_counter()
     p = subprocess.run([str(binary), "-q", "--config", str(cfg)], capture_output=True, text=True)
@@ -104,9 +112,11 @@ def gluemap_pipeline(binary, scene, db, out, threads):
     if p.returncode != 0:
         frontend.log(f"gluemap pipeline on {db} failed ({p.returncode}): {p.stderr[-2000:]}")
         return dict(registered=0, total=None, auc={"1": 0.0, "3": 0.0, "5": 0.0}, time_s=dt, error=p.returncode)
-    ev = json.loads((out / "run" / "report.json").read_text())["evaluation"]
+    report = json.loads((out / "run" / "report.json").read_text())
+    ev = report["evaluation"]
+    cameras = (report["view_graph"].get("merged_cameras") or {}).get("cameras_after")
     return dict(registered=ev["registered"], total=ev["total"], auc={k: ev["auc"][k] for k in ("1", "3", "5")},
-                time_s=dt)
+                time_s=dt, cameras=cameras)
 
 
 def summary(values):
@@ -116,10 +126,11 @@ def summary(values):
                 min=min(values), max=max(values), n=len(values))
 
 
-def write_tables(results, out):
-    lines = ["# Downstream accuracy over verification seeds", "",
+def write_tables(results, out, stem="downstream"):
+    cams = results.get("env", {}).get("camera_mode", "per-image")
+    lines = [f"# Downstream accuracy over verification seeds ({cams} cameras)", "",
              "AUC@3 by `gluemap eval` (COLMAP protocol, all pairs): mean ± sd [min, max] over the seeds; "
-             "pairs / inliers: means. Raw runs: downstream.json; command in downstream.py's docstring.", "",
+             f"pairs / inliers: means. Raw runs: {stem}.json; command in downstream.py's docstring.", "",
              "| scene | front end | seeds | verified pairs | inliers | COLMAP global mapper AUC@3 | gluemap AUC@3 |",
              "|---|---|---|---|---|---|---|"]
     for scene, by_tool in results["scenes"].items():
@@ -151,7 +162,7 @@ def write_tables(results, out):
     if tot[0] > 0:
         lines.append(f"| **all** | {tot[0]:.1f} / {tot[1]:.1f} | {tot[1] / tot[0]:.2f} | {tot[2]:.1f} / {tot[3]:.1f} | "
                      f"{tot[3] / tot[2]:.2f} |")
-    (out / "downstream.md").write_text("\n".join(lines) + "\n")
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
 
 
 def main():
@@ -162,27 +173,33 @@ def main():
     ap.add_argument("--gluemap", type=Path, default=frontend.REPO / "target" / "release" / "gluemap")
     ap.add_argument("--work", type=Path, default=Path("/tmp/gluemap_downstream"))
     ap.add_argument("--out", type=Path, default=HERE)
+    ap.add_argument("--camera-mode", choices=["per-image", "single"], default="per-image",
+                    help="cameras of both tools' feature databases (single: downstream_single.json)")
     ap.add_argument("--tables-only", action="store_true", help="rewrite downstream.md from downstream.json")
     ap.add_argument("--redo", nargs="*", default=[], metavar="SCENE",
                     help="drop these scenes' runs from downstream.json first and measure them again")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "downstream.json"
+    stem = "downstream" if args.camera_mode == "per-image" else f"downstream_{args.camera_mode}"
+    if args.camera_mode != "per-image":
+        args.work = args.work.with_name(args.work.name + f"_{args.camera_mode}")
+    path = args.out / f"{stem}.json"
     results = json.loads(path.read_text()) if path.exists() else {"scenes": {}}
     if args.tables_only:
-        write_tables(results, args.out)
+        write_tables(results, args.out, stem)
         return
     for name in args.redo:
         results["scenes"].pop(name, None)
     version = subprocess.run([str(args.gluemap), "--version"], check=True, capture_output=True,
                              text=True).stdout.strip()
-    results["env"] = dict(threads=args.threads, date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
+    results["env"] = dict(threads=args.threads, camera_mode=args.camera_mode,
+                          date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
 
     def save():
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps(results, indent=1))
         tmp.rename(path)
-        write_tables(results, args.out)
+        write_tables(results, args.out, stem)
 
     for seed in range(args.seeds):
         for name in args.scenes:
@@ -195,7 +212,7 @@ def main():
                 if "gluemap" in runs.get(str(seed), {}):
                     continue
                 feat = w / f"{tool}_features.db"
-                dt = extract(tool, args.gluemap, scene / "images", feat, args.threads)
+                dt = extract(tool, args.gluemap, scene / "images", feat, args.threads, args.camera_mode)
                 if dt is not None:
                     by_tool[f"{tool}_extract_s"] = dt
                 db = w / f"{tool}_seed{seed}.db"

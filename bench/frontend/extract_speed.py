@@ -49,8 +49,7 @@ def main():
     args = ap.parse_args()
     if not args.gluemap.exists():
         sys.exit(f"{args.gluemap} not found: cargo build --release -p gluemap-cli")
-    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), "?")
-    flags = next((line.split(":", 1)[1].split() for line in open("/proc/cpuinfo") if line.startswith("flags")), [])
+    cpu, flags = frontend.cpu_info()
     version = subprocess.run([str(args.gluemap), "--version"], check=True, capture_output=True, text=True).stdout.strip()
     if args.baseline:
         version += " (baseline: " + subprocess.run([str(args.baseline), "--version"], check=True, capture_output=True,

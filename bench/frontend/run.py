@@ -59,6 +59,17 @@ VERIFIED_CONFIGS = {2, 3, 4, 5, 6}  # CALIBRATED, UNCALIBRATED, PLANAR, PANORAMI
 MAX_PAIR_ID = 2147483647
 
 
+def cpu_info():
+    """The CPU's model name and its feature flags (from /proc/cpuinfo; "?" and [] elsewhere)."""
+    try:
+        lines = open("/proc/cpuinfo").read().splitlines()
+    except OSError:
+        return "?", []
+    cpu = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "?")
+    flags = next((line.split(":", 1)[1].split() for line in lines if line.startswith("flags")), [])
+    return cpu, flags
+
+
 def log(*a):
     print(*a, file=sys.stderr, flush=True)
 

@@ -82,8 +82,7 @@ def main():
         sys.exit(f"{args.gluemap} not found: cargo build --release -p gluemap-cli")
     out_json = args.out / "speed.json"
     results = json.loads(out_json.read_text())["scenes"] if out_json.exists() else {}
-    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), "?")
-    flags = next((line.split(":", 1)[1].split() for line in open("/proc/cpuinfo") if line.startswith("flags")), [])
+    cpu, flags = frontend.cpu_info()
     env = dict(threads=args.threads, cpu=cpu, avx512_vnni="avx512_vnni" in flags, amx="amx_int8" in flags,
                binary=str(args.gluemap), date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()))
 
