@@ -353,6 +353,13 @@ pub fn run(cfg: &PipelineConfig, options: &RunOptions) -> Result<RunReport, Pipe
     pool.install(|| Run { cfg, registry: &registry, from, progress: options.progress, threads }.execute())
 }
 
+/// The features stage's camera sets: those whose intrinsics the run holds fixed, and those that came
+/// with an imported `[run] database` (the only ones `[view_graph] merge_identical_cameras` merges).
+struct FeatureCameras {
+    known: BTreeSet<CameraId>,
+    imported: BTreeSet<CameraId>,
+}
+
 struct Run<'a> {
     cfg: &'a PipelineConfig,
     registry: &'a PluginRegistry,
@@ -427,16 +434,17 @@ impl Run<'_> {
         let db_path = out.join("database.db");
         let state = features_cache.state(&features_key, self.forced("features"));
         let cached = matches!(state, CacheState::Complete(_));
-        let (db, features_hash, known_cameras) = self.features_stage(
-            &features_cache,
-            &features_key,
-            state,
-            &db_path,
-            &images_dir,
-            &source_db,
-            &names,
-            &mut report,
-        )?;
+        let (db, features_hash, FeatureCameras { known: known_cameras, imported: imported_cameras }) = self
+            .features_stage(
+                &features_cache,
+                &features_key,
+                state,
+                &db_path,
+                &images_dir,
+                &source_db,
+                &names,
+                &mut report,
+            )?;
         report.stage(StageReport::new("features", t, cached));
         // A plugin's state (a model on a GPU, a Ray cluster's actors) lives from validation to
         // the end of the stage that uses it, not through the later ones.
@@ -453,7 +461,7 @@ impl Run<'_> {
         let mut graph = load_correspondence_graph(&db, cfg.matching.min_num_inliers as usize)?;
         drop(db);
         let merged_cameras = cfg.view_graph.merge_identical_cameras.then(|| {
-            let m = crate::shared_cameras::merge_identical_cameras(&mut graph, &known_cameras);
+            let m = crate::shared_cameras::merge_identical_cameras(&mut graph, &known_cameras, &imported_cameras);
             if !m.merged.is_empty() {
                 tracing::info!(
                     "identical cameras merged: {} cameras become {} ([view_graph] merge_identical_cameras)",
@@ -673,14 +681,16 @@ impl Run<'_> {
         source_db: &Option<PathBuf>,
         names: &[String],
         report: &mut RunReport,
-    ) -> Result<(Database, String, BTreeSet<CameraId>), PipelineError> {
+    ) -> Result<(Database, String, FeatureCameras), PipelineError> {
         let cfg = self.cfg;
         let known_path = stage_cache.path("known_cameras.json");
+        let imported_path = stage_cache.path("imported_cameras.json");
         if let CacheState::Complete(hash) = &state {
-            if db_path.is_file() {
+            if db_path.is_file() && imported_path.is_file() {
                 let db = Database::open(db_path).bad_input()?;
                 let known: BTreeSet<CameraId> = cache::read_json(&known_path)?;
-                return Ok((db, hash.clone(), known));
+                let imported: BTreeSet<CameraId> = cache::read_json(&imported_path)?;
+                return Ok((db, hash.clone(), FeatureCameras { known, imported }));
             }
         }
         let fresh = state != CacheState::Partial || !db_path.exists();
@@ -710,6 +720,16 @@ impl Run<'_> {
             }
         }
         let db = open_or_create_database(db_path)?;
+        // The cameras that came with the imported database (on a resumed run, those of the
+        // partial stage's database that the source database holds).
+        let imported: BTreeSet<CameraId> = match source_db {
+            Some(src) => {
+                let source = Database::open_read_only(src)
+                    .map_err(|e| PipelineError::bad(format!("[run] database {}: {e}", src.display())))?;
+                source.read_all_cameras().bad_input()?.into_iter().map(|c| c.camera_id).collect()
+            }
+            None => BTreeSet::new(),
+        };
         if source_db.is_some() && cfg.run.database_intrinsics == "known" {
             known.extend(
                 db.read_all_cameras()
@@ -766,8 +786,9 @@ impl Run<'_> {
             ));
         }
         cache::write_json(&known_path, &known)?;
+        cache::write_json(&imported_path, &imported)?;
         stage_cache.complete(stage_key, &h.hex())?;
-        Ok((db, h.hex(), known))
+        Ok((db, h.hex(), FeatureCameras { known, imported }))
     }
 
     fn matching_stage(

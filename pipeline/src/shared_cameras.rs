@@ -19,7 +19,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use gluemap_core::scene::{Camera, CameraId, CorrespondenceGraph};
+use gluemap_core::scene::{Camera, CameraId, CameraModelId, CorrespondenceGraph};
 
 /// What [`merge_identical_cameras`] did: for every camera that absorbed others, the ids it absorbed.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -43,11 +43,11 @@ impl MergedCameras {
 
 /// Everything that makes two cameras the same camera for the run: model, width, height, the
 /// parameters' bits, the prior flag, held fixed.
-type CameraIdentity = (String, u64, u64, Vec<u64>, bool, bool);
+type CameraIdentity = (CameraModelId, u64, u64, Vec<u64>, bool, bool);
 
 fn identity(camera: &Camera, known: bool) -> CameraIdentity {
     (
-        format!("{:?}", camera.model),
+        camera.model,
         camera.width,
         camera.height,
         camera.params.iter().map(|p| p.to_bits()).collect(),
@@ -57,12 +57,18 @@ fn identity(camera: &Camera, known: bool) -> CameraIdentity {
 }
 
 /// Points every image of `graph` whose camera equals an earlier one (see the module docs) at that
-/// camera and removes the duplicates from `graph.cameras`.
-pub fn merge_identical_cameras(graph: &mut CorrespondenceGraph, known: &BTreeSet<CameraId>) -> MergedCameras {
+/// camera and removes the duplicates from `graph.cameras`. Only the cameras in `imported` (those
+/// that came with a `[run] database`) take part: cameras made by the run's own extraction already
+/// follow `[features] intrinsics_mode`, and a user who asked for `per-image` keeps one per image.
+pub fn merge_identical_cameras(
+    graph: &mut CorrespondenceGraph,
+    known: &BTreeSet<CameraId>,
+    imported: &BTreeSet<CameraId>,
+) -> MergedCameras {
     let mut result = MergedCameras { cameras_before: graph.cameras.len(), merged: BTreeMap::new() };
     let mut first_of: BTreeMap<CameraIdentity, CameraId> = BTreeMap::new();
     let mut target: BTreeMap<CameraId, CameraId> = BTreeMap::new();
-    for (&id, camera) in &graph.cameras {
+    for (&id, camera) in graph.cameras.iter().filter(|(id, _)| imported.contains(id)) {
         let keep = *first_of.entry(identity(camera, known.contains(&id))).or_insert(id);
         if keep != id {
             target.insert(id, keep);
@@ -124,7 +130,8 @@ mod tests {
             guess(9, 1600, 1200), // held fixed by the run
         ]);
         let known: BTreeSet<CameraId> = [9].into();
-        let m = merge_identical_cameras(&mut g, &known);
+        let imported: BTreeSet<CameraId> = g.cameras.keys().copied().collect();
+        let m = merge_identical_cameras(&mut g, &known, &imported);
         assert_eq!(m.merged, BTreeMap::from([(1, vec![2, 4]), (5, vec![6])]));
         assert_eq!((m.cameras_before, m.cameras_after()), (9, 6));
         assert_eq!(g.cameras.keys().copied().collect::<Vec<_>>(), vec![1, 3, 5, 7, 8, 9]);
@@ -136,8 +143,17 @@ mod tests {
     fn distinct_cameras_are_left_alone() {
         let mut g = graph(vec![guess(1, 640, 480), guess(2, 800, 600)]);
         let before = g.clone();
-        let m = merge_identical_cameras(&mut g, &BTreeSet::new());
+        let m = merge_identical_cameras(&mut g, &BTreeSet::new(), &[1, 2].into());
         assert!(m.merged.is_empty());
         assert_eq!(g, before);
+    }
+
+    #[test]
+    fn cameras_the_run_extracted_itself_are_left_alone() {
+        // Cameras 1 and 2 came with the imported database, 3 and 4 from `per-image` extraction.
+        let mut g = graph((1..=4).map(|id| guess(id, 640, 480)).collect());
+        let m = merge_identical_cameras(&mut g, &BTreeSet::new(), &[1, 2].into());
+        assert_eq!(m.merged, BTreeMap::from([(1, vec![2])]));
+        assert_eq!(g.cameras.keys().copied().collect::<Vec<_>>(), vec![1, 3, 4]);
     }
 }

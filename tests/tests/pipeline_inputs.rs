@@ -71,10 +71,14 @@ fn identical_cameras_of_an_imported_database_become_one() {
     let cfg = write_config(
         &tmp.path().join("per_image.toml"),
         &format!("images = \"{}\"\noutput = \"{}\"", images.display(), first.display()),
-        "[features]\nintrinsics_mode = \"per-image\"\n\n[view_graph]\nmerge_identical_cameras = false",
+        "[features]\nintrinsics_mode = \"per-image\"",
     );
-    run_ok(&cfg);
-    assert_eq!(model(&first).cameras.len(), 8, "per-image cameras without the merge");
+    let log = run_ok(&cfg);
+    // The merge (on by default) leaves the cameras the run extracted itself as the user asked.
+    assert_eq!(model(&first).cameras.len(), 8, "per-image extraction keeps one camera per image");
+    assert!(!log.contains("cameras become"), "{log}");
+    let merged = &report(&first)["view_graph"]["merged_cameras"];
+    assert_eq!((merged["cameras_before"].as_u64(), merged["cameras_after"].as_u64()), (Some(8), Some(8)));
     let source = tmp.path().join("colmap.db");
     std::fs::copy(first.join("database.db"), &source).unwrap();
     assert_eq!(Database::open_read_only(&source).unwrap().num_cameras().unwrap(), 8);

@@ -497,7 +497,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("pair_scoring", "options", "Options table of a plugin pair scorer (from [plugins] load), passed to it as TOML."),
     ("view_graph", "", "Stars: each image with its best neighbours."),
     ("view_graph", "max_neighbors", "Neighbours per star (paper: 25)."),
-    ("view_graph", "merge_identical_cameras", "Images whose cameras are identical in the database (model, size, every parameter, prior flag) share one camera in the reconstruction, as [features] intrinsics_mode = shared does for extracted images; COLMAP's extractor gives every image its own camera by default. The output database keeps its cameras."),
+    ("view_graph", "merge_identical_cameras", "Images whose cameras are identical in the imported [run] database (model, size, every parameter, prior flag) share one camera in the reconstruction, as [features] intrinsics_mode = shared does for extracted images; COLMAP's extractor gives every image its own camera by default. Cameras the run extracts itself follow [features] intrinsics_mode. The output database keeps its cameras."),
     ("view_graph", "calibrate_focal_lengths", "Estimate the focal length of cameras without a prior from the verified fundamental matrices and re-estimate the relative poses with it (GLOMAP's view-graph calibration)."),
     ("view_graph", "relative_pose_max_error_px", "Inlier threshold (pixels) of the relative-pose re-estimation after calibration."),
     ("view_graph", "relative_pose_min_inliers", "Pairs with fewer inliers after re-estimation are dropped."),
