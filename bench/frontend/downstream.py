@@ -96,6 +96,22 @@ def colmap_global(binary, scene, db, out, threads):
                 time_s=r["time_s"])
 
 
+def add_database_args(ap, databases):
+    """The arguments of the scripts that run `gluemap --config` on matched databases of
+    `<work>/<scene>/` (merge_cameras.py, bench/motion_averaging/star_scale_init.py)."""
+    ap.add_argument("--scenes", nargs="*", default=frontend.SCENES)
+    ap.add_argument("--databases", nargs="*", default=databases)
+    ap.add_argument("--gluemap", type=Path, default=frontend.REPO / "target" / "release" / "gluemap")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/gluemap_speed_bench"))
+    ap.add_argument("--threads", type=int, default=2)
+
+
+def run_env(binary, work):
+    """`gluemap --version`, the date and the work folder, as recorded in a raw result file."""
+    version = subprocess.run([str(binary), "--version"], check=True, capture_output=True, text=True).stdout.strip()
+    return dict(gluemap=version, date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), work=str(work))
+
+
 def gluemap_pipeline(binary, scene, db, out, threads, extra_toml=""):
     """`gluemap --config` on `db` (default config plus `extra_toml`), scored with the scene's GT."""
     if out.exists():

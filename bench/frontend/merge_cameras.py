@@ -15,9 +15,7 @@ scored with the scene's ground truth (`[run] ground_truth`: COLMAP's benchmark p
 import argparse
 import json
 import sqlite3
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -33,17 +31,11 @@ def pipeline(binary, scene, db, out, merge, threads):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scenes", nargs="*", default=frontend.SCENES)
-    ap.add_argument("--databases", nargs="*", default=["colmap.db"])
-    ap.add_argument("--gluemap", type=Path, default=frontend.REPO / "target" / "release" / "gluemap")
-    ap.add_argument("--work", type=Path, default=Path("/tmp/gluemap_speed_bench"))
-    ap.add_argument("--threads", type=int, default=2)
+    downstream.add_database_args(ap, ["colmap.db"])
     ap.add_argument("--out", type=Path, default=HERE)
     args = ap.parse_args()
-    version = subprocess.run([str(args.gluemap), "--version"], check=True, capture_output=True,
-                             text=True).stdout.strip()
-    results = dict(env=dict(gluemap=version, date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-                            work=str(args.work)), scenes={})
+    results = dict(env=downstream.run_env(args.gluemap, args.work), scenes={})
+    version = results["env"]["gluemap"]
     lines = ["# `[view_graph] merge_identical_cameras` on and off (bench/frontend/merge_cameras.py)", "",
              f"{results['env']['date']}; `{version}`; databases from `{args.work}`; pipeline defaults otherwise. "
              "AUC@1 / 3 / 5 (COLMAP protocol), registered / total images.", "",

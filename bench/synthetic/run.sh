@@ -14,5 +14,10 @@ for n in 1000 10000; do
 done
 for s in 1 2; do "$bin/large_graph" --kind street --images 10000 --seed "$s" | tee "$out/large_street_10000_seed$s.txt"; done
 "$bin/large_graph" --kind street --images 10000 --preset exact | tee "$out/large_street_10000_exact.txt"
+# The paper's spanning-tree start of the star scales, for comparison with the default (unit).
+"$bin/large_graph" --kind street --images 10000 --similarity-init tree | tee "$out/large_street_10000_tree.txt"
+# Motion averaging + augmented bundle adjustment (virtual tracks from 128-px star depth).
+/usr/bin/time -v "$bin/large_graph" --kind street --images 10000 --augmented-ba 128 2>&1 \
+  | tee "$out/large_street_10000_augmented.txt" | grep -E "augmented|Maximum resident|Elapsed"
 "$bin/large_graph" --kind courtyard --images 2000 | tee "$out/large_courtyard_2000.txt"
 "$bin/large_graph" --kind street --images 1000 --preset exact | tee "$out/large_street_1000_exact.txt"

@@ -22,6 +22,7 @@ use std::time::Instant;
 
 use gluemap_core::estimators::motion_averaging::{merge_stars, MergeOptions};
 use gluemap_core::estimators::star::{LocalStar, StarImage, StarSet};
+use gluemap_core::estimators::StarScaleInit;
 use gluemap_core::optim::loss::{BuiltinLoss, LossKind};
 use gluemap_core::pipeline::config::{PipelineConfig, EXPORT_FORMATS, LOCAL_EXECUTION_KEYS, TRACK_KINDS};
 use gluemap_core::pipeline::stages::{PairEvidence, Star};
@@ -225,6 +226,9 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
     let ma = &cfg.motion_averaging;
     builtin_loss("motion_averaging.rotation_loss", &ma.rotation_loss, ma.rotation_loss_scale)?;
     builtin_loss("motion_averaging.similarity_loss", &ma.similarity_loss, ma.similarity_loss_scale)?;
+    ma.star_scale_init
+        .parse::<StarScaleInit>()
+        .map_err(|e| PipelineError::bad(format!("[motion_averaging] star_scale_init: {e}")))?;
     if !(0.0..=1.0).contains(&ma.min_overlap) {
         return Err(PipelineError::bad(format!(
             "[motion_averaging] min_overlap must be in [0, 1], got {}",
@@ -1051,6 +1055,7 @@ impl Run<'_> {
         options.rotation.max_rotation_error_deg = ma.max_rotation_error_deg;
         options.similarity.loss =
             builtin_loss("motion_averaging.similarity_loss", &ma.similarity_loss, ma.similarity_loss_scale)?;
+        options.similarity.initialization = ma.star_scale_init.parse().map_err(PipelineError::bad)?;
         options.min_triangulation_angle_deg = ma.min_triangulation_angle_deg;
         options.known_cameras = known_cameras.clone();
         let result = merge_stars(&set, &options).failed_in("motion_averaging")?;
@@ -1072,17 +1077,7 @@ impl Run<'_> {
             })),
         });
         // s_l of every local star (by centre), per component: the virtual tracks' scale.
-        let scales: Vec<StarScales> = result
-            .components
-            .iter()
-            .map(|c| {
-                c.star_scales
-                    .iter()
-                    .filter(|(&l, _)| l < num_local_stars)
-                    .filter_map(|(&l, &s)| Some((set.stars[l].center_id()?, s)))
-                    .collect()
-            })
-            .collect();
+        let scales: Vec<StarScales> = crate::refinement::star_scales_by_center(&result, &set, num_local_stars);
         let models: Vec<Reconstruction> = result.components.into_iter().map(|c| c.reconstruction).collect();
         cache::replace_dir_atomic(&models_dir, |dir| {
             for (k, m) in models.iter().enumerate() {

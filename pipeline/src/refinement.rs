@@ -13,6 +13,8 @@ use gluemap_core::estimators::global_refinement::{
 use gluemap_core::estimators::image_registration::{
     register_missing_images, relocalize_images, ImageRegistrationOptions, RegistrationAttempt, RelocalizationOptions,
 };
+use gluemap_core::estimators::motion_averaging::MergeResult;
+use gluemap_core::estimators::star::StarSet;
 use gluemap_core::estimators::track_mixing::PairSupport;
 use gluemap_core::estimators::virtual_tracks::{build_virtual_tracks, VirtualTrackOptions, VirtualTrackStats};
 use gluemap_core::optim::bundle_adjustment::{
@@ -69,6 +71,28 @@ pub fn deep_stats_json(s: &DeepTrackStats) -> Value {
         "observations": s.observations, "snapped": s.snapped, "new_keypoints": s.new_keypoints,
         "unknown_images": s.unknown_images, "matches_added": s.matches_added, "new_pairs": s.new_pairs,
     })
+}
+
+/// `s_l` of every local star by its centre image, per component of `result` (star units =
+/// `s_l ×` the component's units): the scale of the star's virtual points. Stars at index
+/// `num_local_stars` and beyond (two-view stars added for images no local reconstruction holds)
+/// have no depth and are left out.
+pub fn star_scales_by_center(
+    result: &MergeResult,
+    set: &StarSet,
+    num_local_stars: usize,
+) -> Vec<BTreeMap<ImageId, f64>> {
+    result
+        .components
+        .iter()
+        .map(|c| {
+            c.star_scales
+                .iter()
+                .filter(|(&l, _)| l < num_local_stars)
+                .filter_map(|(&l, &s)| Some((set.stars[l].center_id()?, s)))
+                .collect()
+        })
+        .collect()
 }
 
 /// The virtual tracks of every coarse model (`[tracks] use` has `virtual`; else none): the

@@ -50,6 +50,9 @@ pub struct MergeStarsArgs {
     /// Similarity averaging objective: scaled (paper eq. 9) or convex (supplementary eq. 11).
     #[arg(long, default_value = "scaled")]
     pub formulation: String,
+    /// Where the star scales start: unit (default) or tree (the paper's maximum spanning tree).
+    #[arg(long, default_value = "unit")]
+    pub star_scale_init: String,
     /// Rotation of a star's baselines into the world: star-mean (default) or member (reference).
     #[arg(long, default_value = "star-mean")]
     pub baseline_frame: String,
@@ -112,6 +115,8 @@ fn merge_options(args: &MergeStarsArgs) -> Result<MergeOptions, CliError> {
         "convex" => Formulation::Convex,
         other => return Err(CliError::usage(&format!("unknown --formulation '{other}' (scaled, convex)"))),
     };
+    options.similarity.initialization =
+        args.star_scale_init.parse().map_err(|e: String| CliError::usage(&format!("--star-scale-init: {e}")))?;
     options.baseline_frame = match args.baseline_frame.as_str() {
         "star-mean" => BaselineFrame::StarMean,
         "member" => BaselineFrame::Member,
@@ -233,6 +238,7 @@ mod tests {
             output_type: OutputType::Bin,
             intrinsics_mode: "shared".into(),
             formulation: "scaled".into(),
+            star_scale_init: "unit".into(),
             baseline_frame: "star-mean".into(),
             two_way_check: false,
             max_rotation_error_deg: 5.0,

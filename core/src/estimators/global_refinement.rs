@@ -1179,7 +1179,7 @@ fn run(
         TriangulationResidual::Angular { max_rad: options.create_max_angle_error_deg.to_radians() },
         options,
     );
-    if rec.points3d.is_empty() {
+    if rec.points3d.is_empty() && virtual_tracks.is_empty() {
         return Err(RefinementError::NothingTriangulated { num_tracks });
     }
     let mut num_rounds_run = 0;
@@ -1229,7 +1229,7 @@ fn run(
             summary.converged = true;
             break;
         }
-        if rec.points3d.is_empty() {
+        if rec.points3d.is_empty() && virtual_tracks.is_empty() {
             return Err(RefinementError::NothingTriangulated { num_tracks });
         }
     }
@@ -1245,7 +1245,7 @@ fn run(
     let created = state.triangulate_missing(rec, TriangulationResidual::Pixel { max_px: tau }, options);
     let completed = state.complete(rec, tau);
     let merged = state.merge(rec, options.merge_max_reprojection_error_px.min(tau), min_angle);
-    if rec.points3d.is_empty() {
+    if rec.points3d.is_empty() && virtual_tracks.is_empty() {
         return Err(RefinementError::NothingTriangulated { num_tracks });
     }
     // Final BA and filter, repeated while the filter removes something (an outlier pulls the

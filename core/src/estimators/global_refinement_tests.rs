@@ -569,6 +569,34 @@ fn two_view_tracks_do_not_pull_the_poses() {
     assert!(summary.mean_reprojection_error_px < 1.0);
 }
 
+/// `count` virtual tracks of random true points, each observed exactly by the images `views`
+/// picks (kept only when all of them see it), started 5 % off as a star's depth would be.
+fn exact_virtual_tracks(
+    truth: &Reconstruction,
+    count: usize,
+    seed: u64,
+    mut views: impl FnMut(&mut ChaCha8Rng) -> Vec<ImageId>,
+) -> Vec<VirtualTrack> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut tracks = Vec::new();
+    while tracks.len() < count {
+        let x = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-0.5..0.5), rng.random_range(-1.0..1.0));
+        let ids = views(&mut rng);
+        let observations: Vec<VirtualObservation> = ids
+            .iter()
+            .filter_map(|&id| {
+                let cam = &truth.cameras[&truth.images[&id].camera_id];
+                let xy = cam.img_from_world(&truth.cam_from_world(id)?, &x)?;
+                Some(VirtualObservation { image_id: id, xy })
+            })
+            .collect();
+        if observations.len() == ids.len() {
+            tracks.push(VirtualTrack { xyz: x * 1.05, constant: false, observations });
+        }
+    }
+    tracks
+}
+
 #[test]
 fn virtual_tracks_hold_an_image_that_sift_cannot() {
     // Noise-free scene; image 5 keeps only 3 of its inlier matches per pair, so its SIFT points
@@ -586,23 +614,7 @@ fn virtual_tracks_hold_an_image_that_sift_cannot() {
     let summary = refine_reconstruction(&mut plain, &scene.graph, &GlobalRefinementOptions::default()).unwrap();
     assert!(summary.deregistered_images.iter().any(|d| d.image_id == 5), "{:?}", summary.deregistered_images);
 
-    let mut rng = ChaCha8Rng::seed_from_u64(43);
-    let mut virtual_tracks = Vec::new();
-    while virtual_tracks.len() < 60 {
-        let x = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-0.5..0.5), rng.random_range(-1.0..1.0));
-        let observations: Vec<VirtualObservation> = [4u32, 5, 6]
-            .iter()
-            .filter_map(|&id| {
-                let cam = &scene.truth.cameras[&scene.truth.images[&id].camera_id];
-                let xy = cam.img_from_world(&scene.truth.cam_from_world(id)?, &x)?;
-                Some(VirtualObservation { image_id: id, xy })
-            })
-            .collect();
-        if observations.len() == 3 {
-            // Start the point 5 % off, as a star's depth would.
-            virtual_tracks.push(VirtualTrack { xyz: x * 1.05, constant: false, observations });
-        }
-    }
+    let mut virtual_tracks = exact_virtual_tracks(&scene.truth, 60, 43, |_| vec![4, 5, 6]);
     let mut rec = start.clone();
     let summary = refine_reconstruction_with_virtual(
         &mut rec,
@@ -617,4 +629,39 @@ fn virtual_tracks_hold_an_image_that_sift_cannot() {
     assert!(rel < 1e-5, "relative rotation error {rel}°");
     assert_eq!(summary.num_virtual_tracks, 60);
     assert_eq!(summary.num_virtual_observations, 180);
+}
+
+#[test]
+fn virtual_tracks_alone_refine_a_model_without_sift() {
+    // `[tracks] use = ["virtual"]`: no SIFT match at all, only virtual tracks (true points seen
+    // by three consecutive images, started 5 % off). The refinement must adjust the poses from
+    // them instead of stopping for want of triangulated SIFT tracks.
+    let mut scene = synthetic_scene_with_noise(10, 1000, 0, false, 0.0, 51);
+    for g in scene.graph.pairs.values_mut() {
+        g.inlier_matches.clear();
+    }
+    let start = perturbed(&scene.truth, 0.5, 0.01, 0.0, 52);
+    let mut without = start.clone();
+    let err = refine_reconstruction(&mut without, &scene.graph, &GlobalRefinementOptions::default()).unwrap_err();
+    assert!(matches!(err, RefinementError::NothingTriangulated { .. }), "{err}");
+
+    let ids = start.registered_image_ids();
+    let mut virtual_tracks = exact_virtual_tracks(&scene.truth, 400, 53, |rng| {
+        let first = rng.random_range(0..ids.len() - 2);
+        ids[first..first + 3].to_vec()
+    });
+    let mut rec = start.clone();
+    let summary = refine_reconstruction_with_virtual(
+        &mut rec,
+        &scene.graph,
+        &mut virtual_tracks,
+        &GlobalRefinementOptions::default(),
+    )
+    .unwrap();
+    assert!(rec.points3d.is_empty());
+    assert_eq!(rec.registered_image_ids(), ids);
+    let (_, _, before) = pose_errors(&scene.truth, &start);
+    let (_, _, after) = pose_errors(&scene.truth, &rec);
+    assert!(after < 1e-4 && after < before / 100.0, "relative rotation error {before}° → {after}°");
+    assert_eq!(summary.num_virtual_tracks, 400);
 }

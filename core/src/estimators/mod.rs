@@ -35,7 +35,7 @@ pub use intrinsics_averaging::{average_intrinsics, AveragedIntrinsics, Intrinsic
 pub use motion_averaging::{merge_stars, MergeOptions, MergeResult, MergedComponent};
 pub use rotation_averaging::{average_rotations, RelativeRotation, RotationAveragingOptions, RotationAveragingResult};
 pub use similarity_averaging::{
-    average_similarities, ScaledBaseline, SimilarityAveragingOptions, SimilarityAveragingResult,
+    average_similarities, ScaledBaseline, SimilarityAveragingOptions, SimilarityAveragingResult, StarScaleInit,
 };
 pub use star::{LocalStar, StarImage, StarSet, StarView};
 pub use star_simulation::{simulate_stars, SimulatedStars, StarSimulationOptions};

@@ -29,6 +29,10 @@
 //!    and a light link). The reference's reverse-edge ratio is the special case `k = a`.
 //!    The maximum spanning forest is walked from the gauge star (`s = 1`); stars it does not
 //!    reach keep `s = 1`.
+//!
+//!    With [`StarScaleInit::Unit`] (the similarity solve's default) step 1 is skipped: every star
+//!    starts at `s = 1` in the solve's normalised units (see the reasons in
+//!    [`super::similarity_averaging`]).
 //! 2. **Image tree.** Every baseline `s_l (c_j − c_i)` of star `l` gives `c_j − c_i` once
 //!    `s_l` is known; the maximum spanning forest of the overlap weights (baselines of stars
 //!    not reached in step 1 weigh 1 % of theirs) is walked from the gauge star's centre
@@ -150,13 +154,37 @@ pub struct SimilarityInit {
     pub scale_known: Vec<bool>,
 }
 
-/// Star scales then centres by maximum spanning trees; `gauge_star` gets `s = 1` and its centre
-/// `c = 0`. `baselines[k].baseline` must be in world orientation (star units).
+/// Where the star scales of [`similarity_initialization`] come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StarScaleInit {
+    /// The star tree (step 1 of the module docs).
+    Tree,
+    /// `s = 1` for every star: with baselines divided by each star's median length (the
+    /// similarity solve's normalisation) this says that every star's median baseline has the same
+    /// world length. Its error is local (how much the stars' extents differ) where the tree's is a
+    /// walk that grows with the distance from the gauge star.
+    Unit,
+}
+
+impl std::str::FromStr for StarScaleInit {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "unit" => Ok(Self::Unit),
+            "tree" => Ok(Self::Tree),
+            other => Err(format!("unknown star scale initialisation '{other}' (unit, tree)")),
+        }
+    }
+}
+
+/// Star scales (by `scales_from`) then centres by the image tree; `gauge_star` gets `s = 1` and
+/// its centre `c = 0`. `baselines[k].baseline` must be in world orientation (star units).
 pub fn similarity_initialization(
     num_nodes: usize,
     num_stars: usize,
     baselines: &[ScaledBaseline],
     gauge_star: usize,
+    scales_from: StarScaleInit,
 ) -> SimilarityInit {
     // Star-local positions (centre at 0), sorted by node; and each star's centre.
     let mut pos: Vec<Vec<(usize, Vector3<f64>)>> = vec![Vec::new(); num_stars];
@@ -176,11 +204,53 @@ pub fn similarity_initialization(
         pos[l].sort_by_key(|p| p.0);
         pos[l].dedup_by_key(|p| p.0);
     }
+    let (scales, scale_known) = match scales_from {
+        StarScaleInit::Tree => star_tree_scales(num_stars, &pos, &stars_of_center, &edge_weight, gauge_star),
+        StarScaleInit::Unit => (vec![1.0; num_stars], vec![true; num_stars]),
+    };
+
+    // 2. Image tree.
+    let wedges: Vec<WeightedEdge> = baselines
+        .iter()
+        .enumerate()
+        .filter(|(_, b)| b.weight > 0.0 && b.i != b.j)
+        .map(|(k, b)| WeightedEdge {
+            a: b.i,
+            b: b.j,
+            weight: b.weight * if scale_known[b.star] { 1.0 } else { 0.01 },
+            id: k,
+        })
+        .collect();
+    let tree = maximum_spanning_forest(num_nodes, &wedges);
+    let adj = forest_adjacency(num_nodes, &wedges, &tree);
+    let mut centers = vec![Vector3::zeros(); num_nodes];
+    let mut placed = vec![false; num_nodes];
+    if let Some(root) = center.get(gauge_star).copied().flatten() {
+        for (v, parent) in bfs_tree_order(&adj, root) {
+            placed[v] = true;
+            if let Some((u, id)) = parent {
+                let b = &baselines[id];
+                let d = b.baseline / scales[b.star];
+                centers[v] = if b.i == u { centers[u] + d } else { centers[u] - d };
+            }
+        }
+    }
+    SimilarityInit { centers, scales, placed, scale_known }
+}
+
+/// Step 1 of the module docs: star scales by the maximum spanning forest of the star links,
+/// walked from `gauge_star`; stars it does not reach keep `s = 1` and are flagged.
+fn star_tree_scales(
+    num_stars: usize,
+    pos: &[Vec<(usize, Vector3<f64>)>],
+    stars_of_center: &[Vec<usize>],
+    edge_weight: &[Vec<(usize, f64)>],
+    gauge_star: usize,
+) -> (Vec<f64>, Vec<bool>) {
     let lookup = |l: usize, node: usize| -> Option<Vector3<f64>> {
         pos[l].binary_search_by_key(&node, |p| p.0).ok().map(|k| pos[l][k].1)
     };
 
-    // 1. Star tree.
     let mut links: Vec<WeightedEdge> = Vec::new();
     let mut link_ratio: Vec<f64> = Vec::new(); // s_b / s_a for link (a, b)
     for a in 0..num_stars {
@@ -244,33 +314,7 @@ pub fn similarity_initialization(
         }
     }
 
-    // 2. Image tree.
-    let wedges: Vec<WeightedEdge> = baselines
-        .iter()
-        .enumerate()
-        .filter(|(_, b)| b.weight > 0.0 && b.i != b.j)
-        .map(|(k, b)| WeightedEdge {
-            a: b.i,
-            b: b.j,
-            weight: b.weight * if scale_known[b.star] { 1.0 } else { 0.01 },
-            id: k,
-        })
-        .collect();
-    let tree = maximum_spanning_forest(num_nodes, &wedges);
-    let adj = forest_adjacency(num_nodes, &wedges, &tree);
-    let mut centers = vec![Vector3::zeros(); num_nodes];
-    let mut placed = vec![false; num_nodes];
-    if let Some(root) = center.get(gauge_star).copied().flatten() {
-        for (v, parent) in bfs_tree_order(&adj, root) {
-            placed[v] = true;
-            if let Some((u, id)) = parent {
-                let b = &baselines[id];
-                let d = b.baseline / scales[b.star];
-                centers[v] = if b.i == u { centers[u] + d } else { centers[u] - d };
-            }
-        }
-    }
-    SimilarityInit { centers, scales, placed, scale_known }
+    (scales, scale_known)
 }
 
 #[cfg(test)]
@@ -310,7 +354,7 @@ mod tests {
                 baselines.push(ScaledBaseline { star: l, i: *i, j, baseline: (c[j] - c[*i]) * s[l], weight: 1.0 });
             }
         }
-        let init = similarity_initialization(4, 3, &baselines, 0);
+        let init = similarity_initialization(4, 3, &baselines, 0, StarScaleInit::Tree);
         assert!(init.placed.iter().all(|&p| p) && init.scale_known.iter().all(|&p| p));
         for l in 0..3 {
             assert!((init.scales[l] / init.scales[0] - s[l] / s[0]).abs() < 1e-12, "scale {l}");

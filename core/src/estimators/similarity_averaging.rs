@@ -25,7 +25,19 @@
 //! * Gauge per component: the star with the most edges (ties: lowest index) keeps `s = 1` in its
 //!   original units (paper: `s_0 = 1`), and its centre image keeps the initial centre `0`.
 //!   Global units are therefore that star's units.
-//! * Initialisation: [`super::mst::similarity_initialization`].
+//! * Initialisation ([`super::mst::similarity_initialization`]): unit star scales (every star's
+//!   median baseline the same world length) and centres from the image tree, by default; the
+//!   paper's star tree ([`StarScaleInit::Tree`]) on request. Why not the tree: it chains one
+//!   measured scale ratio after another, and each ratio is biased (a member's position carries
+//!   the backend's noise, its star's centre does not, and a noisier distance is longer on
+//!   average), so its log-scale error grows with the distance from the gauge star. On the
+//!   10,000-image street (`pi3-like`, seed 0) it walked to 10⁻⁵ of the gauge star's scale over
+//!   3,000 stars; the solve cannot undo such a drift (it costs almost nothing locally), and the
+//!   scale bound then split the corridor into 29 models. From unit scales it is one model on
+//!   seeds 0, 1 and 2, with camera distances within 0.77–1.19× of the truth's (10th–90th
+//!   percentile over random pairs; bench/synthetic/README.md). The unit start's error is local
+//!   (how much the stars' extents differ), which the solve corrects. Comparing the two minima by
+//!   their robust cost does not pick the right one: on seed 2 the drifted minimum is the lower.
 //! * Solver: Levenberg–Marquardt with IRLS weights `o ρ'(‖r‖²)` (Triggs et al.'s first-order
 //!   correction), steps accepted only when the robust cost decreases; the normal equations
 //!   (3 unknowns per centre, 1 per star) are solved by [`super::sparse_spd`]. Scales are kept
@@ -51,6 +63,7 @@ use nalgebra::Vector3;
 
 use super::graph::{PartGroups, UnionFind};
 use super::mst::similarity_initialization;
+pub use super::mst::StarScaleInit;
 use super::sparse_spd::{SpdPattern, SpdSolver, SpdSolverOptions};
 use super::EstimatorError;
 use crate::optim::loss::{BuiltinLoss, LossKind};
@@ -82,6 +95,8 @@ pub struct SimilarityAveragingOptions {
     /// ρ on the squared normalised residual. Default Huber(0.05).
     pub loss: BuiltinLoss,
     pub formulation: Formulation,
+    /// Where the first solve's star scales come from (default [`StarScaleInit::Unit`]).
+    pub initialization: StarScaleInit,
     /// Divide each star's baselines by their median length first (default true).
     pub normalize_stars: bool,
     /// Most LM iterations per solve. Default 100.
@@ -100,6 +115,7 @@ impl Default for SimilarityAveragingOptions {
         Self {
             loss: BuiltinLoss { kind: LossKind::Huber, scale: 0.05 },
             formulation: Formulation::Scaled,
+            initialization: StarScaleInit::Unit,
             normalize_stars: true,
             max_iterations: 100,
             function_tolerance: 1e-10,
@@ -209,7 +225,8 @@ pub fn average_similarities(
             dropped.extend(nodes);
             continue;
         }
-        let (sol, iters) = solve_component(num_nodes, num_stars, &comp_edges, None, options)?;
+        let (sol, iters, _) =
+            solve_component(num_nodes, num_stars, &comp_edges, Start::Init(options.initialization), options)?;
         result.iterations += iters;
         let (keep, removed): (Vec<Edge>, Vec<Edge>) =
             comp_edges.iter().partition(|e| !filter || sol.relative_residual(e, options.formulation) <= thr);
@@ -230,7 +247,7 @@ pub fn average_similarities(
                 dropped.extend(part_nodes);
                 continue;
             }
-            let (psol, iters) = solve_component(num_nodes, num_stars, &part, Some(&sol), options)?;
+            let (psol, iters, _) = solve_component(num_nodes, num_stars, &part, Start::Warm(&sol), options)?;
             result.iterations += iters;
             for &v in &part_nodes {
                 joint.c[v] = psol.c[v];
@@ -253,7 +270,7 @@ pub fn average_similarities(
                 continue;
             }
             group_edges.extend(links);
-            let (gsol, iters) = solve_component(num_nodes, num_stars, &group_edges, Some(&joint), options)?;
+            let (gsol, iters, _) = solve_component(num_nodes, num_stars, &group_edges, Start::Warm(&joint), options)?;
             result.iterations += iters;
             output(&group_edges, &gsol, &mut result);
         }
@@ -452,14 +469,21 @@ fn robust_cost(sol: &Solution, edges: &[Edge], options: &SimilarityAveragingOpti
     edges.iter().map(|e| e.o * options.loss.rho(sol.residual(e, options.formulation).norm_squared())[0]).sum()
 }
 
-/// LM–IRLS on one connected component. Returns the solution and the iterations run.
+/// Where an LM solve starts.
+enum Start<'a> {
+    Warm(&'a Solution),
+    Init(StarScaleInit),
+}
+
+/// LM–IRLS on one connected component. Returns the solution, the iterations run and its robust
+/// cost.
 fn solve_component(
     num_nodes: usize,
     num_stars: usize,
     edges: &[Edge],
-    warm: Option<&Solution>,
+    start: Start<'_>,
     options: &SimilarityAveragingOptions,
-) -> Result<(Solution, usize), EstimatorError> {
+) -> Result<(Solution, usize, f64), EstimatorError> {
     let f = options.formulation;
     // Gauge star: most edges, ties lowest index.
     let mut count = vec![0usize; num_stars];
@@ -469,14 +493,14 @@ fn solve_component(
     let gauge = (0..num_stars).max_by(|&a, &b| count[a].cmp(&count[b]).then(b.cmp(&a))).unwrap_or(0);
     let root = edges.iter().find(|e| e.l == gauge).map(|e| e.i).unwrap_or(edges[0].i);
 
-    let mut sol = match warm {
-        Some(w) => Solution { c: w.c.clone(), sigma: w.sigma.clone(), gauge_star: gauge, formulation: f },
-        None => {
+    let mut sol = match start {
+        Start::Warm(w) => Solution { c: w.c.clone(), sigma: w.sigma.clone(), gauge_star: gauge, formulation: f },
+        Start::Init(scales_from) => {
             let init_baselines: Vec<ScaledBaseline> = edges
                 .iter()
                 .map(|e| ScaledBaseline { star: e.l, i: e.i, j: e.j, baseline: e.b, weight: e.o })
                 .collect();
-            let init = similarity_initialization(num_nodes, num_stars, &init_baselines, gauge);
+            let init = similarity_initialization(num_nodes, num_stars, &init_baselines, gauge, scales_from);
             let sigma: Vec<f64> = match f {
                 Formulation::Scaled => init.scales.clone(),
                 Formulation::Convex => init.scales.iter().map(|s| 1.0 / s).collect(),
@@ -634,7 +658,7 @@ fn solve_component(
             break;
         }
     }
-    Ok((sol, iters))
+    Ok((sol, iters, cost))
 }
 
 #[cfg(test)]
@@ -795,5 +819,67 @@ mod tests {
         assert_eq!(res.components.len(), 2);
         assert_eq!(res.dropped_nodes, vec![40, 41]);
         assert!(res.components.iter().all(|c| c.nodes.len() == 16));
+    }
+
+    /// Spread of estimated / true camera distance (10th and 90th percentile over its median) on
+    /// random pairs of `comp`.
+    fn distance_spread(c: &[Vector3<f64>], comp: &SimilarityComponent, rng: &mut ChaCha8Rng) -> (f64, f64) {
+        let n = comp.nodes.len();
+        let mut r: Vec<f64> = (0..20_000)
+            .filter_map(|_| {
+                let (a, b) = (rng.random_range(0..n), rng.random_range(0..n));
+                let d = (c[comp.nodes[a]] - c[comp.nodes[b]]).norm();
+                (a != b && d > 0.0).then(|| (comp.centers[a] - comp.centers[b]).norm() / d)
+            })
+            .collect();
+        r.sort_by(|a, b| a.total_cmp(b));
+        let q = |f: f64| r[((r.len() - 1) as f64 * f) as usize];
+        (q(0.1) / q(0.5), q(0.9) / q(0.5))
+    }
+
+    #[test]
+    fn a_long_corridor_keeps_its_scale_from_unit_star_scales() {
+        // 2,000 cameras 1 m apart along a wiggling corridor; star k holds k − 2 … k + 6 (a camera
+        // sees more of the ones ahead), with the pi3-like backend's member noise (direction 1.5°,
+        // length × (1 + 5 % N)) and a random scale per star. The star tree's ratios are biased by
+        // the member noise and walk off along the corridor; unit scales do not.
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let n: usize = 2000;
+        let c: Vec<Vector3<f64>> =
+            (0..n).map(|k| Vector3::new(k as f64, 3.0 * (k as f64 / 150.0).sin(), 0.1 * rng.random::<f64>())).collect();
+        let noise = crate::estimators::star_simulation::PoseNoise {
+            direction_noise_deg: 1.5,
+            baseline_noise_rel: 0.05,
+            ..Default::default()
+        };
+        let mut baselines = Vec::new();
+        for i in 0..n {
+            let s = (0.5 + rng.random::<f64>()) * 3.0;
+            for j in i.saturating_sub(2)..(i + 7).min(n) {
+                if j == i {
+                    continue;
+                }
+                let (_, p) = crate::estimators::star_simulation::perturb_member_pose(
+                    &mut rng,
+                    nalgebra::UnitQuaternion::identity(),
+                    c[j] - c[i],
+                    &noise,
+                );
+                let weight = if j > i { 1.0 } else { 0.5 };
+                baselines.push(ScaledBaseline { star: i, i, j, baseline: p * s, weight });
+            }
+        }
+        let solve = |init: StarScaleInit, rng: &mut ChaCha8Rng| {
+            let options = SimilarityAveragingOptions { initialization: init, ..Default::default() };
+            let res = average_similarities(n, n, &baselines, &options).unwrap();
+            (res.components.len(), res.components[0].nodes.len(), distance_spread(&c, &res.components[0], rng))
+        };
+        let (parts, size, (lo, hi)) = solve(StarScaleInit::Unit, &mut rng);
+        assert_eq!((parts, size), (1, n));
+        // Measured: 0.88–1.24 (the random walk that the per-star noise leaves).
+        assert!(lo > 0.75 && hi < 1.33, "unit scales: distances {lo:.3}–{hi:.3} × the truth's");
+        // Measured: 0.003–52.
+        let (_, _, (lo, hi)) = solve(StarScaleInit::Tree, &mut rng);
+        assert!(lo < 0.1 || hi > 10.0, "the star tree was expected to drift here: {lo:.3}–{hi:.3}");
     }
 }

@@ -81,7 +81,9 @@ pub enum Gauge {
 pub enum LinearSolverSelection {
     /// COLMAP's rule on the number of images (see [`BundleAdjustmentOptions`]), except that a
     /// sparse choice whose Cholesky factor would be nearly full is solved dense
-    /// ([`crate::optim::lm::SolverOptions::dense_fill_switch`]).
+    /// ([`crate::optim::lm::SolverOptions::dense_fill_switch`]) and an iterative choice whose
+    /// factor would be small is solved sparse
+    /// ([`crate::optim::lm::SolverOptions::sparse_switch_max_factor_entries`]).
     Auto,
     Dense,
     Sparse,

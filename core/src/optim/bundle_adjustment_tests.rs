@@ -272,6 +272,26 @@ fn auto_solves_a_nearly_full_reduced_system_dense() {
 }
 
 #[test]
+fn auto_solves_a_thin_graph_sparse_beyond_colmaps_image_limit() {
+    // Chain-like visibility (each point in 3 consecutive images) with COLMAP's image limit for
+    // the sparse solver set below the 60 images: COLMAP's rule says PCG, the factor is small, so
+    // the automatic choice is the sparse direct solver; with the switch off it stays PCG.
+    let gt = synthetic_scene(CameraModelId::SimplePinhole, 60, 120, false, 8);
+    let mut chain = gt.clone();
+    perturb(&mut chain, 9, 0.002, 0.01, 0.01, false);
+    keep_window_observations(&mut chain, 3);
+    chain.check_consistency().unwrap();
+    let mut o = opts(2);
+    o.solver.max_num_iterations = 3;
+    o.max_num_images_direct_sparse_solver = 40;
+    let s = bundle_adjust(&mut chain.clone(), &o).unwrap();
+    assert_eq!(s.linear_solver, Some(LinearSolverKind::SparseSchur));
+    o.solver.sparse_switch_max_factor_entries = 0;
+    let s = bundle_adjust(&mut chain.clone(), &o).unwrap();
+    assert_eq!(s.linear_solver, Some(LinearSolverKind::IterativeSchur));
+}
+
+#[test]
 fn robust_loss_downweights_outliers() {
     let gt = synthetic_scene(CameraModelId::SimplePinhole, 8, 60, true, 21);
     let mut start = gt.clone();

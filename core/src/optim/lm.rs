@@ -85,6 +85,14 @@ pub struct SolverOptions {
     /// a factor is dense work with sparse bookkeeping: the dense path needs less memory and time
     /// (1,000 images / 100k points: 1.2 GB instead of 2.9 GB peak, see docs/benchmarks.md).
     pub dense_fill_switch: f64,
+    /// Automatic choices only: an iterative Schur choice (COLMAP's rule for more than 1,000
+    /// images) is solved by the sparse direct solver instead when the AMD-ordered Cholesky
+    /// factor of the reduced camera matrix would hold at most this many values (estimated on
+    /// the block pattern: block entries × the mean block size squared). Why: PCG converges
+    /// slowly on long, thin camera graphs (a street, a corridor: the error travels one
+    /// neighbourhood per iteration), whose factor stays small. Default 50 M values (400 MB);
+    /// 0 disables.
+    pub sparse_switch_max_factor_entries: usize,
     /// Dense Schur with at least this many unknowns: assemble and factor the reduced matrix in
     /// f32 and refine the solution in f64 to a relative residual of 1e-10, falling back to the
     /// f64 factorization when that fails. Default 2,000 (below, f64 is cheap); `usize::MAX`
@@ -95,6 +103,18 @@ pub struct SolverOptions {
 /// Largest reduced camera system that the fill rule moves to the dense solver (its `n²` f64
 /// buffer is then at most 1.25 GB).
 pub const MAX_DENSE_SWITCH_UNKNOWNS: usize = 12_500;
+
+/// Values of the reduced camera matrix's Cholesky factor, from the block pattern's fill
+/// ([`block_factor_fill`]) and the mean F-block size.
+fn estimated_factor_entries(st: &SchurStructure) -> Result<f64, String> {
+    let nfb = st.num_f_blocks();
+    if nfb == 0 {
+        return Ok(0.0);
+    }
+    let blocks = block_factor_fill(st)? * (nfb * (nfb + 1) / 2) as f64;
+    let mean = st.n_f as f64 / nfb as f64;
+    Ok(blocks * mean * mean)
+}
 
 impl Default for SolverOptions {
     /// Ceres' defaults: tolerances 1e-6 / 1e-10 / 1e-8, 50 iterations, radius 1e4.
@@ -118,6 +138,7 @@ impl Default for SolverOptions {
             eta: 1e-1,
             dense_gemm_min_density: 0.05,
             dense_fill_switch: 0.5,
+            sparse_switch_max_factor_entries: 50_000_000,
             dense_mixed_precision_min_unknowns: 2_000,
         }
     }
@@ -257,6 +278,16 @@ pub fn solve(problem: &mut Problem, options: &SolverOptions) -> Result<SolverSum
             };
             (k, true)
         }
+    };
+    let kind = if automatic
+        && kind == LinearSolverKind::IterativeSchur
+        && options.sparse_switch_max_factor_entries > 0
+        && estimated_factor_entries(&st).map_err(SolveError::LinearSolver)?
+            <= options.sparse_switch_max_factor_entries as f64
+    {
+        LinearSolverKind::SparseSchur
+    } else {
+        kind
     };
     let kind = if automatic
         && kind == LinearSolverKind::SparseSchur

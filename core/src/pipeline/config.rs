@@ -297,6 +297,7 @@ pub struct MotionAveragingConfig {
     pub similarity_loss_scale: f64,
     pub min_triangulation_angle_deg: f64,
     pub min_overlap: f64,
+    pub star_scale_init: String,
 }
 
 impl Default for MotionAveragingConfig {
@@ -309,6 +310,7 @@ impl Default for MotionAveragingConfig {
             similarity_loss_scale: 0.01,
             min_triangulation_angle_deg: 1.0,
             min_overlap: 0.0,
+            star_scale_init: "unit".into(),
         }
     }
 }
@@ -524,6 +526,7 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("motion_averaging", "similarity_loss", "Robust loss of similarity averaging (paper eq. 9)."),
     ("motion_averaging", "similarity_loss_scale", "Scale of the similarity loss."),
     ("motion_averaging", "min_triangulation_angle_deg", "Edges whose median triangulation angle is below this are skipped in similarity averaging."),
+    ("motion_averaging", "star_scale_init", "Where similarity averaging's star scales start: unit (every star's median baseline the same length; default) or tree (the paper's maximum spanning tree of measured scale ratios, which drifts along long corridors)."),
     ("motion_averaging", "min_overlap", "Star edges with a smaller overlap are dropped unless the graph needs them to stay connected (the paper's filter; an overlap-0 edge it needs is revived at 0.01). 0: off, every edge keeps its weight (the reference's behaviour)."),
     ("bundle_adjustment", "", "Augmented bundle adjustment (paper Sec. 3.4)."),
     ("bundle_adjustment", "loss", "Robust loss of real (SIFT / deep) observations: a built-in or a loaded plugin's name."),

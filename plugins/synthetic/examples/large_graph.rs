@@ -4,19 +4,24 @@
 //!
 //! ```text
 //! cargo run -p gluemap-synthetic --profile bench-fast --example large_graph -- \
-//!     [--kind street] [--images 10000] [--neighbors 25] [--preset pi3-like] [--seed 0] [--depth-samples 20]
+//!     [--kind street] [--images 10000] [--neighbors 25] [--preset pi3-like] [--seed 0] [--depth-samples 20] \
+//!     [--similarity-init unit|tree] [--augmented-ba DEPTH_SIDE_PX]
 //! ```
 //!
-//! Prints the time of each step, the peak resident memory (VmHWM), the rotation error of the
-//! merged model (relative rotations of all star edges and of 100,000 random pairs against GT)
-//! and the time of on-demand depth maps at 128 pixels.
+//! Prints the time of each step, the peak resident memory (VmHWM), the errors of the merged model
+//! (relative rotations of all star edges and of 100,000 random pairs against GT, and its scale
+//! drift: estimated over true camera distance) and the time of on-demand depth maps at 128
+//! pixels. With `--augmented-ba N` it then runs the hybrid half as the pipeline does, with star
+//! depth at `N` pixels: depth covisibility, virtual points, motion averaging, virtual tracks and
+//! the augmented bundle adjustment ([`augmented_ba`]), with their times, memory and errors.
 
 use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Instant;
 
-use gluemap_core::estimators::{merge_stars, MergeOptions};
-use gluemap_core::scene::{ImageId, Rigid3};
+use gluemap_core::estimators::{merge_stars, MergeOptions, StarScaleInit};
+use gluemap_core::pipeline::stages::Star;
+use gluemap_core::scene::{ImageId, Reconstruction, Rigid3};
 use gluemap_synth::{build_scene, SceneKind, SceneOptions};
 use gluemap_synthetic::{
     AnalyticSource, GroundTruthSource, Preset, SimulatedStar, SyntheticBackend, SyntheticBackendOptions,
@@ -50,6 +55,9 @@ fn main() {
     let mut preset = Preset::Pi3Like;
     let mut seed = 0u64;
     let mut depth_samples = 20usize;
+    let mut similarity_init = StarScaleInit::Unit;
+    let mut augmented_ba_depth_side = 0u32;
+    let mut similarity_iterations = MergeOptions::default().similarity.max_iterations;
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
         let v = it.next().unwrap_or_else(|| {
@@ -69,11 +77,24 @@ fn main() {
             "--depth-samples" => {
                 depth_samples = v.parse().unwrap_or_else(|e: std::num::ParseIntError| bad(e.to_string()))
             }
+            "--similarity-iterations" => {
+                similarity_iterations = v.parse().unwrap_or_else(|e: std::num::ParseIntError| bad(e.to_string()))
+            }
+            "--augmented-ba" => {
+                augmented_ba_depth_side = v.parse().unwrap_or_else(|e: std::num::ParseIntError| bad(e.to_string()))
+            }
+            "--similarity-init" => {
+                similarity_init = match v.as_str() {
+                    "tree" => StarScaleInit::Tree,
+                    "unit" => StarScaleInit::Unit,
+                    _ => bad("expected tree or unit".into()),
+                }
+            }
             _ => bad("unknown argument".into()),
         }
     }
     println!(
-        "{kind}, {images} images, ≤ {neighbors} neighbours per star, preset {preset}, seed {seed}, {} threads",
+        "{kind}, {images} images, ≤ {neighbors} neighbours per star, preset {preset}, seed {seed}, similarity initialisation {similarity_init:?}, {} threads",
         rayon::current_num_threads()
     );
 
@@ -101,7 +122,10 @@ fn main() {
 
     let t = Instant::now();
     let set = backend.to_star_set(&sims);
-    let merged = merge_stars(&set, &MergeOptions::default()).expect("merge");
+    let mut merge_options = MergeOptions::default();
+    merge_options.similarity.initialization = similarity_init;
+    merge_options.similarity.max_iterations = similarity_iterations;
+    let merged = merge_stars(&set, &merge_options).expect("merge");
     let t_merge = t.elapsed().as_secs_f64();
     let rss = peak_rss_mib();
 
@@ -116,35 +140,15 @@ fn main() {
         *reasons.entry(r.describe()).or_insert(0) += 1;
     }
     println!(
-        "merge: {} edges, {} rotation outliers, {} triangulation-gated, {} similarity outliers; dropped: {:?}",
-        st.num_edges, st.rotation_outliers, st.triangulation_gated, st.similarity_outliers, reasons
+        "merge: {} edges, {} rotation outliers, {} triangulation-gated, {} similarity outliers, {} similarity iterations; dropped: {:?}",
+        st.num_edges, st.rotation_outliers, st.triangulation_gated, st.similarity_outliers, st.similarity_iterations, reasons
     );
 
-    // Rotation error of the largest component: relative rotations against GT.
     let gt = source.reconstruction();
     let Some(comp) = merged.components.first() else {
         println!("no component");
         return;
     };
-    let rec = &comp.reconstruction;
-    let reg: Vec<ImageId> = rec.registered_image_ids();
-    let est: HashMap<ImageId, Rigid3> = reg.iter().filter_map(|&i| rec.cam_from_world(i).map(|p| (i, p))).collect();
-    let rel_err = |a: ImageId, b: ImageId| -> Option<f64> {
-        let (ea, eb) = (est.get(&a)?, est.get(&b)?);
-        let (ga, gb) = (gt.cam_from_world(a)?, gt.cam_from_world(b)?);
-        Some((eb.rotation * ea.rotation.inverse()).angle_to(&(gb.rotation * ga.rotation.inverse())).to_degrees())
-    };
-    let mut edge_err: Vec<f64> = stars
-        .iter()
-        .flat_map(|s| s.members[1..].iter().filter_map(|&m| rel_err(s.members[0], m)).collect::<Vec<_>>())
-        .collect();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut pair_err: Vec<f64> = (0..100_000)
-        .filter_map(|_| {
-            let (a, b) = (reg[rng.random_range(0..reg.len())], reg[rng.random_range(0..reg.len())]);
-            (a != b).then(|| rel_err(a, b)).flatten()
-        })
-        .collect();
     // The input: the backend's own relative rotations on the star edges.
     let mut input_err: Vec<f64> = sims
         .iter()
@@ -164,26 +168,23 @@ fn main() {
         .collect();
     println!(
         "largest component: {} / {} images ({} components, {} dropped)",
-        reg.len(),
+        comp.reconstruction.registered_image_ids().len(),
         gt.registered_image_ids().len(),
         merged.components.len(),
         merged.dropped_images.len()
     );
     println!(
-        "rotation error (deg), median / 90th pct: input star edges {:.3} / {:.3} | merged, star edges {:.3} / {:.3} | merged, 100k random pairs {:.3} / {:.3}",
+        "input star edges: rotation error median / 90th pct {:.3} / {:.3} deg",
         percentile(&mut input_err, 0.5),
-        percentile(&mut input_err, 0.9),
-        percentile(&mut edge_err, 0.5),
-        percentile(&mut edge_err, 0.9),
-        percentile(&mut pair_err, 0.5),
-        percentile(&mut pair_err, 0.9)
+        percentile(&mut input_err, 0.9)
     );
+    print_model_errors("merged", &comp.reconstruction, gt, &stars, seed);
 
     // Analytic depth on demand (128-pixel maps) for a few members.
     let mut o = *backend.options();
     o.depth_max_side = 128;
     let t = Instant::now();
-    let with_depth = SyntheticBackend::new(source, o).expect("backend");
+    let with_depth = SyntheticBackend::new(source.clone(), o).expect("backend");
     let t_rebuild = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let mut pixels = 0;
@@ -196,4 +197,167 @@ fn main() {
         "on-demand depth: {depth_samples} member maps at 128 px in {t_depth:.3} s ({:.1} ms each, {pixels} valid pixels; backend rebuild {t_rebuild:.2} s)",
         1000.0 * t_depth / depth_samples.max(1) as f64
     );
+    drop((sims, set, merged, with_depth));
+
+    if augmented_ba_depth_side > 0 {
+        let mut o = *backend.options();
+        o.depth_max_side = augmented_ba_depth_side;
+        let backend = SyntheticBackend::new(source.clone(), o).expect("backend");
+        augmented_ba(&backend, &stars, similarity_init, seed);
+    }
+}
+
+/// Errors of `rec` against `gt`: relative rotations of all star edges and of 100,000 random pairs,
+/// and the scale drift (estimated over true camera distance, relative to that ratio's median: a
+/// model without drift has every ratio near 1).
+fn print_model_errors(label: &str, rec: &Reconstruction, gt: &Reconstruction, stars: &[Star], seed: u64) {
+    let reg: Vec<ImageId> = rec.registered_image_ids();
+    if reg.len() < 2 {
+        println!("{label}: {} registered images", reg.len());
+        return;
+    }
+    let est: HashMap<ImageId, Rigid3> = reg.iter().filter_map(|&i| rec.cam_from_world(i).map(|p| (i, p))).collect();
+    let rel_err = |a: ImageId, b: ImageId| -> Option<f64> {
+        let (ea, eb) = (est.get(&a)?, est.get(&b)?);
+        let (ga, gb) = (gt.cam_from_world(a)?, gt.cam_from_world(b)?);
+        Some((eb.rotation * ea.rotation.inverse()).angle_to(&(gb.rotation * ga.rotation.inverse())).to_degrees())
+    };
+    let dist_ratio = |a: ImageId, b: ImageId| -> Option<f64> {
+        let (ea, eb) = (est.get(&a)?, est.get(&b)?);
+        let (ga, gb) = (gt.cam_from_world(a)?, gt.cam_from_world(b)?);
+        let d = (gb.center() - ga.center()).norm();
+        (d > 0.0).then(|| (eb.center() - ea.center()).norm() / d)
+    };
+    let on_edges = |f: &dyn Fn(ImageId, ImageId) -> Option<f64>| -> Vec<f64> {
+        stars
+            .iter()
+            .flat_map(|s| s.members[1..].iter().filter_map(|&m| f(s.members[0], m)).collect::<Vec<_>>())
+            .collect()
+    };
+    let on_pairs = |f: &dyn Fn(ImageId, ImageId) -> Option<f64>, rng: &mut ChaCha8Rng| -> Vec<f64> {
+        (0..100_000)
+            .filter_map(|_| {
+                let (a, b) = (reg[rng.random_range(0..reg.len())], reg[rng.random_range(0..reg.len())]);
+                (a != b).then(|| f(a, b)).flatten()
+            })
+            .collect()
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (mut edge_err, mut pair_err) = (on_edges(&rel_err), on_pairs(&rel_err, &mut rng));
+    let (mut edge_ratio, mut pair_ratio) = (on_edges(&dist_ratio), on_pairs(&dist_ratio, &mut rng));
+    let spread = |v: &mut Vec<f64>| -> (f64, f64) {
+        let m = percentile(v, 0.5);
+        (percentile(v, 0.1) / m, percentile(v, 0.9) / m)
+    };
+    let ((e10, e90), (p10, p90)) = (spread(&mut edge_ratio), spread(&mut pair_ratio));
+    println!(
+        "{label}: rotation error (deg), median / 90th pct: star edges {:.3} / {:.3} | 100k random pairs {:.3} / {:.3}",
+        percentile(&mut edge_err, 0.5),
+        percentile(&mut edge_err, 0.9),
+        percentile(&mut pair_err, 0.5),
+        percentile(&mut pair_err, 0.9)
+    );
+    println!(
+        "{label}: scale drift (estimated / true distance over its median), 10th / 90th pct: star edges {e10:.3} / {e90:.3} | 100k random pairs {p10:.3} / {p90:.3}"
+    );
+}
+
+/// The hybrid half at scale (issue #12): the pipeline's own steps on the simulated stars, as
+/// `gluemap --config` runs them with `[local] backend = "synthetic"` and `[tracks] use =
+/// ["virtual"]` (no images, so no SIFT and no deep tracks): each star simulated with depth, then
+/// depth covisibility and virtual points (`process_star_depth`; the depth maps dropped), motion
+/// averaging (`merge_stars`), virtual tracks and the augmented bundle adjustment with its outer
+/// refinement rounds (`refine_components`, default `[bundle_adjustment]`).
+fn augmented_ba(backend: &SyntheticBackend, stars: &[Star], similarity_init: StarScaleInit, seed: u64) {
+    use gluemap_core::pipeline::config::PipelineConfig;
+    use gluemap_core::scene::{CorrespondenceGraph, GraphImage};
+    use gluemap_pipeline::progress::Progress;
+    use gluemap_pipeline::refinement::{refine_components, star_scales_by_center, virtual_tracks_of_components};
+    use gluemap_pipeline::star_depth::{process_star_depth, LocalStarResult};
+
+    let gt = backend.source().reconstruction();
+    let mut graph = CorrespondenceGraph { cameras: gt.cameras.clone(), ..Default::default() };
+    for (&id, im) in &gt.images {
+        graph.images.insert(
+            id,
+            GraphImage { image_id: id, name: im.name.clone(), camera_id: im.camera_id, keypoints: Vec::new() },
+        );
+    }
+    let mut cfg = PipelineConfig::default();
+    cfg.tracks.use_tracks = vec!["virtual".into()];
+    cfg.run.seed = seed;
+    let t_all = Instant::now();
+
+    let t = Instant::now();
+    let results: Vec<(SimulatedStar, LocalStarResult)> = stars
+        .par_iter()
+        .map(|s| {
+            let mut sim = backend.simulate_with(s, true).expect("simulate");
+            let result = process_star_depth(sim.reconstruction.clone(), &graph, &cfg.local, seed);
+            sim.reconstruction = result.reconstruction.clone();
+            (sim, result)
+        })
+        .collect();
+    let t_local = t.elapsed().as_secs_f64();
+    let depth_covis = results.iter().filter(|(_, r)| r.depth_covisibility).count();
+    let points: usize = results.iter().map(|(_, r)| r.virtual_points.len()).sum();
+    let (sims, locals): (Vec<SimulatedStar>, Vec<LocalStarResult>) = results.into_iter().unzip();
+
+    let t = Instant::now();
+    let set = backend.to_star_set(&sims);
+    drop(sims);
+    let mut merge_options = MergeOptions::default();
+    merge_options.similarity.initialization = similarity_init;
+    merge_options.similarity.loss = gluemap_core::optim::loss::BuiltinLoss {
+        kind: gluemap_core::optim::loss::LossKind::Huber,
+        scale: cfg.motion_averaging.similarity_loss_scale,
+    };
+    let merged = merge_stars(&set, &merge_options).expect("merge");
+    let t_merge = t.elapsed().as_secs_f64();
+    let num_local_stars = set.stars.len();
+    let scales = star_scales_by_center(&merged, &set, num_local_stars);
+    let coarse: Vec<Reconstruction> = merged.components.iter().map(|c| c.reconstruction.clone()).collect();
+    let rss_merge = peak_rss_mib();
+
+    let t = Instant::now();
+    let virtual_tracks = virtual_tracks_of_components(&coarse, &locals, &scales, &graph, &cfg);
+    drop(locals);
+    let t_tracks = t.elapsed().as_secs_f64();
+    let (tracks, observations): (usize, usize) =
+        virtual_tracks.iter().fold((0, 0), |(t, o), (_, s)| (t + s.tracks, o + s.observations));
+
+    let t = Instant::now();
+    let refined = refine_components(
+        coarse.clone(),
+        virtual_tracks,
+        &graph,
+        &cfg,
+        &std::collections::BTreeSet::new(),
+        Progress::hidden(),
+    )
+    .expect("refine");
+    let t_refine = t.elapsed().as_secs_f64();
+    let wall = t_all.elapsed().as_secs_f64();
+    println!(
+        "augmented: stars with depth {t_local:.1} s ({depth_covis} of {} with depth covisibility, {points} virtual points) | merge_stars {t_merge:.1} s ({} components) | virtual tracks {t_tracks:.1} s ({tracks} tracks, {observations} observations) | refinement {t_refine:.1} s | motion averaging + augmented BA {:.1} s, all {wall:.1} s | peak RSS {:.0} MiB (after the merge {rss_merge:.0} MiB)",
+        stars.len(),
+        coarse.len(),
+        t_merge + t_tracks + t_refine,
+        peak_rss_mib()
+    );
+    if let Some(c) = coarse.first() {
+        print_model_errors("augmented: merged", c, gt, stars, seed);
+    }
+    if let Some(r) = refined.first() {
+        println!(
+            "augmented: refined largest model {} / {} images ({} models)",
+            r.reconstruction.registered_image_ids().len(),
+            gt.registered_image_ids().len(),
+            refined.len()
+        );
+        if r.reconstruction.registered_image_ids().is_empty() {
+            println!("augmented: refinement failed: {}", r.summary);
+        }
+        print_model_errors("augmented: refined", &r.reconstruction, gt, stars, seed);
+    }
 }
