@@ -34,7 +34,7 @@
 //!   10,000-image street (`pi3-like`, seed 0) it walked to 10⁻⁵ of the gauge star's scale over
 //!   3,000 stars; the solve cannot undo such a drift (it costs almost nothing locally), and the
 //!   scale bound then split the corridor into 29 models. From unit scales it is one model on
-//!   seeds 0, 1 and 2, with camera distances within 0.77–1.19× of the truth's (10th–90th
+//!   seeds 0, 1 and 2, with camera distances within 0.78–1.20× of the truth's (10th–90th
 //!   percentile over random pairs; bench/synthetic/README.md). The unit start's error is local
 //!   (how much the stars' extents differ), which the solve corrects. Comparing the two minima by
 //!   their robust cost does not pick the right one: on seed 2 the drifted minimum is the lower.
