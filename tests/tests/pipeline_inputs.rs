@@ -355,3 +355,22 @@ fn images_of_two_sizes_get_one_camera_each() {
     let ratio = f(480) / f(640);
     assert!((ratio - 0.75).abs() < 0.02, "focal ratio {ratio}");
 }
+
+/// `[motion_averaging] star_scale_init` is checked before any work: an unknown value is exit 2
+/// naming the key and the known values, and no output folder is made.
+#[test]
+fn an_unknown_star_scale_start_is_refused_before_any_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let images = turntable_subset(tmp.path(), 3);
+    let out = tmp.path().join("out");
+    let cfg = write_config(
+        &tmp.path().join("bad.toml"),
+        &format!("images = \"{}\"\noutput = \"{}\"", images.display(), out.display()),
+        "[motion_averaging]\nstar_scale_init = \"mst\"\n",
+    );
+    let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("star_scale_init") && err.contains("unit, tree"), "{err}");
+    assert!(!out.exists());
+}

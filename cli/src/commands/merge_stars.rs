@@ -306,6 +306,13 @@ mod tests {
         let mut a = args();
         a.stars = Some(tmp.path().to_path_buf());
         a.output = Some(tmp.path().join("out"));
+        a.star_scale_init = "mst".into();
+        let e = run(a).unwrap_err();
+        assert!(e.code() == 2 && e.to_string().contains("--star-scale-init"), "{e}");
+        assert!(!tmp.path().join("out").exists());
+        let mut a = args();
+        a.stars = Some(tmp.path().to_path_buf());
+        a.output = Some(tmp.path().join("out"));
         let e = run(a).unwrap_err();
         assert!(e.code() == 2 && e.to_string().contains("stars.toml"), "{e}");
         let mut a = args();
