@@ -106,6 +106,26 @@ def add_database_args(ap, databases):
     ap.add_argument("--threads", type=int, default=2)
 
 
+def matched_databases(args):
+    """`(scene name, scene folder, db name, db path)` of every `<work>/<scene>/<db>` given by
+    `add_database_args`' arguments that exists (a missing one is logged and skipped)."""
+    for name in args.scenes:
+        for db_name in args.databases:
+            db = args.work / name / db_name
+            if not db.exists():
+                frontend.log(f"{db} missing, skipped")
+                continue
+            yield name, frontend.DATA / name, db_name, db
+
+
+def auc_cell(run):
+    """`("AUC@1 / 3 / 5", "registered/total")` table cells of a `gluemap_pipeline` result."""
+    if "auc" not in run:
+        return f"failed ({run.get('error')})", "—"
+    a = run["auc"]
+    return f"{a['1']:.1f} / {a['3']:.1f} / {a['5']:.1f}", f"{run['registered']}/{run['total']}"
+
+
 def run_env(binary, work):
     """`gluemap --version`, the date and the work folder, as recorded in a raw result file."""
     version = subprocess.run([str(binary), "--version"], check=True, capture_output=True, text=True).stdout.strip()

@@ -41,37 +41,25 @@ def main():
              "AUC@1 / 3 / 5 (COLMAP protocol), registered / total images.", "",
              "| scene | database | cameras in db | merged: cameras | merged: AUC@1/3/5 | reg. | separate: AUC@1/3/5 | reg. |",
              "|---|---|---|---|---|---|---|---|"]
-    for name in args.scenes:
-        scene = frontend.DATA / name
-        for db_name in args.databases:
-            db = args.work / name / db_name
-            if not db.exists():
-                frontend.log(f"{db} missing, skipped")
-                continue
-            con = sqlite3.connect(str(db))
-            n_cams = con.execute("SELECT COUNT(*) FROM cameras").fetchone()[0]
-            con.close()
-            r = {}
-            for merge in (True, False):
-                key = "merged" if merge else "separate"
-                r[key] = pipeline(args.gluemap, scene, db, Path("/tmp/gluemap_merge_cameras") / name / key, merge,
-                                  args.threads)
-                frontend.log(f"{name} {db_name} {key}: {r[key].get('auc', r[key])}")
-            r["cameras_in_db"] = n_cams
-            results["scenes"].setdefault(name, {})[db_name] = r
+    for name, scene, db_name, db in downstream.matched_databases(args):
+        con = sqlite3.connect(str(db))
+        n_cams = con.execute("SELECT COUNT(*) FROM cameras").fetchone()[0]
+        con.close()
+        r = {}
+        for merge in (True, False):
+            key = "merged" if merge else "separate"
+            r[key] = pipeline(args.gluemap, scene, db, Path("/tmp/gluemap_merge_cameras") / name / key, merge,
+                              args.threads)
+            frontend.log(f"{name} {db_name} {key}: {r[key].get('auc', r[key])}")
+        r["cameras_in_db"] = n_cams
+        results["scenes"].setdefault(name, {})[db_name] = r
 
-            def cell(x):
-                if "auc" not in x:
-                    return f"failed ({x.get('error')})", "—"
-                a = x["auc"]
-                return f"{a['1']:.1f} / {a['3']:.1f} / {a['5']:.1f}", f"{x['registered']}/{x['total']}"
-
-            m, s = cell(r["merged"]), cell(r["separate"])
-            lines.append(f"| {name} | {db_name} | {n_cams} | {r['merged'].get('cameras')} | {m[0]} | {m[1]} | {s[0]} | "
-                         f"{s[1]} |")
-            args.out.mkdir(parents=True, exist_ok=True)
-            (args.out / "merge_cameras.json").write_text(json.dumps(results, indent=1))
-            (args.out / "merge_cameras.md").write_text("\n".join(lines) + "\n")
+        m, s = downstream.auc_cell(r["merged"]), downstream.auc_cell(r["separate"])
+        lines.append(f"| {name} | {db_name} | {n_cams} | {r['merged'].get('cameras')} | {m[0]} | {m[1]} | {s[0]} | "
+                     f"{s[1]} |")
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "merge_cameras.json").write_text(json.dumps(results, indent=1))
+        (args.out / "merge_cameras.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

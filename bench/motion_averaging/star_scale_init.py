@@ -40,41 +40,29 @@ def main():
              "| scene | database | unit: AUC@1/3/5 | reg. | tree: AUC@1/3/5 | reg. |",
              "|---|---|---|---|---|---|"]
     totals = {s: [] for s in SETTINGS}
-    for name in args.scenes:
-        scene = frontend.DATA / name
-        for db_name in args.databases:
-            db = args.work / name / db_name
-            if not db.exists():
-                frontend.log(f"{db} missing, skipped")
-                continue
-            r = {}
-            for setting in SETTINGS:
-                out = Path("/tmp/gluemap_star_scale_init") / name / db_name / setting
-                r[setting] = downstream.gluemap_pipeline(args.gluemap, scene, db, out, args.threads,
-                                                         f'\n[motion_averaging]\nstar_scale_init = "{setting}"\n')
-                frontend.log(f"{name} {db_name} {setting}: {r[setting].get('auc', r[setting])}")
-                if "auc" in r[setting]:
-                    totals[setting].append(r[setting]["auc"])
-            results["scenes"].setdefault(name, {})[db_name] = r
+    for name, scene, db_name, db in downstream.matched_databases(args):
+        r = {}
+        for setting in SETTINGS:
+            out = Path("/tmp/gluemap_star_scale_init") / name / db_name / setting
+            r[setting] = downstream.gluemap_pipeline(args.gluemap, scene, db, out, args.threads,
+                                                     f'\n[motion_averaging]\nstar_scale_init = "{setting}"\n')
+            frontend.log(f"{name} {db_name} {setting}: {r[setting].get('auc', r[setting])}")
+            if "auc" in r[setting]:
+                totals[setting].append(r[setting]["auc"])
+        results["scenes"].setdefault(name, {})[db_name] = r
 
-            def cell(x):
-                if "auc" not in x:
-                    return f"failed ({x.get('error')})", "—"
-                a = x["auc"]
-                return f"{a['1']:.1f} / {a['3']:.1f} / {a['5']:.1f}", f"{x['registered']}/{x['total']}"
-
-            u, t = cell(r["unit"]), cell(r["tree"])
-            lines.append(f"| {name} | {db_name} | {u[0]} | {u[1]} | {t[0]} | {t[1]} |")
-            args.out.mkdir(parents=True, exist_ok=True)
-            (args.out / "star_scale_init.json").write_text(json.dumps(results, indent=1))
-            mean = {s: {k: sum(a[k] for a in v) / len(v) for k in ("1", "3", "5")} if v else None
-                    for s, v in totals.items()}
-            tail = []
-            if all(mean.values()):
-                tail = [f"| **mean** ({len(totals['unit'])} runs) | | "
-                        f"{mean['unit']['1']:.1f} / {mean['unit']['3']:.1f} / {mean['unit']['5']:.1f} | | "
-                        f"{mean['tree']['1']:.1f} / {mean['tree']['3']:.1f} / {mean['tree']['5']:.1f} | |"]
-            (args.out / "star_scale_init.md").write_text("\n".join(lines + tail) + "\n")
+        u, t = downstream.auc_cell(r["unit"]), downstream.auc_cell(r["tree"])
+        lines.append(f"| {name} | {db_name} | {u[0]} | {u[1]} | {t[0]} | {t[1]} |")
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "star_scale_init.json").write_text(json.dumps(results, indent=1))
+        mean = {s: {k: sum(a[k] for a in v) / len(v) for k in ("1", "3", "5")} if v else None
+                for s, v in totals.items()}
+        tail = []
+        if all(mean.values()):
+            tail = [f"| **mean** ({len(totals['unit'])} runs) | | "
+                    f"{mean['unit']['1']:.1f} / {mean['unit']['3']:.1f} / {mean['unit']['5']:.1f} | | "
+                    f"{mean['tree']['1']:.1f} / {mean['tree']['3']:.1f} / {mean['tree']['5']:.1f} | |"]
+        (args.out / "star_scale_init.md").write_text("\n".join(lines + tail) + "\n")
 
 
 if __name__ == "__main__":
