@@ -26,7 +26,10 @@ scored with `gluemap eval --json` (colmap protocol: all GT pairs, unregistered =
 
 Usage: .venv/bin/python bench/hybrid/run.py --gluemap target/bench-fast/gluemap \
           [--kinds room,apartment,...] [--images 40] [--seeds 0,1] [--presets pi3-like] \
-          [--variants stars,sift,sift+virtual,no-covis] [--work /tmp/hybrid] [--out bench/hybrid]
+          [--variants stars,sift,sift+virtual,no-covis] [--set KEY=VALUE ...] [--work /tmp/hybrid] \
+          [--out bench/hybrid]
+`--set` adds a config key to every variant run (not the `base` run), e.g.
+`--set bundle_adjustment.virtual_weight=0.1`; the table's command line names it.
 Writes OUT/results.json (every run) and OUT/results.md (mean over seeds per scene/preset/variant).
 """
 
@@ -77,6 +80,7 @@ def main():
     ap.add_argument("--seeds", default="0,1")
     ap.add_argument("--presets", default="pi3-like")
     ap.add_argument("--variants", default="stars,sift,sift+deep,sift+virtual,full,no-covis")
+    ap.add_argument("--set", action="append", default=[], dest="sets", metavar="KEY=VALUE")
     ap.add_argument("--work", default="/tmp/hybrid")
     ap.add_argument("--out", default=str(HERE))
     a = ap.parse_args()
@@ -111,7 +115,7 @@ def main():
                 for variant in variants:
                     if variant == "stars":
                         continue  # scored from the `sift` run's coarse model below
-                    sets = [x for s in VARIANTS[variant] for x in ("--set", s)]
+                    sets = [x for s in VARIANTS.get(variant, []) + a.sets for x in ("--set", s)]
                     t = time.time()
                     try:
                         run([gluemap, "--config", cfg, *sets, "-q"])
@@ -164,7 +168,9 @@ def write_table(rows, variants, path, a):
     lines = [
         "# Hybrid stages on synthetic scenes",
         "",
-        f"`bench/hybrid/run.py --kinds {a.kinds} --images {a.images} --seeds {a.seeds} --presets {a.presets} --variants {a.variants}`",
+        f"`bench/hybrid/run.py --kinds {a.kinds} --images {a.images} --seeds {a.seeds} --presets {a.presets} --variants {a.variants}"
+        + "".join(f" --set {x}" for x in a.sets)
+        + "`",
         "",
         "AUC@1 / AUC@3 / AUC@5 (colmap protocol), mean over the backend seeds (per-run registered images and model sizes: results.json).",
         "",

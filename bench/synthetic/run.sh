@@ -19,5 +19,10 @@ for s in 1 2; do "$bin/large_graph" --kind street --images 10000 --seed "$s" | t
 # Motion averaging + augmented bundle adjustment (virtual tracks from 128-px star depth).
 /usr/bin/time -v "$bin/large_graph" --kind street --images 10000 --augmented-ba 128 2>&1 \
   | tee "$out/large_street_10000_augmented.txt" | grep -E "augmented|Maximum resident|Elapsed"
+# Virtual tracks alone: their weight (default 0.01, the paper's 1) does not change the optimum.
+for w in 1 0.01; do
+  /usr/bin/time -v "$bin/large_graph" --kind street --images 1000 --augmented-ba 128 --virtual-weight "$w" 2>&1 \
+    | tee "$out/large_street_1000_augmented_w$w.txt" | grep -E "augmented: refined|Maximum resident"
+done
 "$bin/large_graph" --kind courtyard --images 2000 | tee "$out/large_courtyard_2000.txt"
 "$bin/large_graph" --kind street --images 1000 --preset exact | tee "$out/large_street_1000_exact.txt"

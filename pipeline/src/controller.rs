@@ -178,6 +178,12 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
     let ba = &cfg.bundle_adjustment;
     registry.create_loss(&ba.loss, ba.loss_scale, &toml::Table::new())?;
     builtin_loss("bundle_adjustment.virtual_loss", &ba.virtual_loss, ba.virtual_loss_scale)?;
+    if !(ba.virtual_weight.is_finite() && ba.virtual_weight > 0.0) {
+        return Err(PipelineError::bad(format!(
+            "[bundle_adjustment] virtual_weight = {}: must be a positive number",
+            ba.virtual_weight
+        )));
+    }
     let local = &cfg.local;
     if !["depth", "backend"].contains(&local.covisibility.as_str()) {
         return Err(PipelineError::bad(format!(

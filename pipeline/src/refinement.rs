@@ -222,6 +222,7 @@ fn refine_with_principal_points(
         solver: SolverOptions { max_num_iterations: 2 * base.ba_max_iterations, ..SolverOptions::default() },
         min_track_length: base.ba_min_track_length,
         virtual_loss: base.virtual_loss,
+        virtual_weight: base.virtual_weight,
         virtual_min_angle_deg: base.virtual_min_angle_deg,
         ..BundleAdjustmentOptions::default()
     };
@@ -337,6 +338,7 @@ pub fn refine_components(
             BuiltinLoss::new(kind, ba.virtual_loss_scale)
                 .map_err(|e| PipelineError::bad(format!("[bundle_adjustment] virtual_loss_scale: {e}")))?
         },
+        virtual_weight: ba.virtual_weight,
         virtual_min_angle_deg: ba.virtual_min_angle_deg,
         ..GlobalRefinementOptions::default()
     };

@@ -374,3 +374,22 @@ fn an_unknown_star_scale_start_is_refused_before_any_work() {
     assert!(err.contains("star_scale_init") && err.contains("unit, tree"), "{err}");
     assert!(!out.exists());
 }
+
+#[test]
+fn a_virtual_weight_that_is_not_positive_is_refused_before_any_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let images = turntable_subset(tmp.path(), 3);
+    let out = tmp.path().join("out");
+    for bad in ["0.0", "-0.5", "nan"] {
+        let cfg = write_config(
+            &tmp.path().join("bad.toml"),
+            &format!("images = \"{}\"\noutput = \"{}\"", images.display(), out.display()),
+            &format!("[bundle_adjustment]\nvirtual_weight = {bad}\n"),
+        );
+        let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{bad}: {err}");
+        assert!(err.contains("virtual_weight") && err.contains("positive"), "{bad}: {err}");
+        assert!(!out.exists());
+    }
+}

@@ -154,6 +154,8 @@ pub struct GlobalRefinementOptions {
     /// Robust loss of virtual observations (GLUEMAP: Ceres' `ArctanLoss(5)`, i.e. `a = √5` px
     /// here, see `optim::loss`).
     pub virtual_loss: BuiltinLoss,
+    /// Weight of every virtual residual block (`BundleAdjustmentOptions::virtual_weight`).
+    pub virtual_weight: f64,
     /// Virtual observations whose ray is within this angle of the image plane are skipped (5°).
     pub virtual_min_angle_deg: f64,
 }
@@ -184,6 +186,7 @@ impl Default for GlobalRefinementOptions {
             num_threads: None,
             seed: 0,
             virtual_loss: BuiltinLoss { kind: LossKind::Arctan, scale: 5f64.sqrt() },
+            virtual_weight: 1.0,
             virtual_min_angle_deg: 5.0,
         }
     }
@@ -1167,6 +1170,7 @@ fn run(
         num_threads: options.num_threads,
         min_track_length: options.ba_min_track_length,
         virtual_loss: options.virtual_loss,
+        virtual_weight: options.virtual_weight,
         virtual_min_angle_deg: options.virtual_min_angle_deg,
         ..BundleAdjustmentOptions::default()
     };

@@ -591,7 +591,7 @@ fn exact_virtual_tracks(
             })
             .collect();
         if observations.len() == ids.len() {
-            tracks.push(VirtualTrack { xyz: x * 1.05, constant: false, observations });
+            tracks.push(VirtualTrack::new(x * 1.05, observations));
         }
     }
     tracks

@@ -319,7 +319,7 @@ pub fn build_virtual_tracks(
                 stats.too_short += 1;
                 continue;
             }
-            candidates.push(VirtualTrack { xyz: x, constant: false, observations });
+            candidates.push(VirtualTrack::new(x, observations));
         }
     }
     // Mixing: seeded order, keep a track while one of its pairs is under-supported.

@@ -20,7 +20,7 @@
 //!   listed in `constant_points`, or observed by images outside the problem (COLMAP).
 //! * **Gauge** ([`Gauge::TwoCamsFromWorld`], COLMAP's BA default, see [`Gauge`]).
 //! * **Loss**: `loss` for real observations (COLMAP's `loss_function_type/scale`, default
-//!   trivial), `virtual_loss` for virtual ones.
+//!   trivial), `virtual_loss` times `virtual_weight` for virtual ones.
 //! * **Linear solver**: like COLMAP's auto selection by the number of images: ≤ 50 dense
 //!   Schur, ≤ 1000 sparse Schur, beyond iterative Schur (PCG, Schur-Jacobi).
 //!
@@ -52,7 +52,7 @@ use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use rayon::prelude::*;
 
 use super::lm::{self, LinearSolverChoice, SolveError, SolverOptions, TerminationType};
-use super::loss::{BuiltinLoss, LossKind, RobustLoss};
+use super::loss::{BuiltinLoss, LossKind, RobustLoss, ScaledLoss};
 use super::manifold::Manifold;
 use super::problem::{BlockId, CostFunction, Problem};
 use super::reprojection::{ObservationKind, ReprojectionCost};
@@ -127,6 +127,12 @@ pub struct BundleAdjustmentOptions {
     /// `ρ(s) = 5 atan(s / 5)`, which is our Arctan with scale `√5` px (our scale is in residual
     /// units, `ρ(s) = a² atan(s / a²)`, see [`super::loss`]).
     pub virtual_loss: BuiltinLoss,
+    /// Weight `w` of every virtual residual block, `w ρ(s)` (Ceres' `ScaledLoss`; GLUEMAP: 1,
+    /// the default here). A virtual observation carries its star's relative pose: its error is
+    /// larger than a SIFT keypoint's and shared by the star's points, so weight 1 lets noisy
+    /// stars pull views the real observations place well (the pipeline's `[bundle_adjustment]
+    /// virtual_weight` is 0.01, measured in bench/hybrid).
+    pub virtual_weight: f64,
     /// Virtual observations closer than this to the image plane are skipped (degrees).
     pub virtual_min_angle_deg: f64,
 }
@@ -156,6 +162,7 @@ impl Default for BundleAdjustmentOptions {
             max_num_images_direct_sparse_solver: 1000,
             num_threads: None,
             virtual_loss: BuiltinLoss { kind: LossKind::Arctan, scale: 5.0f64.sqrt() },
+            virtual_weight: 1.0,
             virtual_min_angle_deg: 5.0,
         }
     }
@@ -201,6 +208,13 @@ pub struct VirtualTrack {
     pub xyz: Vector3<f64>,
     pub constant: bool,
     pub observations: Vec<VirtualObservation>,
+}
+
+impl VirtualTrack {
+    /// A free (optimised) track.
+    pub fn new(xyz: Vector3<f64>, observations: Vec<VirtualObservation>) -> Self {
+        Self { xyz, constant: false, observations }
+    }
 }
 
 /// What a bundle adjustment did.
@@ -344,6 +358,12 @@ fn run(
     rec.check_consistency().map_err(BaError::InvalidReconstruction)?;
     validate_loss(&options.loss, "loss")?;
     validate_loss(&options.virtual_loss, "virtual_loss")?;
+    if !(options.virtual_weight.is_finite() && options.virtual_weight > 0.0) {
+        return Err(BaError::InvalidOptions(format!(
+            "virtual_weight must be a positive finite number, got {}",
+            options.virtual_weight
+        )));
+    }
     if !(options.virtual_min_angle_deg.is_finite() && (0.0..90.0).contains(&options.virtual_min_angle_deg)) {
         return Err(BaError::InvalidOptions(format!(
             "virtual_min_angle_deg must be in [0, 90), got {}",
@@ -536,7 +556,9 @@ fn run(
         None => Some(Arc::new(options.loss)),
     };
     let real_loss = real_loss.map(|l| problem.add_loss(l));
-    let virtual_loss = if options.virtual_loss.kind == LossKind::Trivial {
+    let virtual_loss = if options.virtual_weight != 1.0 {
+        Some(problem.add_loss(Arc::new(ScaledLoss { loss: options.virtual_loss, weight: options.virtual_weight })))
+    } else if options.virtual_loss.kind == LossKind::Trivial {
         None
     } else {
         Some(problem.add_loss(Arc::new(options.virtual_loss)))

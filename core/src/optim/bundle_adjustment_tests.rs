@@ -390,7 +390,7 @@ fn virtual_tracks_behind_camera_and_near_plane() {
             }
         }
         if observations.len() >= 2 {
-            tracks.push(VirtualTrack { xyz, constant: false, observations });
+            tracks.push(VirtualTrack::new(xyz, observations));
         }
     }
     let n_free_tracks = tracks.len();
@@ -399,9 +399,8 @@ fn virtual_tracks_behind_camera_and_near_plane() {
     let pose = gt.cam_from_world(2).unwrap();
     let near = pose.inverse().transform_point(&Vector3::new(4.0, 0.0, 4.0 * (1.0f64).to_radians().tan()));
     tracks.push(VirtualTrack {
-        xyz: near,
         constant: true,
-        observations: vec![VirtualObservation { image_id: 2, xy: Vector2::new(1e4, 240.0) }],
+        ..VirtualTrack::new(near, vec![VirtualObservation { image_id: 2, xy: Vector2::new(1e4, 240.0) }])
     });
     let behind = tracks
         .iter()
@@ -551,4 +550,65 @@ fn gauge_two_cams_fixes_first_frame_and_one_coordinate() {
     let s = bundle_adjust(&mut rec, &o).unwrap();
     let unchanged = rec.points3d.iter().filter(|(id, p)| p.xyz == gt.points3d[id].xyz).count();
     assert_eq!(unchanged, 3, "{}", s.gauge);
+}
+
+/// `virtual_weight` scales the virtual residuals' cost (Ceres' `ScaledLoss`), so virtual
+/// observations that disagree with exact real ones pull a camera less the smaller it is.
+#[test]
+fn a_lower_virtual_weight_lets_the_real_observations_decide() {
+    let gt = synthetic_scene(CameraModelId::SimpleRadial, 6, 50, true, 61);
+    let cam = gt.cameras[&1].clone();
+    // Virtual tracks seen by camera 3 as if it were rotated 1° about its y axis: they disagree
+    // with the (exact) real observations of every camera.
+    let tilted = Rigid3 {
+        rotation: UnitQuaternion::from_euler_angles(0.0, 1f64.to_radians(), 0.0)
+            * gt.cam_from_world(3).unwrap().rotation,
+        ..gt.cam_from_world(3).unwrap()
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut tracks = Vec::new();
+    while tracks.len() < 60 {
+        let xyz = Vector3::new(rng.random_range(-2.0..2.0), rng.random_range(-1.0..1.0), rng.random_range(-2.0..2.0));
+        let observations: Vec<VirtualObservation> = [2, 3, 4]
+            .iter()
+            .filter_map(|&i| {
+                let pose = if i == 3 { tilted } else { gt.cam_from_world(i).unwrap() };
+                let p = pose.transform_point(&xyz);
+                (p.z > 0.5)
+                    .then(|| cam.img_from_cam_unchecked(&p))
+                    .flatten()
+                    .map(|xy| VirtualObservation { image_id: i, xy })
+            })
+            .collect();
+        if observations.len() == 3 {
+            tracks.push(VirtualTrack::new(xyz, observations));
+        }
+    }
+    let rotation_error_deg = |rec: &Reconstruction| {
+        let (a, b) = (rec.cam_from_world(3).unwrap().rotation, gt.cam_from_world(3).unwrap().rotation);
+        (a * b.inverse()).angle().to_degrees()
+    };
+    let solve = |weight: f64| {
+        let mut rec = gt.clone();
+        let mut t = tracks.clone();
+        let o = BundleAdjustmentOptions {
+            virtual_loss: BuiltinLoss { kind: LossKind::Trivial, scale: 1.0 },
+            virtual_weight: weight,
+            ..opts(2)
+        };
+        let s = bundle_adjust_with_virtual(&mut rec, &mut t, &o).unwrap();
+        (s, rotation_error_deg(&rec))
+    };
+    let (full, error_full) = solve(1.0);
+    let (quarter, _) = solve(0.25);
+    let (_, error_small) = solve(0.001);
+    // At the start the real residuals are 0: the cost is the virtual part alone, times w.
+    assert!((quarter.initial_cost - 0.25 * full.initial_cost).abs() < 1e-9 * full.initial_cost, "{quarter:?}");
+    assert!(error_full > 0.05, "weight 1 must pull camera 3 towards the tilted stars ({error_full}°)");
+    assert!(error_small < 0.02 * error_full, "weight 0.001: {error_small}° vs {error_full}° at weight 1");
+    // A weight must be positive and finite.
+    let mut rec = gt.clone();
+    let bad = BundleAdjustmentOptions { virtual_weight: 0.0, ..opts(1) };
+    let e = bundle_adjust_with_virtual(&mut rec, &mut tracks.clone(), &bad).unwrap_err();
+    assert!(e.to_string().contains("virtual_weight"), "{e}");
 }

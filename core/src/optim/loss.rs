@@ -164,6 +164,25 @@ impl BuiltinLoss {
     }
 }
 
+/// A built-in loss times a weight, `ρ_w(s) = w ρ(s)` (Ceres' `ScaledLoss`): the residual block
+/// counts `w` times in the cost, as an observation with `1/√w` times the noise would.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScaledLoss {
+    pub loss: BuiltinLoss,
+    pub weight: f64,
+}
+
+impl RobustLoss for ScaledLoss {
+    fn evaluate(&self, s: f64) -> Result<[f64; 3], LossError> {
+        let [r, d1, d2] = self.loss.rho(s);
+        Ok([self.weight * r, (self.weight * d1).max(f64::MIN_POSITIVE), self.weight * d2])
+    }
+
+    fn describe(&self) -> String {
+        format!("{} × {}", self.weight, self.loss.describe())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -190,6 +209,21 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A scaled loss is the weight times the loss, derivatives included.
+    #[test]
+    fn a_scaled_loss_is_the_weight_times_the_loss() {
+        let inner = BuiltinLoss::new(LossKind::Arctan, 5f64.sqrt()).unwrap();
+        let scaled = ScaledLoss { loss: inner, weight: 0.25 };
+        for &s in &[0.01, 1.0, 4.0, 50.0] {
+            let a = inner.rho(s);
+            let b = scaled.evaluate(s).unwrap();
+            for k in 0..3 {
+                assert!((b[k] - 0.25 * a[k]).abs() <= 1e-15 * a[k].abs().max(1.0), "s={s} k={k}: {b:?} vs {a:?}");
+            }
+        }
+        assert_eq!(scaled.describe(), "0.25 × arctan(2.23606797749979)");
     }
 
     /// Every loss is ≈ s near zero (so small residuals are least squares) and monotone.

@@ -29,7 +29,7 @@ pub use bundle_adjustment::{
     IntrinsicsRefinement, LinearSolverSelection, VirtualObservation, VirtualTrack,
 };
 pub use lm::{solve, LinearSolverChoice, SolveError, SolverOptions, SolverSummary, TerminationType};
-pub use loss::{BuiltinLoss, LossError, LossKind, RobustLoss, ALL_LOSS_KINDS};
+pub use loss::{BuiltinLoss, LossError, LossKind, RobustLoss, ScaledLoss, ALL_LOSS_KINDS};
 pub use manifold::Manifold;
 pub use problem::{BlockId, CostFunction, Problem, ProblemError};
 pub use schur::LinearSolverKind;

@@ -5,7 +5,7 @@
 //! ```text
 //! cargo run -p gluemap-synthetic --profile bench-fast --example large_graph -- \
 //!     [--kind street] [--images 10000] [--neighbors 25] [--preset pi3-like] [--seed 0] [--depth-samples 20] \
-//!     [--similarity-init unit|tree] [--augmented-ba DEPTH_SIDE_PX]
+//!     [--similarity-init unit|tree] [--augmented-ba DEPTH_SIDE_PX] [--virtual-weight W]
 //! ```
 //!
 //! Prints the time of each step, the peak resident memory (VmHWM), the errors of the merged model
@@ -57,6 +57,7 @@ fn main() {
     let mut depth_samples = 20usize;
     let mut similarity_init = StarScaleInit::Unit;
     let mut augmented_ba_depth_side = 0u32;
+    let mut virtual_weight = gluemap_core::pipeline::config::PipelineConfig::default().bundle_adjustment.virtual_weight;
     let mut similarity_iterations = MergeOptions::default().similarity.max_iterations;
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -82,6 +83,9 @@ fn main() {
             }
             "--augmented-ba" => {
                 augmented_ba_depth_side = v.parse().unwrap_or_else(|e: std::num::ParseIntError| bad(e.to_string()))
+            }
+            "--virtual-weight" => {
+                virtual_weight = v.parse().unwrap_or_else(|e: std::num::ParseFloatError| bad(e.to_string()))
             }
             "--similarity-init" => {
                 similarity_init = match v.as_str() {
@@ -203,7 +207,7 @@ fn main() {
         let mut o = *backend.options();
         o.depth_max_side = augmented_ba_depth_side;
         let backend = SyntheticBackend::new(source.clone(), o).expect("backend");
-        augmented_ba(&backend, &stars, similarity_init, seed);
+        augmented_ba(&backend, &stars, similarity_init, virtual_weight, seed);
     }
 }
 
@@ -268,7 +272,13 @@ fn print_model_errors(label: &str, rec: &Reconstruction, gt: &Reconstruction, st
 /// depth covisibility and virtual points (`process_star_depth`; the depth maps dropped), motion
 /// averaging (`merge_stars`), virtual tracks and the augmented bundle adjustment with its outer
 /// refinement rounds (`refine_components`, default `[bundle_adjustment]`).
-fn augmented_ba(backend: &SyntheticBackend, stars: &[Star], similarity_init: StarScaleInit, seed: u64) {
+fn augmented_ba(
+    backend: &SyntheticBackend,
+    stars: &[Star],
+    similarity_init: StarScaleInit,
+    virtual_weight: f64,
+    seed: u64,
+) {
     use gluemap_core::pipeline::config::PipelineConfig;
     use gluemap_core::scene::{CorrespondenceGraph, GraphImage};
     use gluemap_pipeline::progress::Progress;
@@ -285,6 +295,7 @@ fn augmented_ba(backend: &SyntheticBackend, stars: &[Star], similarity_init: Sta
     }
     let mut cfg = PipelineConfig::default();
     cfg.tracks.use_tracks = vec!["virtual".into()];
+    cfg.bundle_adjustment.virtual_weight = virtual_weight;
     cfg.run.seed = seed;
     let t_all = Instant::now();
 
