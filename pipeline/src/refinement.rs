@@ -301,18 +301,12 @@ const MAX_REGISTRATION_PASSES: usize = 2;
 /// Relocalization passes (each followed by a full refinement) of one model.
 const MAX_RELOCALIZATION_PASSES: usize = 2;
 
-/// Refines every component (≥ 3 images), largest (by registered images) first; with
-/// `bundle_adjustment.register_missing_images`, the images no coarse model holds are then
-/// registered against each refined model's points
-/// (`gluemap_core::estimators::image_registration`) and the model refined again with them.
-pub fn refine_components(
-    coarse: Vec<Reconstruction>,
-    virtual_tracks: Vec<(Vec<VirtualTrack>, VirtualTrackStats)>,
-    graph: &CorrespondenceGraph,
+/// The global refinement's options from `[bundle_adjustment]` and `[run] seed`; cameras with
+/// known intrinsics stay constant unless `refine_known_intrinsics`.
+fn refinement_options(
     cfg: &PipelineConfig,
     known_cameras: &BTreeSet<CameraId>,
-    progress: Progress,
-) -> Result<Vec<RefinedComponent>, PipelineError> {
+) -> Result<GlobalRefinementOptions, PipelineError> {
     let ba = &cfg.bundle_adjustment;
     let kind: LossKind = ba.loss.parse().map_err(|e| {
         PipelineError::bad(format!(
@@ -322,7 +316,7 @@ pub fn refine_components(
     })?;
     let loss = BuiltinLoss::new(kind, ba.loss_scale)
         .map_err(|e| PipelineError::bad(format!("[bundle_adjustment] loss_scale: {e}")))?;
-    let options = GlobalRefinementOptions {
+    Ok(GlobalRefinementOptions {
         loss,
         ba_max_iterations: ba.max_iterations as usize,
         refine_focal_length: ba.refine_focal_length,
@@ -341,7 +335,23 @@ pub fn refine_components(
         virtual_weight: ba.virtual_weight,
         virtual_min_angle_deg: ba.virtual_min_angle_deg,
         ..GlobalRefinementOptions::default()
-    };
+    })
+}
+
+/// Refines every component (≥ 3 images), largest (by registered images) first; with
+/// `bundle_adjustment.register_missing_images`, the images no coarse model holds are then
+/// registered against each refined model's points
+/// (`gluemap_core::estimators::image_registration`) and the model refined again with them.
+pub fn refine_components(
+    coarse: Vec<Reconstruction>,
+    virtual_tracks: Vec<(Vec<VirtualTrack>, VirtualTrackStats)>,
+    graph: &CorrespondenceGraph,
+    cfg: &PipelineConfig,
+    known_cameras: &BTreeSet<CameraId>,
+    progress: Progress,
+) -> Result<Vec<RefinedComponent>, PipelineError> {
+    let ba = &cfg.bundle_adjustment;
+    let options = refinement_options(cfg, known_cameras)?;
     let bar = progress.bar("bundle_adjustment", coarse.len() as u64, "models");
     let mut out = Vec::with_capacity(coarse.len());
     // Images no coarse model holds (the view graph or the averaging dropped them) may still be
@@ -598,5 +608,26 @@ mod tests {
         assert!(principal_point_near_centre(&camera(1, 800.0, 599.0, 301.0)));
         assert!(!principal_point_near_centre(&camera(1, 800.0, 601.0, 400.0)));
         assert!(!principal_point_near_centre(&camera(1, 800.0, 500.0, 299.0)));
+    }
+
+    /// `[bundle_adjustment]` reaches the refinement: the virtual weight (pipeline default 0.01,
+    /// not the engine's 1), the losses, and the known cameras held constant.
+    #[test]
+    fn bundle_adjustment_keys_reach_the_refinement_options() {
+        let known: BTreeSet<CameraId> = [3].into_iter().collect();
+        let mut cfg = PipelineConfig::default();
+        let o = refinement_options(&cfg, &known).unwrap();
+        assert_eq!(o.virtual_weight, 0.01);
+        assert_eq!(o.constant_cameras, known);
+        cfg.bundle_adjustment.virtual_weight = 0.25;
+        cfg.bundle_adjustment.virtual_loss = "cauchy".into();
+        cfg.bundle_adjustment.refine_known_intrinsics = true;
+        let o = refinement_options(&cfg, &known).unwrap();
+        assert_eq!(o.virtual_weight, 0.25);
+        assert_eq!(o.virtual_loss.kind, LossKind::Cauchy);
+        assert!(o.constant_cameras.is_empty());
+        cfg.bundle_adjustment.virtual_loss = "nope".into();
+        let e = refinement_options(&cfg, &known).unwrap_err().to_string();
+        assert!(e.contains("virtual_loss"), "{e}");
     }
 }
