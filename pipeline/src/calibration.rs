@@ -17,7 +17,7 @@
 //!   of its previous ones, and dropped otherwise (GLOMAP invalidates it). The RANSAC of pair
 //!   `(a, b)` is seeded with `seed ^ pair_id(a, b)`, so the result is deterministic.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::time::Instant;
 
 use gluemap_core::estimators::view_graph_calibration::{
@@ -29,7 +29,7 @@ use gluemap_core::geometry::relative_pose::calibration_matrix;
 use gluemap_core::geometry::two_view::{estimate_two_view_geometry, TwoViewGeometryOptions};
 use gluemap_core::pipeline::config::ViewGraphConfig;
 use gluemap_core::pipeline::stages::ImagePair;
-use gluemap_core::scene::{Camera, CameraId, CorrespondenceGraph, PairGeometry};
+use gluemap_core::scene::{Camera, CameraId, CorrespondenceGraph, PairGeometry, Reconstruction};
 use gluemap_interop::database::pair_id_from_image_ids;
 use rayon::prelude::*;
 
@@ -101,11 +101,27 @@ pub fn calibrate_view_graph(
         .failed_in("view_graph")?;
     summary.inconsistent_pairs = result.num_inconsistent_pairs;
     summary.rejected = result.rejected.iter().map(|r| (r.camera_id, r.reason.clone())).collect();
+    let focal_lengths: Vec<(CameraId, f64)> = result.focal_lengths.iter().map(|(&id, &f)| (id, f)).collect();
+    set_focal_lengths(graph, &focal_lengths, config, seed, &mut summary);
+    summary.seconds = t.elapsed().as_secs_f64();
+    Ok(summary)
+}
+
+/// Gives each camera of `focal_lengths` its new focal length and re-estimates every valid pair
+/// touching one that changed as a calibrated pair (see the module documentation); the changes
+/// are recorded in `summary.cameras`. A camera the graph lacks is skipped.
+fn set_focal_lengths(
+    graph: &mut CorrespondenceGraph,
+    focal_lengths: &[(CameraId, f64)],
+    config: &ViewGraphConfig,
+    seed: u64,
+    summary: &mut CalibrationSummary,
+) {
     let mut changed: BTreeSet<CameraId> = BTreeSet::new();
-    for (&id, &focal) in &result.focal_lengths {
-        let camera = graph.cameras.get_mut(&id).expect("calibrated cameras come from the graph");
+    for &(id, focal) in focal_lengths {
+        let Some(camera) = graph.cameras.get_mut(&id) else { continue };
         let before = camera.mean_focal_length();
-        if focal == before {
+        if focal == before || !(focal.is_finite() && focal > 0.0) {
             continue;
         }
         for &i in camera.model.focal_length_idxs() {
@@ -115,10 +131,61 @@ pub fn calibrate_view_graph(
         changed.insert(id);
     }
     if !changed.is_empty() {
-        reestimate_relative_poses(graph, &changed, config, seed, &mut summary);
+        reestimate_relative_poses(graph, &changed, config, seed, summary);
     }
+}
+
+/// The cameras of `graph` whose focal length a refinement moved by at least the fraction
+/// `min_change` of the graph's value, `|f_refined / f_graph − 1| ≥ min_change`, as (camera,
+/// graph value, refined value). A camera's refined value is the one in the model with the most
+/// registered images of it; cameras in `known` (fixed intrinsics) and cameras no model holds are
+/// left out. Ascending camera id.
+pub fn refined_focal_changes(
+    graph: &CorrespondenceGraph,
+    models: &[&Reconstruction],
+    known: &BTreeSet<CameraId>,
+    min_change: f64,
+) -> Vec<(CameraId, f64, f64)> {
+    let mut best: BTreeMap<CameraId, (usize, f64)> = BTreeMap::new();
+    for rec in models {
+        let mut images: BTreeMap<CameraId, usize> = BTreeMap::new();
+        for id in rec.registered_image_ids() {
+            if let Some(im) = rec.images.get(&id) {
+                *images.entry(im.camera_id).or_default() += 1;
+            }
+        }
+        for (camera_id, n) in images {
+            let Some(camera) = rec.cameras.get(&camera_id) else { continue };
+            if best.get(&camera_id).is_none_or(|&(m, _)| n > m) {
+                best.insert(camera_id, (n, camera.mean_focal_length()));
+            }
+        }
+    }
+    best.into_iter()
+        .filter(|(id, _)| !known.contains(id))
+        .filter_map(|(id, (_, refined))| {
+            let before = graph.cameras.get(&id)?.mean_focal_length();
+            let change = (refined / before - 1.0).abs();
+            (change.is_finite() && change >= min_change).then_some((id, before, refined))
+        })
+        .collect()
+}
+
+/// Sets the refined focal lengths `changes` ([`refined_focal_changes`]) as the graph's values
+/// and re-estimates the pairs of those cameras as calibrated pairs: the start of the pipeline's
+/// second pass (`[bundle_adjustment] second_pass_min_focal_change`).
+pub fn recalibrate_cameras(
+    graph: &mut CorrespondenceGraph,
+    changes: &[(CameraId, f64, f64)],
+    config: &ViewGraphConfig,
+    seed: u64,
+) -> CalibrationSummary {
+    let t = Instant::now();
+    let mut summary = CalibrationSummary::default();
+    let focal_lengths: Vec<(CameraId, f64)> = changes.iter().map(|&(id, _, refined)| (id, refined)).collect();
+    set_focal_lengths(graph, &focal_lengths, config, seed, &mut summary);
     summary.seconds = t.elapsed().as_secs_f64();
-    Ok(summary)
+    summary
 }
 
 /// Re-estimates every valid pair touching a camera of `changed` as a calibrated pair.
@@ -313,6 +380,65 @@ mod tests {
         let s = calibrate_view_graph(&mut graph, &BTreeSet::new(), &ViewGraphConfig::default(), 0).unwrap();
         assert_eq!((s.observations, s.reestimated_pairs), (28, 28));
         assert_eq!(graph.pairs[&ImagePair::new(1, 9)], pair);
+    }
+
+    /// A model holding `n` images of each `(camera, focal)`: image ids from `first_id`.
+    fn model(cameras: &[(CameraId, f64, usize)], first_id: u32) -> Reconstruction {
+        let mut rec = Reconstruction::new();
+        let mut id = first_id;
+        for &(camera_id, focal, n) in cameras {
+            rec.cameras.insert(camera_id, Camera::new(camera_id, CameraModelId::SimpleRadial, focal, 640, 480));
+            for _ in 0..n {
+                let image = gluemap_core::scene::Image {
+                    image_id: id,
+                    name: format!("{id}.png"),
+                    camera_id,
+                    frame_id: 0,
+                    points2d: Vec::new(),
+                };
+                rec.add_image_with_trivial_frame(image, Some(Rigid3::identity()));
+                id += 1;
+            }
+        }
+        rec
+    }
+
+    #[test]
+    fn refined_focal_changes_take_the_model_with_most_images_and_skip_known_cameras() {
+        let mut graph = CorrespondenceGraph::default();
+        for id in [1, 2, 3] {
+            graph.cameras.insert(id, Camera::new(id, CameraModelId::SimpleRadial, 768.0, 640, 480));
+        }
+        // Camera 1: 1,500 px in the 6-image model, 700 px in the 2-image one. Camera 2 moved by
+        // 4 %, camera 3 by 30 % but is known.
+        let large = model(&[(1, 1500.0, 6), (2, 800.0, 3), (3, 1000.0, 3)], 1);
+        let small = model(&[(1, 700.0, 2)], 100);
+        let changes = refined_focal_changes(&graph, &[&small, &large], &BTreeSet::from([3]), 0.2);
+        assert_eq!(changes, vec![(1, 768.0, 1500.0)]);
+        // Camera 3 is found once nothing is known; nothing at all above 100 %.
+        let changes = refined_focal_changes(&graph, &[&large, &small], &BTreeSet::new(), 0.2);
+        assert_eq!(changes.iter().map(|c| c.0).collect::<Vec<_>>(), vec![1, 3]);
+        assert!(refined_focal_changes(&graph, &[&large, &small], &BTreeSet::new(), 1.0).is_empty());
+    }
+
+    #[test]
+    fn recalibrating_to_the_refined_focal_reestimates_the_pairs_as_calibrated() {
+        // The pairs were verified with the guess 768 px; the truth is 500.
+        let (mut graph, poses) = scene();
+        let before = worst_rotation_error(&graph, &poses);
+        let s = recalibrate_cameras(&mut graph, &[(1, 768.0, TRUE_FOCAL)], &ViewGraphConfig::default(), 0);
+        assert_eq!(s.cameras, vec![(1, 768.0, TRUE_FOCAL)]);
+        assert_eq!(graph.cameras[&1].mean_focal_length(), TRUE_FOCAL);
+        assert_eq!((s.reestimated_pairs, s.dropped_pairs), (28, 0));
+        assert!(graph.pairs.values().all(|g| g.config == TwoViewGeometryConfig::Calibrated));
+        let after = worst_rotation_error(&graph, &poses);
+        assert!(after < 0.5 * before && after < 0.3, "relative rotation error {before}° -> {after}°");
+        // A camera the graph lacks, or a focal length that is not a positive number, changes nothing.
+        let original = graph.clone();
+        let s =
+            recalibrate_cameras(&mut graph, &[(9, 768.0, 600.0), (1, 500.0, f64::NAN)], &ViewGraphConfig::default(), 0);
+        assert!(s.cameras.is_empty() && s.reestimated_pairs == 0);
+        assert_eq!(graph, original);
     }
 
     #[test]

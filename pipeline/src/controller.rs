@@ -33,7 +33,7 @@ use gluemap_interop::model::{read_model, write_model, ModelFormat};
 use serde::{Deserialize, Serialize};
 
 use crate::cache::{self, CacheState, Hasher, StageCache, StageKey, CACHE_VERSION};
-use crate::calibration::calibrate_view_graph;
+use crate::calibration::{calibrate_view_graph, recalibrate_cameras, refined_focal_changes};
 use crate::correspondences::load_correspondence_graph;
 use crate::error::{PipelineError, ResultExt};
 use crate::features::{
@@ -178,6 +178,12 @@ pub fn validate(cfg: &PipelineConfig) -> Result<PluginRegistry, PipelineError> {
     let ba = &cfg.bundle_adjustment;
     registry.create_loss(&ba.loss, ba.loss_scale, &toml::Table::new())?;
     builtin_loss("bundle_adjustment.virtual_loss", &ba.virtual_loss, ba.virtual_loss_scale)?;
+    if !(ba.second_pass_min_focal_change.is_finite() && ba.second_pass_min_focal_change >= 0.0) {
+        return Err(PipelineError::bad(format!(
+            "[bundle_adjustment] second_pass_min_focal_change = {}: must be a fraction >= 0 (0: never)",
+            ba.second_pass_min_focal_change
+        )));
+    }
     if !(ba.virtual_weight.is_finite() && ba.virtual_weight > 0.0) {
         return Err(PipelineError::bad(format!(
             "[bundle_adjustment] virtual_weight = {}: must be a positive number",
@@ -558,15 +564,23 @@ impl Run<'_> {
 
         // ---- local
         let t = Instant::now();
-        let (stars, local_hash, cached) = self.local_stage(&out, &graph, &vg, &vg_hash, &graph_hash, &mut report)?;
+        let (stars, local_hash, cached) =
+            self.local_stage(&out, "local", &graph, &vg, &vg_hash, &graph_hash, &mut report)?;
         report.stage(StageReport::new("local", t, cached));
         self.registry.release_instances(PluginKind::LocalReconstructor);
         self.registry.release_instances(PluginKind::Tracker);
 
         // ---- motion averaging
         let t = Instant::now();
-        let (coarse, star_scales, ma_hash, cached) =
-            self.motion_averaging_stage(&out, &graph, &stars, &local_hash, &known_cameras, &mut report)?;
+        let (coarse, star_scales, ma_hash, cached) = self.motion_averaging_stage(
+            &out,
+            "motion_averaging",
+            &graph,
+            &stars,
+            &local_hash,
+            &known_cameras,
+            &mut report,
+        )?;
         report.stage(StageReport::new("motion_averaging", t, cached));
 
         if coarse.is_empty() {
@@ -593,20 +607,19 @@ impl Run<'_> {
         let sparse = out.join("sparse");
         let cached = matches!(state, CacheState::Complete(_)) && sparse.is_dir();
         let left_out_path = ba_cache.path("left_out.json");
+        let second_pass_path = ba_cache.path("second_pass.json");
         let (refined, deregistered): (Vec<RefinedComponent>, Vec<(String, String)>) = if cached {
             let models = read_components(&sparse)?.into_iter().map(RefinedComponent::from_model).collect();
+            report.second_pass = cache::read_json(&second_pass_path).unwrap_or(serde_json::Value::Null);
             (models, cache::read_json(&left_out_path)?)
         } else {
             ba_cache.begin(&ba_key, true)?;
-            // Deep tracks join the graph (snapped to SIFT keypoints, merged with SIFT tracks).
-            let deep = with_deep_tracks(&graph, &stars, cfg);
-            let graph_ba: &CorrespondenceGraph = deep.as_ref().map(|(g, _)| g).unwrap_or(&graph);
-            if let Some((_, s)) = &deep {
-                report.deep_tracks = deep_stats_json(s);
+            let mut refined = self.refine(&graph, &stars, &coarse, &star_scales, &known_cameras, &mut report)?;
+            let mut coarse = coarse;
+            if let Some(pass) = self.second_pass(&out, &graph, &graph_hash, &refined, &known_cameras, &mut report)? {
+                (refined, coarse) = (pass.refined, pass.coarse);
             }
-            let virtual_tracks = virtual_tracks_of_components(&coarse, &stars, &star_scales, graph_ba, cfg);
-            let mut refined =
-                refine_components(coarse.clone(), virtual_tracks, graph_ba, cfg, &known_cameras, self.progress)?;
+            cache::write_json(&second_pass_path, &report.second_pass)?;
             let deregistered: Vec<(String, String)> = refined.iter().flat_map(|c| c.deregistered.clone()).collect();
             refined.retain(|c| c.reconstruction.registered_image_ids().len() >= 3);
             let format = if cfg.run.write_text { Some(ModelFormat::Text) } else { None };
@@ -904,9 +917,13 @@ impl Run<'_> {
     }
 
     #[allow(clippy::too_many_arguments)]
+    /// The local stage, cached in `<out>/cache/<cache_dir>` (`local`; the second pass's
+    /// `second_pass/local`).
+    #[allow(clippy::too_many_arguments)]
     fn local_stage(
         &self,
         out: &Path,
+        cache_dir: &str,
         graph: &Arc<CorrespondenceGraph>,
         vg: &ViewGraphOutput,
         vg_hash: &str,
@@ -914,7 +931,7 @@ impl Run<'_> {
         report: &mut RunReport,
     ) -> Result<(Vec<LocalStarResult>, String, bool), PipelineError> {
         let cfg = self.cfg;
-        let stage_cache = StageCache::new(out, "local");
+        let stage_cache = StageCache::new(out, cache_dir);
         let stage_key =
             key("local", config_hash(cfg, &["local"], &[("seed", cfg.run.seed.to_string())]), &[vg_hash, graph_hash]);
         let state = stage_cache.state(&stage_key, self.forced("local"));
@@ -1001,9 +1018,13 @@ impl Run<'_> {
         Ok((stars, h.hex(), cached))
     }
 
+    /// The motion-averaging stage, cached in `<out>/cache/<cache_dir>` (`motion_averaging`; the
+    /// second pass's `second_pass/motion_averaging`).
+    #[allow(clippy::too_many_arguments)]
     fn motion_averaging_stage(
         &self,
         out: &Path,
+        cache_dir: &str,
         graph: &CorrespondenceGraph,
         stars: &[LocalStarResult],
         local_hash: &str,
@@ -1011,7 +1032,7 @@ impl Run<'_> {
         report: &mut RunReport,
     ) -> Result<(Vec<Reconstruction>, Vec<StarScales>, String, bool), PipelineError> {
         let cfg = self.cfg;
-        let stage_cache = StageCache::new(out, "motion_averaging");
+        let stage_cache = StageCache::new(out, cache_dir);
         let stage_key = key("motion_averaging", config_hash(cfg, &["motion_averaging"], &[]), &[local_hash]);
         let state = stage_cache.state(&stage_key, self.forced("motion_averaging"));
         let models_dir = stage_cache.path("models");
@@ -1098,6 +1119,152 @@ impl Run<'_> {
         stage_cache.complete(&stage_key, &hash)?;
         Ok((models, scales, hash, false))
     }
+}
+
+impl Run<'_> {
+    /// The global refinement of the coarse models: deep tracks merged into the graph (snapped to
+    /// SIFT keypoints, merged with SIFT tracks), the virtual tracks of each model, then
+    /// [`refine_components`].
+    fn refine(
+        &self,
+        graph: &CorrespondenceGraph,
+        stars: &[LocalStarResult],
+        coarse: &[Reconstruction],
+        star_scales: &[StarScales],
+        known_cameras: &BTreeSet<CameraId>,
+        report: &mut RunReport,
+    ) -> Result<Vec<RefinedComponent>, PipelineError> {
+        let cfg = self.cfg;
+        let deep = with_deep_tracks(graph, stars, cfg);
+        let graph_ba: &CorrespondenceGraph = deep.as_ref().map(|(g, _)| g).unwrap_or(graph);
+        if let Some((_, s)) = &deep {
+            report.deep_tracks = deep_stats_json(s);
+        }
+        let virtual_tracks = virtual_tracks_of_components(coarse, stars, star_scales, graph_ba, cfg);
+        refine_components(coarse.to_vec(), virtual_tracks, graph_ba, cfg, known_cameras, self.progress)
+    }
+
+    /// The second pass (`[bundle_adjustment] second_pass_min_focal_change`, classical backend):
+    /// when the refinement of the first pass moved a camera's focal length by at least that
+    /// fraction of the graph's value ([`refined_focal_changes`]), the refined value becomes the
+    /// camera's, its pairs are re-estimated as calibrated pairs ([`recalibrate_cameras`]) and
+    /// the view graph, stars, averaging and refinement run again on that graph (the stars and
+    /// the averaging cached under `<out>/cache/second_pass/`). The classical backend's stars are
+    /// the verified pairs' relative poses, which depend on the focal length; a capture whose
+    /// pairs do not determine it (view-graph calibration leaves the guess `1.2 · max(w, h)`) is
+    /// otherwise averaged at the wrong focal length (templeSparseRing: 768 px, true ≈ 1,520).
+    ///
+    /// Returns the second pass's models when it ran and registered at least as many images as
+    /// the first (`report.second_pass` says what it did either way); None when it did not run
+    /// or was not kept.
+    fn second_pass(
+        &self,
+        out: &Path,
+        graph: &CorrespondenceGraph,
+        graph_hash: &str,
+        first: &[RefinedComponent],
+        known_cameras: &BTreeSet<CameraId>,
+        report: &mut RunReport,
+    ) -> Result<Option<SecondPass>, PipelineError> {
+        let cfg = self.cfg;
+        let min_change = cfg.bundle_adjustment.second_pass_min_focal_change;
+        if min_change <= 0.0 || cfg.local.backend != "classical" {
+            return Ok(None);
+        }
+        let models: Vec<&Reconstruction> = first.iter().map(|c| &c.reconstruction).collect();
+        let changes = refined_focal_changes(graph, &models, known_cameras, min_change);
+        if changes.is_empty() {
+            return Ok(None);
+        }
+        for (id, before, after) in &changes {
+            tracing::info!(
+                "second pass: the refinement moved camera {id}'s focal length {before:.1} -> {after:.1} px (≥ {:.0}%); view graph, stars, averaging and refinement again at {after:.1} px",
+                100.0 * min_change
+            );
+        }
+        let mut graph2 = graph.clone();
+        let calibration = recalibrate_cameras(&mut graph2, &changes, &cfg.view_graph, cfg.run.seed);
+        let mut summary = serde_json::json!({
+            "cameras": changes.iter().map(|(id, before, after)| serde_json::json!({
+                "camera_id": id, "focal_length_before": before, "focal_length_after": after,
+            })).collect::<Vec<_>>(),
+            "reestimated_pairs": calibration.reestimated_pairs,
+            "dropped_pairs": calibration.dropped_pairs,
+        });
+        let registered = |refined: &[RefinedComponent]| -> usize {
+            refined.iter().map(|c| c.reconstruction.registered_image_ids().len()).sum()
+        };
+        let first_registered = registered(first);
+        let mut scratch = RunReport::new(cfg, self.threads);
+        let attempt = (|| -> Result<Option<SecondPass>, PipelineError> {
+            if graph2.pairs.is_empty() {
+                return Ok(None);
+            }
+            let vg = build_view_graph(&graph2, cfg)?;
+            let mut h = Hasher::default();
+            h.update_str(graph_hash);
+            for (id, _, after) in &changes {
+                h.update_str(&format!("{id}:{after:.17e}"));
+            }
+            let graph2_hash = h.hex();
+            let graph2 = Arc::new(graph2);
+            let (stars, local_hash, _) =
+                self.local_stage(out, "second_pass/local", &graph2, &vg, &vg.hash(), &graph2_hash, &mut scratch)?;
+            let (coarse, star_scales, _, _) = self.motion_averaging_stage(
+                out,
+                "second_pass/motion_averaging",
+                &graph2,
+                &stars,
+                &local_hash,
+                known_cameras,
+                &mut scratch,
+            )?;
+            if coarse.is_empty() {
+                return Ok(None);
+            }
+            let refined = self.refine(&graph2, &stars, &coarse, &star_scales, known_cameras, &mut scratch)?;
+            summary["view_graph"] = vg.summary_json();
+            Ok(Some(SecondPass { refined, coarse }))
+        })();
+        let pass = match attempt {
+            Ok(p) => p,
+            Err(e) => {
+                tracing::warn!("second pass failed ({e}); the first pass's models are kept");
+                summary["error"] = serde_json::json!(e.to_string());
+                None
+            }
+        };
+        let second_registered = pass.as_ref().map(|p| registered(&p.refined));
+        let kept = second_registered.is_some_and(|n| n >= first_registered);
+        tracing::info!(
+            "second pass: {} images registered (first pass {first_registered}); {} pass kept",
+            second_registered.map_or("no model, 0".into(), |n| n.to_string()),
+            if kept { "second" } else { "first" }
+        );
+        summary["registered_first"] = serde_json::json!(first_registered);
+        summary["registered_second"] = serde_json::json!(second_registered);
+        summary["kept"] = serde_json::json!(if kept { "second" } else { "first" });
+        summary["motion_averaging"] = scratch.motion_averaging.clone();
+        report.second_pass = summary;
+        if !kept {
+            return Ok(None);
+        }
+        if !scratch.deep_tracks.is_null() {
+            report.deep_tracks = scratch.deep_tracks;
+        }
+        for l in scratch.left_out {
+            if !report.left_out.iter().any(|r| r.name == l.name) {
+                report.left_out.push(l);
+            }
+        }
+        Ok(pass)
+    }
+}
+
+/// The models of the second pass (see [`Run::second_pass`]).
+struct SecondPass {
+    refined: Vec<RefinedComponent>,
+    coarse: Vec<Reconstruction>,
 }
 
 /// `s_l` by star centre (star units = `s_l ×` the component's units).

@@ -163,11 +163,17 @@ impl RefinedComponent {
 /// default), then one more bundle adjustment frees the principal point of every eligible camera —
 /// all cameras with `refine_principal_point`, else cameras with at least
 /// `principal_point_min_images` registered images and a field of view of at least
-/// `principal_point_min_fov_deg`. The freed model is kept only if it lowers the RMS reprojection
-/// error by at least `principal_point_min_gain` (relative) and every freed principal point stays
-/// within 10% of the image size from the centre. A principal point the data do not pin down
-/// (narrow field of view, few images, a truly centred camera) thus stays at the centre, and one
-/// that they do (Strecha's fountain-P11: 8 px off centre, RMS 0.228 → lower) is estimated.
+/// `principal_point_min_fov_deg` (default 0: any). The freed model is kept only if it lowers the
+/// RMS reprojection error by at least `principal_point_min_gain` (relative) and every freed
+/// principal point stays within 10% of the image size from the centre. A principal point the data
+/// do not pin down (few images, a truly centred camera) thus stays at the centre, and one that
+/// they do (Strecha's fountain-P11: 8 px off centre, RMS 0.228 → lower) is estimated. The test
+/// needs the right focal length: templeSparseRing (24° field of view, 17 px off centre) drifts
+/// 30 px at the focal guess 768 px and lands within 5 px of the truth at the refined 1,535 px,
+/// which the second pass (`second_pass_min_focal_change`) gives it.
+///
+/// Measured gains at the refined focal length: templeSparseRing 0.8–0.9 % (estimated), lego
+/// 0.0 % (its principal point is the centre).
 ///
 /// The default `principal_point_min_gain` is 0.4 % (a nested model always lowers the RMS, and
 /// with 10⁵ observations any shift is "significant"; the question is whether it matters).

@@ -70,6 +70,9 @@ pub struct RunReport {
     pub view_graph: Value,
     pub motion_averaging: Value,
     pub refinement: Vec<Value>,
+    /// What the second pass did (`[bundle_adjustment] second_pass_min_focal_change`: cameras
+    /// and focal lengths, images registered by each pass, which was kept); Null when it did not run.
+    pub second_pass: Value,
     /// `gluemap eval`'s report against `[run] ground_truth` (Null without one).
     pub evaluation: Value,
     /// `[export]`: the folders written per model.
@@ -94,6 +97,7 @@ impl RunReport {
             view_graph: Value::Null,
             motion_averaging: Value::Null,
             refinement: Vec::new(),
+            second_pass: Value::Null,
             evaluation: Value::Null,
             exports: Vec::new(),
             total_seconds: 0.0,
@@ -161,6 +165,7 @@ impl RunReport {
             "view_graph": self.view_graph,
             "motion_averaging": self.motion_averaging,
             "refinement": self.refinement,
+            "second_pass": self.second_pass,
             "evaluation": self.evaluation,
             "exports": self.exports,
         })

@@ -74,6 +74,9 @@ fn turntable_reconstructs_accurately_and_deterministically() {
     assert!(html.contains("24 images, ") && !html.contains("AUC of the relative-pose error"));
     assert!(html.contains("<td>000023.png</td><td>sparse/0</td>"));
 
+    // The refinement moved the focal length by 11 % (768 -> 686 px), under the second pass's
+    // default 20 %: one pass.
+    assert!(report["second_pass"].is_null(), "{report}");
     // The refinement reports the views it relocalized (none on this clean turntable).
     assert_eq!(report["refinement"][0]["relocalized"].as_array().map(Vec::len), Some(0), "{report}");
 
@@ -130,6 +133,55 @@ fn turntable_reconstructs_accurately_and_deterministically() {
     assert_eq!(local["cached"], false, "{report}");
     assert!(report["view_graph"].get("calibration").is_none(), "{report}");
     assert!(tree_bytes(&out_a.join("sparse")) == tree_bytes(&out_b.join("sparse")));
+}
+
+/// The second pass (`[bundle_adjustment] second_pass_min_focal_change`): the turntable's
+/// optical axes meet, so view-graph calibration keeps the guess 1.2 · 640 = 768 px and the
+/// refinement finds the true 686 px (−11 %). At a 5 % threshold the run goes once more from the
+/// view graph on at the refined focal length; it keeps every image and the accuracy, says what it
+/// did in report.json, caches its stages apart from the first pass's, and a rerun reuses it. (At
+/// the default, 20 %, no second pass runs on this scene: `turntable_reconstructs_…` checks.)
+#[test]
+fn a_focal_length_the_refinement_moves_gets_a_second_pass() {
+    let scene = &turntable();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let cfg = write_config(
+        tmp.path(),
+        &scene.join("images"),
+        &out,
+        "[bundle_adjustment]\nsecond_pass_min_focal_change = 0.05\n",
+    );
+    let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let pass = &report["second_pass"];
+    assert_eq!(pass["kept"], "second", "{pass}");
+    assert_eq!((pass["registered_first"].as_u64(), pass["registered_second"].as_u64()), (Some(24), Some(24)), "{pass}");
+    let camera = &pass["cameras"][0];
+    assert_eq!(camera["focal_length_before"], 768.0, "{pass}");
+    let refined = camera["focal_length_after"].as_f64().unwrap();
+    assert!((refined / 686.24 - 1.0).abs() < 0.01, "refined focal {refined}: {pass}");
+    assert!(pass["reestimated_pairs"].as_u64().unwrap() > 0, "{pass}");
+    for stage in ["local", "motion_averaging"] {
+        assert!(out.join("cache/second_pass").join(stage).join("manifest.json").is_file(), "{stage}");
+    }
+    let eval = eval_json(&scene.join("gt"), &out.join("sparse"));
+    assert_eq!(eval["registered"], 24, "{eval}");
+    let auc1 = eval["auc"]["1"].as_f64().unwrap();
+    assert!(auc1 > 90.0, "AUC@1 {auc1}: {eval}");
+    // The coarse model written is the second pass's: at the refined focal length.
+    let coarse = gluemap_interop::model::read_model(&out.join("sparse/coarse/0")).unwrap();
+    let focal = coarse.cameras.values().next().unwrap().mean_focal_length();
+    assert!((focal - refined).abs() < 1e-6, "coarse focal {focal}, refined {refined}");
+    // A rerun finds the refinement (both passes) in the cache and reports the second pass again.
+    let model = tree_bytes(&out.join("sparse"));
+    assert_eq!(run_gluemap(&["--config", cfg.to_str().unwrap()]).status.code(), Some(0));
+    let again: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let ba = again["stages"].as_array().unwrap().iter().find(|s| s["name"] == "bundle_adjustment").unwrap();
+    assert_eq!(ba["cached"], true, "{again}");
+    assert_eq!(again["second_pass"], report["second_pass"]);
+    assert!(tree_bytes(&out.join("sparse")) == model);
 }
 
 /// Waits until `stage`'s manifest says it started (not complete), or the process ends.

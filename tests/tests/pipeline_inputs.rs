@@ -375,21 +375,32 @@ fn an_unknown_star_scale_start_is_refused_before_any_work() {
     assert!(!out.exists());
 }
 
-#[test]
-fn a_virtual_weight_that_is_not_positive_is_refused_before_any_work() {
+/// Each of `values` for `[bundle_adjustment] key` exits 2 before any work, with a message that
+/// names the key and says `expected`.
+fn bundle_adjustment_values_are_refused(key: &str, values: &[&str], expected: &str) {
     let tmp = tempfile::tempdir().unwrap();
     let images = turntable_subset(tmp.path(), 3);
     let out = tmp.path().join("out");
-    for bad in ["0.0", "-0.5", "nan"] {
+    for bad in values {
         let cfg = write_config(
             &tmp.path().join("bad.toml"),
             &format!("images = \"{}\"\noutput = \"{}\"", images.display(), out.display()),
-            &format!("[bundle_adjustment]\nvirtual_weight = {bad}\n"),
+            &format!("[bundle_adjustment]\n{key} = {bad}\n"),
         );
         let o = run_gluemap(&["--config", cfg.to_str().unwrap()]);
         let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{bad}: {err}");
-        assert!(err.contains("virtual_weight") && err.contains("positive"), "{bad}: {err}");
+        assert_eq!(o.status.code(), Some(2), "{key} = {bad}: {err}");
+        assert!(err.contains(key) && err.contains(expected), "{key} = {bad}: {err}");
         assert!(!out.exists());
     }
+}
+
+#[test]
+fn a_virtual_weight_that_is_not_positive_is_refused_before_any_work() {
+    bundle_adjustment_values_are_refused("virtual_weight", &["0.0", "-0.5", "nan"], "positive");
+}
+
+#[test]
+fn a_second_pass_threshold_that_is_not_a_fraction_is_refused_before_any_work() {
+    bundle_adjustment_values_are_refused("second_pass_min_focal_change", &["-0.1", "nan", "inf"], ">= 0");
 }

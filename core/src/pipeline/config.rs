@@ -336,6 +336,7 @@ pub struct BundleAdjustmentConfig {
     pub refine_known_intrinsics: bool,
     pub register_missing_images: bool,
     pub relocalize_images: bool,
+    pub second_pass_min_focal_change: f64,
 }
 
 impl Default for BundleAdjustmentConfig {
@@ -353,11 +354,12 @@ impl Default for BundleAdjustmentConfig {
             refine_principal_point: false,
             refine_extra_params: true,
             principal_point_min_images: 8,
-            principal_point_min_fov_deg: 40.0,
+            principal_point_min_fov_deg: 0.0,
             principal_point_min_gain: 0.004,
             refine_known_intrinsics: false,
             register_missing_images: true,
             relocalize_images: true,
+            second_pass_min_focal_change: 0.2,
         }
     }
 }
@@ -543,10 +545,11 @@ pub const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("bundle_adjustment", "refine_principal_point", "Refine the principal point of every camera."),
     ("bundle_adjustment", "principal_point_min_images", "Estimate the principal point of a camera with at least this many registered images (tested after the refinement: see the next two keys; kept only within 10% of the image size from the centre). 0: never."),
     ("bundle_adjustment", "refine_extra_params", "Refine distortion parameters."),
-    ("bundle_adjustment", "principal_point_min_fov_deg", "... and whose field of view (longer side) is at least this wide: a narrow field of view does not separate the principal point from the rotation (templeSparseRing, 24°, drifts 30 px)."),
+    ("bundle_adjustment", "principal_point_min_fov_deg", "... and whose field of view (longer side) is at least this wide, in degrees (0: any). Was 40: templeSparseRing (24°) drifted 30 px, but that came from refining at the wrong focal length (768 px, true 1,520), which second_pass_min_focal_change now corrects; at the refined focal length its principal point lands within 5 px of the truth, 17 px off centre (AUC@3 67 -> 91, docs/benchmarks.md)."),
     ("bundle_adjustment", "principal_point_min_gain", "... and only if freeing it lowers the RMS reprojection error by at least this fraction (otherwise it stays at the image centre, COLMAP's default)."),
     ("bundle_adjustment", "register_missing_images", "After the refinement, register the images no model holds (dropped by the view graph or the averaging) against the model's points (P3P + RANSAC, ≥ 30 inliers and ≥ 25%), then refine again with them."),
     ("bundle_adjustment", "relocalize_images", "After the refinement, re-estimate every registered image's pose by P3P + RANSAC from its matches to the model's points; where that pose has at least 1.25x the image's observations as inliers and turns the camera by at least 1 and at most 45 degrees (a view the refinement left in a wrong basin; a larger turn is taken for a symmetry and left alone), move the image there and refine again (at most 2 passes; report.json lists them under refinement[k].relocalized)."),
+    ("bundle_adjustment", "second_pass_min_focal_change", "Classical backend: when the refinement moves the focal length of a camera without known intrinsics by at least this fraction of the value its stars were built with, the run goes once more from the view graph on with the refined value (that camera's pairs re-estimated as calibrated pairs, new stars, averaging, refinement): the stars' relative poses depend on the focal length, and a capture whose pairs do not determine it (a ring, a turntable) is averaged at the wrong one. The second pass is kept unless it registers fewer images; report.json's second_pass says what it did. 0: never."),
     ("bundle_adjustment", "refine_known_intrinsics", "Also refine cameras whose intrinsics are known (features.camera_params; imported priors with run.database_intrinsics = known)."),
     ("tracks", "", "Tracks of the augmented bundle adjustment (paper Sec. 3.4)."),
     ("tracks", "use", "Track kinds: any of sift, deep (from [local] tracker), virtual (from the backend's depth); sift is required. A kind whose source is missing (classical backend: no depth; tracker none: no deep tracks) adds nothing."),
