@@ -21,6 +21,7 @@ import sys
 import tempfile
 import time
 
+import numpy as np
 import pycolmap
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -38,15 +39,77 @@ CASES = {
     "1000img_100k_simple_radial": dict(images=1000, points=100000, model="SIMPLE_RADIAL", track_length=8,
                                        drop_unlinked=True),
     "1000img_100k_opencv": dict(images=1000, points=100000, model="OPENCV", track_length=8, drop_unlinked=True),
+    # A thin graph (not in the default set): a 2,000-image side-looking scan along a street, each
+    # point seen by the ~6-11 neighbouring views (make_corridor_problem). Ceres' automatic choice
+    # for > 1,000 images is iterative Schur; gluemap's measures the fill of the reduced camera
+    # matrix and takes sparse Schur for a banded one (SolverOptions::sparse_switch_max_factor_entries).
+    "200img_corridor_simple_radial": dict(images=200, points=4000, model="SIMPLE_RADIAL", corridor=True),
+    "2000img_corridor_simple_radial": dict(images=2000, points=40000, model="SIMPLE_RADIAL", corridor=True),
 }
-DEFAULT_CASES = [c for c in CASES if not c.startswith("1000img")]
+DEFAULT_CASES = [c for c in CASES if not c.startswith("1000img") and "corridor" not in c]
 PARAMS = {
     "SIMPLE_RADIAL": [1280.0, 512.0, 384.0, 0.05],
     "OPENCV": [1280.0, 1270.0, 512.0, 384.0, 0.05, -0.01, 0.001, -0.0005],
 }
 
 
+def make_corridor_problem(case, seed, path):
+    """Camera i at (i, 0, 0) looking along +z (yaw jitter ±5°), points at x ∈ [−6, N + 6],
+    y ∈ [−3, 3], depth z ∈ [8, 14]; every projection inside the image is an observation. The
+    noise is synthesize_noise's of the other cases: 1 px on the 2D points, 0.05 on the 3D points,
+    1° and 0.01 on the poses."""
+    rng = np.random.default_rng(seed)
+    n = case["images"]
+    rec = pycolmap.Reconstruction()
+    params = PARAMS[case["model"]]
+    camera = pycolmap.Camera(model=case["model"], width=1024, height=768, params=params, camera_id=1)
+    rec.add_camera_with_trivial_rig(camera)
+    f, cx, cy, k = params
+    truth = []
+    for i in range(n):
+        yaw = np.radians(rng.uniform(-5, 5))
+        r = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
+        truth.append((r, -r @ np.array([float(i), 0.0, 0.0])))
+    xyz = np.c_[rng.uniform(-6, n + 6, case["points"]), rng.uniform(-3, 3, case["points"]),
+                rng.uniform(8, 14, case["points"])]
+    keypoints = [[] for _ in range(n)]
+    tracks = []
+    for j, x in enumerate(xyz):
+        track = []
+        for i in range(max(0, int(x[0]) - 8), min(n, int(x[0]) + 9)):
+            p = truth[i][0] @ x + truth[i][1]
+            if p[2] <= 0:
+                continue
+            u, v = p[0] / p[2], p[1] / p[2]
+            d = 1 + k * (u * u + v * v)
+            xy = np.array([f * d * u + cx, f * d * v + cy])
+            if 0 <= xy[0] < 1024 and 0 <= xy[1] < 768:
+                track.append((i, len(keypoints[i])))
+                keypoints[i].append(xy + rng.normal(0, 1.0, 2))
+        tracks.append(track)
+    for i in range(n):
+        axis = rng.normal(size=3)
+        noise = pycolmap.Rotation3d(axis / np.linalg.norm(axis) * np.radians(rng.normal(0, 1.0)))
+        r, t = truth[i]
+        # The rotation is perturbed about the camera's centre (c = −Rᵀt): rotating the pose about
+        # the world origin would move a camera 2 km away by 35 m.
+        rotation = noise * pycolmap.Rotation3d(r)
+        pose = pycolmap.Rigid3d(rotation, -(rotation.matrix() @ (-r.T @ t)) + rng.normal(0, 0.01, 3))
+        image = pycolmap.Image(name=f"{i:05d}.png", keypoints=np.array(keypoints[i]).reshape(-1, 2),
+                               camera_id=1, image_id=i + 1)
+        rec.add_image_with_trivial_frame(image, pose)
+    for x, track in zip(xyz, tracks):
+        if len(track) >= 2:
+            elements = [pycolmap.TrackElement(i + 1, k2d) for i, k2d in track]
+            rec.add_point3D(x + rng.normal(0, 0.05, 3), pycolmap.Track(elements))
+    os.makedirs(path, exist_ok=True)
+    rec.write_binary(path)
+    return pycolmap.Reconstruction(path)
+
+
 def make_problem(case, seed, path):
+    if case.get("corridor"):
+        return make_corridor_problem(case, seed, path)
     pycolmap.set_random_seed(seed)
     o = pycolmap.SyntheticDatasetOptions()
     o.num_rigs = case["images"]
@@ -103,6 +166,8 @@ def main():
     ap.add_argument("--bin", default="target/bench-fast/examples/ba_bench")
     ap.add_argument("--out", default=None)
     ap.add_argument("--repeat", type=int, default=3, help="alternating runs per tool; the minimum time is reported")
+    ap.add_argument("--ceres-max-sparse-images", type=int, default=None,
+                    help="COLMAP's max_num_images_direct_sparse_cpu_solver (1000): above it Ceres' automatic choice is iterative Schur")
     ap.add_argument("--problem-cache", default=None,
                     help="directory holding CASE/problem (made there if missing, reused if present: same seed)")
     a = ap.parse_args()
@@ -130,6 +195,8 @@ def main():
             opts.ceres.loss_function_scale = a.loss_scale
             opts.ceres.solver_options.num_threads = a.threads
             opts.ceres.solver_options.max_num_iterations = a.max_iterations
+            if a.ceres_max_sparse_images is not None:
+                opts.ceres.max_num_images_direct_sparse_cpu_solver = a.ceres_max_sparse_images
             args = ["--loss", a.loss, "--loss-scale", str(a.loss_scale), "--threads", str(a.threads),
                     "--max-iterations", str(a.max_iterations), "--refine-focal", "true",
                     "--refine-principal-point", "false", "--refine-extra", "true"]
