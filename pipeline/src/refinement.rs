@@ -544,10 +544,11 @@ mod tests {
     }
 
     #[test]
-    fn principal_points_are_freed_for_wide_well_covered_unknown_cameras_only() {
+    fn principal_points_are_freed_for_well_covered_unknown_cameras_only() {
         let mut rec = Reconstruction::new();
         // 1: wide (2·atan(500/800) = 64°), 10 images → freed.
-        // 2: 24° field of view (f = 2350), 10 images → fixed (templeSparseRing's case).
+        // 2: 24° field of view (f = 2350), 10 images → freed at the default (any field of view;
+        //    templeSparseRing's case), fixed with principal_point_min_fov_deg = 40.
         // 3: wide but 5 images → fixed.   4: wide, 10 images, known intrinsics → fixed.
         for (id, f) in [(1, 800.0), (2, 2350.0), (3, 800.0), (4, 800.0)] {
             rec.cameras.insert(id, camera(id, f, 500.0, 400.0));
@@ -556,7 +557,9 @@ mod tests {
         let constant: BTreeSet<CameraId> = [4].into_iter().collect();
         let ba = BundleAdjustmentConfig::default();
         let got = principal_point_candidates(&rec, &images, &constant, &ba);
-        assert_eq!(got, [1].into_iter().collect::<BTreeSet<_>>());
+        assert_eq!(got, [1, 2].into_iter().collect::<BTreeSet<_>>());
+        let wide_only = BundleAdjustmentConfig { principal_point_min_fov_deg: 40.0, ..ba.clone() };
+        assert_eq!(principal_point_candidates(&rec, &images, &constant, &wide_only), [1].into_iter().collect());
         // refine_principal_point frees every camera that is not known.
         let all = BundleAdjustmentConfig { refine_principal_point: true, ..ba.clone() };
         assert_eq!(principal_point_candidates(&rec, &images, &constant, &all), [1, 2, 3].into_iter().collect());
