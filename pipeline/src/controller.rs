@@ -564,7 +564,7 @@ impl Run<'_> {
 
         // ---- local
         let t = Instant::now();
-        let (stars, local_hash, cached) =
+        let (stars, local_hash, cached, stars_use_graph_intrinsics) =
             self.local_stage(&out, "local", &graph, &vg, &vg_hash, &graph_hash, &mut report)?;
         report.stage(StageReport::new("local", t, cached));
         self.registry.release_instances(PluginKind::LocalReconstructor);
@@ -616,8 +616,12 @@ impl Run<'_> {
             ba_cache.begin(&ba_key, true)?;
             let mut refined = self.refine(&graph, &stars, &coarse, &star_scales, &known_cameras, &mut report)?;
             let mut coarse = coarse;
-            if let Some(pass) = self.second_pass(&out, &graph, &graph_hash, &refined, &known_cameras, &mut report)? {
-                (refined, coarse) = (pass.refined, pass.coarse);
+            if stars_use_graph_intrinsics {
+                if let Some(pass) =
+                    self.second_pass(&out, &graph, &graph_hash, &refined, &known_cameras, &mut report)?
+                {
+                    (refined, coarse) = (pass.refined, pass.coarse);
+                }
             }
             cache::write_json(&second_pass_path, &report.second_pass)?;
             let deregistered: Vec<(String, String)> = refined.iter().flat_map(|c| c.deregistered.clone()).collect();
@@ -916,9 +920,10 @@ impl Run<'_> {
         Ok(())
     }
 
-    #[allow(clippy::too_many_arguments)]
     /// The local stage, cached in `<out>/cache/<cache_dir>` (`local`; the second pass's
-    /// `second_pass/local`).
+    /// `second_pass/local`). Returns the stars, their hash, whether they came from the cache,
+    /// and whether the backend builds them at the graph's intrinsics
+    /// (`LocalReconstructor::uses_graph_intrinsics`).
     #[allow(clippy::too_many_arguments)]
     fn local_stage(
         &self,
@@ -929,7 +934,7 @@ impl Run<'_> {
         vg_hash: &str,
         graph_hash: &str,
         report: &mut RunReport,
-    ) -> Result<(Vec<LocalStarResult>, String, bool), PipelineError> {
+    ) -> Result<(Vec<LocalStarResult>, String, bool, bool), PipelineError> {
         let cfg = self.cfg;
         let stage_cache = StageCache::new(out, cache_dir);
         let stage_key =
@@ -1015,7 +1020,7 @@ impl Run<'_> {
             h.update(&serde_json::to_vec(&CachedStar::from_result(s)).unwrap_or_default());
         }
         stage_cache.complete(&stage_key, &h.hex())?;
-        Ok((stars, h.hex(), cached))
+        Ok((stars, h.hex(), cached, backend.uses_graph_intrinsics()))
     }
 
     /// The motion-averaging stage, cached in `<out>/cache/<cache_dir>` (`motion_averaging`; the
@@ -1144,7 +1149,8 @@ impl Run<'_> {
         refine_components(coarse.to_vec(), virtual_tracks, graph_ba, cfg, known_cameras, self.progress)
     }
 
-    /// The second pass (`[bundle_adjustment] second_pass_min_focal_change`, classical backend):
+    /// The second pass (`[bundle_adjustment] second_pass_min_focal_change`; called only for a
+    /// backend whose stars use the graph's intrinsics, `LocalReconstructor::uses_graph_intrinsics`):
     /// when the refinement of the first pass moved a camera's focal length by at least that
     /// fraction of the graph's value ([`refined_focal_changes`]), the refined value becomes the
     /// camera's, its pairs are re-estimated as calibrated pairs ([`recalibrate_cameras`]) and
@@ -1168,7 +1174,7 @@ impl Run<'_> {
     ) -> Result<Option<SecondPass>, PipelineError> {
         let cfg = self.cfg;
         let min_change = cfg.bundle_adjustment.second_pass_min_focal_change;
-        if min_change <= 0.0 || cfg.local.backend != "classical" {
+        if min_change <= 0.0 {
             return Ok(None);
         }
         let models: Vec<&Reconstruction> = first.iter().map(|c| &c.reconstruction).collect();
@@ -1208,7 +1214,7 @@ impl Run<'_> {
             }
             let graph2_hash = h.hex();
             let graph2 = Arc::new(graph2);
-            let (stars, local_hash, _) =
+            let (stars, local_hash, _, _) =
                 self.local_stage(out, "second_pass/local", &graph2, &vg, &vg.hash(), &graph2_hash, &mut scratch)?;
             let (coarse, star_scales, _, _) = self.motion_averaging_stage(
                 out,

@@ -172,6 +172,14 @@ pub struct StarReconstruction {
 pub trait LocalReconstructor: Send + Sync {
     fn name(&self) -> &str;
     fn reconstruct(&self, star: &Star) -> Result<StarReconstruction, StageError>;
+    /// Whether the stars are built at the correspondence graph's intrinsics (a reconstructor that
+    /// triangulates the verified pairs with the cameras' focal lengths, as `classical` does),
+    /// rather than at intrinsics it estimates itself (a feedforward network). Only then does a
+    /// focal length the global refinement corrects change the stars, and the pipeline's second
+    /// pass (`[bundle_adjustment] second_pass_min_focal_change`) rebuild them. Default: false.
+    fn uses_graph_intrinsics(&self) -> bool {
+        false
+    }
 }
 
 /// A 2D track across the members of a star: per image, a point in COLMAP pixels.

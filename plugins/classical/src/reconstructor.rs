@@ -160,4 +160,9 @@ impl LocalReconstructor for ClassicalReconstructor {
     fn reconstruct(&self, star: &Star) -> Result<StarReconstruction, StageError> {
         self.reconstruct_with_stats(star).map(|(r, _)| r).map_err(StageError::from)
     }
+
+    /// Stars from the verified pairs' relative poses, triangulated at the graph's cameras.
+    fn uses_graph_intrinsics(&self) -> bool {
+        true
+    }
 }

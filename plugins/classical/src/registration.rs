@@ -75,5 +75,8 @@ mod tests {
         let t = toml::Table::new();
         let r = PluginRegistry::new().create_local_reconstructor(NAME, &args(&t, Some(&graph))).unwrap();
         assert_eq!(r.name(), NAME);
+        // Its stars are the pairs' relative poses at the graph's cameras: the pipeline's second
+        // pass rebuilds them when the refinement corrects a focal length.
+        assert!(r.uses_graph_intrinsics());
     }
 }
