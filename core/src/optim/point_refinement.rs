@@ -145,14 +145,28 @@ pub fn refine_short_track_points(rec: &mut Reconstruction, min_track_length: usi
 /// [`super::bundle_adjustment::bundle_adjust_with_virtual`], then the points it left out (tracks shorter than
 /// `options.min_track_length`) re-estimated at the adjusted cameras with the same loss: the one
 /// way every caller runs a bundle adjustment that skips short tracks.
+///
+/// When no point has a track of `min_track_length` views (a sparse view graph, or global poses
+/// that only pairs agree with, e.g. at a focal length far from the truth, so that no track of 3
+/// views triangulates yet), the adjustment runs on every point instead: two-view tracks are the
+/// only evidence such a model has, and adjusting on them (the focal length included) is what lets
+/// the next rounds triangulate the longer tracks. GLOMAP leaves such a model unadjusted.
 pub fn bundle_adjust_and_place_short_tracks(
     rec: &mut Reconstruction,
     virtual_tracks: &mut [VirtualTrack],
     options: &BundleAdjustmentOptions,
 ) -> Result<BaSummary, BaError> {
-    let summary = bundle_adjust_with_virtual(rec, virtual_tracks, options)?;
-    refine_short_track_points(rec, options.min_track_length, &options.loss);
-    Ok(summary)
+    match bundle_adjust_with_virtual(rec, virtual_tracks, options) {
+        Err(BaError::NoObservations) if options.min_track_length > 2 => {
+            let every_point = BundleAdjustmentOptions { min_track_length: 0, ..options.clone() };
+            bundle_adjust_with_virtual(rec, virtual_tracks, &every_point)
+        }
+        result => {
+            let summary = result?;
+            refine_short_track_points(rec, options.min_track_length, &options.loss);
+            Ok(summary)
+        }
+    }
 }
 
 #[cfg(test)]
@@ -231,5 +245,69 @@ mod tests {
         assert_eq!(rec.points3d[&1].xyz, before);
         // Unknown ids are ignored.
         assert_eq!(refine_points_at_fixed_cameras(&mut rec, &[99], &loss), 0);
+    }
+
+    /// Three cameras on a line looking at a wall of points, every point seen by exactly two
+    /// of them (pairs 1–2, 2–3, 1–3), observed exactly; camera 3 displaced.
+    fn two_view_tracks_only() -> (Reconstruction, Rigid3) {
+        let mut rec = Reconstruction::new();
+        rec.cameras.insert(1, Camera::new(1, CameraModelId::SimplePinhole, 800.0, 640, 480));
+        let poses = [
+            Rigid3::new(UnitQuaternion::identity(), Vector3::zeros()),
+            Rigid3::new(UnitQuaternion::from_euler_angles(0.0, -0.05, 0.0), Vector3::new(-0.5, 0.0, 0.0)),
+            Rigid3::new(UnitQuaternion::from_euler_angles(0.02, -0.1, 0.0), Vector3::new(-1.0, 0.1, 0.0)),
+        ];
+        let pairs = [(0usize, 1usize), (1, 2), (0, 2)];
+        let mut points2d: Vec<Vec<Point2D>> = vec![Vec::new(); 3];
+        let mut next_id = 1;
+        for (p, &(a, b)) in pairs.iter().enumerate() {
+            for k in 0..30 {
+                let xyz =
+                    Vector3::new(-1.0 + 0.1 * k as f64, -0.6 + 0.4 * p as f64 + 0.01 * k as f64, 5.0 + 0.05 * k as f64);
+                let mut track = Vec::new();
+                for v in [a, b] {
+                    let xy = rec.cameras[&1].img_from_world(&poses[v], &xyz).unwrap();
+                    track.push(TrackElement { image_id: v as u32 + 1, point2d_idx: points2d[v].len() as u32 });
+                    points2d[v].push(Point2D { xy, point3d_id: Some(next_id) });
+                }
+                rec.points3d.insert(next_id, Point3D { xyz, color: [0; 3], error: -1.0, track });
+                next_id += 1;
+            }
+        }
+        let truth = poses[2];
+        let displaced = Rigid3::new(
+            UnitQuaternion::from_euler_angles(0.0, 0.01, 0.0) * truth.rotation,
+            truth.translation + Vector3::new(0.02, -0.01, 0.0),
+        );
+        for (v, pts) in points2d.into_iter().enumerate() {
+            let id = v as u32 + 1;
+            let image = Image { image_id: id, name: format!("{id}.png"), camera_id: 1, frame_id: 0, points2d: pts };
+            rec.add_image_with_trivial_frame(image, Some(if v == 2 { displaced } else { poses[v] }));
+        }
+        rec.check_consistency().unwrap();
+        (rec, truth)
+    }
+
+    #[test]
+    fn a_model_with_only_two_view_tracks_is_adjusted_on_them() {
+        let (mut rec, truth) = two_view_tracks_only();
+        let options = BundleAdjustmentOptions {
+            min_track_length: 3,
+            refine_focal_length: false,
+            refine_extra_params: false,
+            ..BundleAdjustmentOptions::default()
+        };
+        // The plain adjustment has nothing to adjust: every track is shorter than 3.
+        assert_eq!(
+            bundle_adjust_with_virtual(&mut rec.clone(), &mut [], &options).unwrap_err(),
+            BaError::NoObservations
+        );
+        let summary = bundle_adjust_and_place_short_tracks(&mut rec, &mut [], &options).unwrap();
+        assert_eq!(summary.num_observations, 180);
+        assert!(summary.final_rms_px < 1e-3 * summary.initial_rms_px, "{summary:?}");
+        let adjusted = rec.cam_from_world(3).unwrap();
+        // Displaced by 0.01 rad; the two-view tracks bring it back.
+        let angle = (adjusted.rotation.inverse() * truth.rotation).angle();
+        assert!(angle < 1e-3, "rotation still {angle} rad off");
     }
 }
