@@ -183,6 +183,12 @@ impl RefinedComponent {
 /// principal point at the centre; freeing it moved lund's by 22 px and cost AUC@1 98.2 → 77.3).
 /// The threshold was set between those two groups, so it is fitted to 5 scenes: a held-out
 /// scene near 0.4 % may be judged either way.
+///
+/// The gain is the adjustment's, over the tracks it adjusts (`min_track_length` views); the
+/// shorter tracks are only re-placed at the new cameras. The freed model must also not raise the
+/// RMS over every observation: on opensfm_lund (bench/unlabelled) a 0.6 % gain came with 18
+/// two-view observations at 300–670 px, which no filter removed afterwards (every observation
+/// 0.77 → 17.0 px). On the dev scenes every accepted estimate also lowers that RMS.
 fn refine_with_principal_points(
     coarse: Reconstruction,
     graph: &CorrespondenceGraph,
@@ -242,13 +248,24 @@ fn refine_with_principal_points(
     };
     let gain = 1.0 - ba_summary.final_rms_px / ba_summary.initial_rms_px.max(f64::MIN_POSITIVE);
     let centred = eligible.iter().all(|id| freed.cameras.get(id).is_some_and(principal_point_near_centre));
+    // The gain is measured on the tracks the adjustment saw (≥ min_track_length views); the
+    // shorter ones were only re-placed at the new cameras. A freed principal point that moves a
+    // camera those tracks contradict (opensfm_lund: 18 two-view observations at 300–670 px after
+    // a 0.6 % gain) is not kept: over every observation the model must not get worse.
+    let (all_before, all_after) = (observation_rms_px(&rec), observation_rms_px(&freed));
     let accept = ba_summary.final_rms_px.is_finite()
-        && accept_freed_principal_points(gain, centred, ba.refine_principal_point, ba.principal_point_min_gain);
+        && accept_freed_principal_points(
+            FreedPrincipalPoints { gain, all_before, all_after, centred },
+            ba.refine_principal_point,
+            ba.principal_point_min_gain,
+        );
     tracing::info!(
-        "principal point of camera(s) {eligible:?}: RMS {:.4} -> {:.4} px (gain {:.1}%), {}",
+        "principal point of camera(s) {eligible:?}: RMS {:.4} -> {:.4} px (gain {:.1}%; every observation {:.4} -> {:.4} px), {}",
         ba_summary.initial_rms_px,
         ba_summary.final_rms_px,
         100.0 * gain,
+        all_before,
+        all_after,
         if accept { "estimated" } else { "kept at the image centre" }
     );
     if !accept {
@@ -260,11 +277,45 @@ fn refine_with_principal_points(
     Ok((freed, summary))
 }
 
+/// RMS reprojection error (px) over every observation of every point of `rec` (those that
+/// project; NaN for a model without observations).
+fn observation_rms_px(rec: &Reconstruction) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for p in rec.points3d.values() {
+        for t in &p.track {
+            let projected = (|| {
+                let image = rec.images.get(&t.image_id)?;
+                let camera = rec.cameras.get(&image.camera_id)?;
+                let xy = camera.img_from_world(&rec.cam_from_world(t.image_id)?, &p.xyz)?;
+                Some((xy - image.points2d.get(t.point2d_idx as usize)?.xy).norm_squared())
+            })();
+            if let Some(e2) = projected {
+                sum += e2;
+                n += 1;
+            }
+        }
+    }
+    (sum / n as f64).sqrt()
+}
+
+/// What the bundle adjustment with freed principal points did, for [`accept_freed_principal_points`].
+#[derive(Debug, Clone, Copy)]
+struct FreedPrincipalPoints {
+    /// Relative decrease of the adjustment's RMS reprojection error (its tracks only).
+    gain: f64,
+    /// RMS over every observation of the model before and after (short tracks included).
+    all_before: f64,
+    all_after: f64,
+    /// Every freed principal point within 10 % of the image size from the centre.
+    centred: bool,
+}
+
 /// Whether the model with freed principal points replaces the centred one: every freed point
-/// stays near the centre, and the user asked for it (`refine_all`) or it lowered the RMS
-/// reprojection error by the relative `gain ≥ min_gain` (NaN gains never pass).
-fn accept_freed_principal_points(gain: f64, centred: bool, refine_all: bool, min_gain: f64) -> bool {
-    centred && (refine_all || gain >= min_gain)
+/// stays near the centre, and the user asked for it (`refine_all`), or it lowered the adjustment's
+/// RMS reprojection error by the relative `gain ≥ min_gain` without raising the RMS over every
+/// observation (NaNs never pass).
+fn accept_freed_principal_points(freed: FreedPrincipalPoints, refine_all: bool, min_gain: f64) -> bool {
+    freed.centred && (refine_all || (freed.gain >= min_gain && freed.all_after <= freed.all_before))
 }
 
 /// The cameras whose principal point the extra bundle adjustment frees (see
@@ -569,17 +620,25 @@ mod tests {
     }
 
     #[test]
-    fn freed_principal_points_are_kept_only_for_a_large_enough_gain() {
+    fn freed_principal_points_are_kept_only_for_a_gain_that_holds_over_every_observation() {
         let min = BundleAdjustmentConfig::default().principal_point_min_gain;
         assert_eq!(min, 0.004);
         // The measured gains of docs/benchmarks.md run 3: kept for fountain, entry and Herz-Jesus,
         // not for lund_door and llff_fern.
+        let freed = |gain: f64| FreedPrincipalPoints { gain, all_before: 0.5, all_after: 0.49, centred: true };
         for (gain, kept) in [(0.015, true), (0.013, true), (0.006, true), (0.003, false), (0.001, false)] {
-            assert_eq!(accept_freed_principal_points(gain, true, false, min), kept, "gain {gain}");
+            assert_eq!(accept_freed_principal_points(freed(gain), false, min), kept, "gain {gain}");
         }
-        assert!(!accept_freed_principal_points(f64::NAN, true, false, min));
-        assert!(!accept_freed_principal_points(0.05, false, false, min), "off-centre is never kept");
-        assert!(accept_freed_principal_points(-0.01, true, true, min), "refine_principal_point frees them");
+        assert!(!accept_freed_principal_points(freed(f64::NAN), false, min));
+        let off_centre = FreedPrincipalPoints { centred: false, ..freed(0.05) };
+        assert!(!accept_freed_principal_points(off_centre, false, min), "off-centre is never kept");
+        assert!(accept_freed_principal_points(freed(-0.01), true, min), "refine_principal_point frees them");
+        // opensfm_lund: a 0.6 % gain on the adjusted tracks while two-view observations the
+        // adjustment did not see went to 300–670 px (every observation 0.77 -> 17.0 px).
+        let worse_elsewhere = FreedPrincipalPoints { gain: 0.006, all_before: 0.773, all_after: 17.04, centred: true };
+        assert!(!accept_freed_principal_points(worse_elsewhere, false, min));
+        let nan_elsewhere = FreedPrincipalPoints { all_after: f64::NAN, ..worse_elsewhere };
+        assert!(!accept_freed_principal_points(nan_elsewhere, false, min));
     }
 
     #[test]
