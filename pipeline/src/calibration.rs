@@ -138,8 +138,9 @@ fn set_focal_lengths(
 /// The cameras of `graph` whose focal length a refinement moved by at least the fraction
 /// `min_change` of the graph's value, `|f_refined / f_graph − 1| ≥ min_change`, as (camera,
 /// graph value, refined value). A camera's refined value is the one in the model with the most
-/// registered images of it; cameras in `known` (fixed intrinsics) and cameras no model holds are
-/// left out. Ascending camera id.
+/// registered images of it; cameras in `known` (fixed intrinsics), cameras no model holds and
+/// cameras whose refined intrinsics are bogus (COLMAP's bounds, `refinement::has_bogus_intrinsics`)
+/// are left out. Ascending camera id.
 pub fn refined_focal_changes(
     graph: &CorrespondenceGraph,
     models: &[&Reconstruction],
@@ -156,6 +157,9 @@ pub fn refined_focal_changes(
         }
         for (camera_id, n) in images {
             let Some(camera) = rec.cameras.get(&camera_id) else { continue };
+            if crate::refinement::has_bogus_intrinsics(camera) {
+                continue; // not a value to start a second pass from
+            }
             if best.get(&camera_id).is_none_or(|&(m, _)| n > m) {
                 best.insert(camera_id, (n, camera.mean_focal_length()));
             }
@@ -401,6 +405,17 @@ mod tests {
             }
         }
         rec
+    }
+
+    #[test]
+    fn a_bogus_refined_focal_length_starts_no_second_pass() {
+        let mut graph = CorrespondenceGraph::default();
+        graph.cameras.insert(1, Camera::new(1, CameraModelId::SimpleRadial, 768.0, 640, 480));
+        // mast3r_nle_tower at 800 px: the refinement drove the focal length to an affine camera.
+        let drifted = model(&[(1, 1_237_689.6, 4)], 1);
+        assert!(refined_focal_changes(&graph, &[&drifted], &BTreeSet::new(), 0.2).is_empty());
+        let credible = model(&[(1, 1_500.0, 4)], 1);
+        assert_eq!(refined_focal_changes(&graph, &[&credible], &BTreeSet::new(), 0.2), vec![(1, 768.0, 1500.0)]);
     }
 
     #[test]

@@ -203,9 +203,25 @@ fn refine_with_principal_points(
             *images_per_camera.entry(im.camera_id).or_default() += 1;
         }
     }
-    let mut rec = coarse;
-    let summary = refine_reconstruction_with_virtual(&mut rec, graph, virtual_tracks, base)
+    let mut rec = coarse.clone();
+    let mut summary = refine_reconstruction_with_virtual(&mut rec, graph, virtual_tracks, base)
         .map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
+    let bogus = bogus_cameras(&rec, &base.constant_cameras);
+    let held;
+    let base = if bogus.is_empty() {
+        base
+    } else {
+        tracing::warn!(
+            "camera(s) {bogus:?} ended the refinement with bogus intrinsics (COLMAP's bounds: focal length {MIN_FOCAL_LENGTH_RATIO}–{MAX_FOCAL_LENGTH_RATIO} × the longer side, |extra| ≤ {MAX_EXTRA_PARAM}, principal point in the image); refined again with them held at the averaged model's values"
+        );
+        let mut options = base.clone();
+        options.constant_cameras.extend(bogus.iter().copied());
+        held = options;
+        rec = coarse;
+        summary = refine_reconstruction_with_virtual(&mut rec, graph, virtual_tracks, &held)
+            .map_err(|e| PipelineError::failed("bundle_adjustment", e))?;
+        &held
+    };
     let eligible = principal_point_candidates(&rec, &images_per_camera, &base.constant_cameras, ba);
     if eligible.is_empty() {
         return Ok((rec, summary));
@@ -275,6 +291,31 @@ fn refine_with_principal_points(
     update_point_errors(&mut freed, ids.into_iter());
     *virtual_tracks = freed_virtual;
     Ok((freed, summary))
+}
+
+/// COLMAP's bounds for a camera its mappers still believe (`IncrementalMapper::Options`
+/// `min_focal_length_ratio`, `max_focal_length_ratio`, `max_extra_param`; [`Camera::has_bogus_params`]).
+pub(crate) const MIN_FOCAL_LENGTH_RATIO: f64 = 0.1;
+pub(crate) const MAX_FOCAL_LENGTH_RATIO: f64 = 10.0;
+pub(crate) const MAX_EXTRA_PARAM: f64 = 1.0;
+
+/// Whether `camera` is outside COLMAP's bounds ([`MIN_FOCAL_LENGTH_RATIO`] …).
+pub(crate) fn has_bogus_intrinsics(camera: &Camera) -> bool {
+    camera.has_bogus_params(MIN_FOCAL_LENGTH_RATIO, MAX_FOCAL_LENGTH_RATIO, MAX_EXTRA_PARAM)
+}
+
+/// The cameras of `rec`'s registered images, not held `constant`, whose refined intrinsics are
+/// bogus. A refinement whose tracks do not determine a focal length can drive it off to an
+/// affine camera (mast3r_nle_tower at 800 px: 1,601 → 1,237,690 px on 4 images with two-view
+/// tracks); COLMAP's mappers then drop the images, the pipeline refines again with those
+/// cameras held at the averaged model's values ([`refine_with_principal_points`]).
+fn bogus_cameras(rec: &Reconstruction, constant: &BTreeSet<CameraId>) -> BTreeSet<CameraId> {
+    rec.registered_image_ids()
+        .into_iter()
+        .filter_map(|id| rec.images.get(&id).map(|im| im.camera_id))
+        .filter(|id| !constant.contains(id))
+        .filter(|id| rec.cameras.get(id).is_some_and(has_bogus_intrinsics))
+        .collect()
 }
 
 /// RMS reprojection error (px) over every observation of every point of `rec` (those that
@@ -668,6 +709,27 @@ mod tests {
         assert!(out[0].reconstruction.images.is_empty());
         assert_eq!(out[0].deregistered.len(), 3);
         assert!(out[0].deregistered[0].1.contains("could not be refined"), "{:?}", out[0].deregistered);
+    }
+
+    #[test]
+    fn cameras_refined_to_bogus_intrinsics_are_found_unless_held_constant() {
+        let mut rec = Reconstruction::new();
+        rec.cameras.insert(1, camera(1, 800.0, 500.0, 400.0));
+        rec.cameras.insert(2, camera(2, 1_237_689.6, 500.0, 400.0));
+        rec.cameras.insert(3, camera(3, 1e7, 500.0, 400.0)); // no registered image
+        for (id, cam) in [(1u32, 1u32), (2, 2), (3, 1)] {
+            let image = gluemap_core::scene::Image {
+                image_id: id,
+                name: format!("{id}.png"),
+                camera_id: cam,
+                frame_id: 0,
+                points2d: vec![],
+            };
+            rec.add_image_with_trivial_frame(image, Some(gluemap_core::scene::Rigid3::identity()));
+        }
+        assert_eq!(bogus_cameras(&rec, &BTreeSet::new()), BTreeSet::from([2]));
+        assert!(bogus_cameras(&rec, &BTreeSet::from([2])).is_empty(), "a camera held constant is the user's");
+        assert!(!has_bogus_intrinsics(&camera(1, 800.0, 500.0, 400.0)));
     }
 
     #[test]

@@ -85,8 +85,61 @@ impl Camera {
         [self.params[cx], self.params[cy]]
     }
 
+    /// COLMAP's `Camera::HasBogusParams`: a principal point outside the image, a focal length
+    /// whose ratio to `max(width, height)` is outside `[min_focal_length_ratio,
+    /// max_focal_length_ratio]`, or an extra (distortion) parameter with `|k| > max_extra_param`.
+    /// COLMAP's mappers use 0.1, 10 and 1 and drop the images of such a camera.
+    pub fn has_bogus_params(
+        &self,
+        min_focal_length_ratio: f64,
+        max_focal_length_ratio: f64,
+        max_extra_param: f64,
+    ) -> bool {
+        let [cx, cy] = self.principal_point();
+        let pp_outside = !(0.0..=self.width as f64).contains(&cx) || !(0.0..=self.height as f64).contains(&cy);
+        let max_size = self.width.max(self.height) as f64;
+        let focal_bogus = self.model.focal_length_idxs().iter().any(|&i| {
+            let ratio = self.params[i] / max_size;
+            !(min_focal_length_ratio..=max_focal_length_ratio).contains(&ratio)
+        });
+        let extra_bogus = self.model.extra_params_idxs().any(|i| !(self.params[i].abs() <= max_extra_param));
+        pp_outside || focal_bogus || extra_bogus
+    }
+
     /// Parameters as COLMAP prints them: comma-separated, full precision.
     pub fn params_to_string(&self) -> String {
         self.params.iter().map(|p| format!("{p}")).collect::<Vec<_>>().join(", ")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bogus_parameters_are_colmaps() {
+        let ok = Camera::new(1, CameraModelId::SimpleRadial, 1000.0, 1000, 750);
+        assert!(!ok.has_bogus_params(0.1, 10.0, 1.0));
+        let with = |i: usize, v: f64| {
+            let mut c = ok.clone();
+            c.params[i] = v;
+            c
+        };
+        // Focal ratio to the longer side (1000 px): 0.1 and 10 are still fine, beyond is bogus.
+        assert!(!with(0, 100.0).has_bogus_params(0.1, 10.0, 1.0));
+        assert!(!with(0, 10_000.0).has_bogus_params(0.1, 10.0, 1.0));
+        assert!(with(0, 99.0).has_bogus_params(0.1, 10.0, 1.0));
+        assert!(with(0, 1_237_689.6).has_bogus_params(0.1, 10.0, 1.0));
+        // Principal point outside the image; a radial coefficient above 1; NaN never passes.
+        assert!(with(1, -1.0).has_bogus_params(0.1, 10.0, 1.0));
+        assert!(with(2, 751.0).has_bogus_params(0.1, 10.0, 1.0));
+        assert!(with(3, -1.2).has_bogus_params(0.1, 10.0, 1.0));
+        assert!(!with(3, -0.9).has_bogus_params(0.1, 10.0, 1.0));
+        assert!(with(3, f64::NAN).has_bogus_params(0.1, 10.0, 1.0));
+        // Each focal of a two-focal model counts.
+        let mut pinhole = Camera::new(2, CameraModelId::Pinhole, 1000.0, 1000, 750);
+        assert!(!pinhole.has_bogus_params(0.1, 10.0, 1.0));
+        pinhole.params[1] = 20_000.0;
+        assert!(pinhole.has_bogus_params(0.1, 10.0, 1.0));
     }
 }
