@@ -1069,6 +1069,13 @@ impl Run<'_> {
                 "{added} two-view star(s) from verified relative poses for images that no local reconstruction holds"
             );
         }
+        let min_part = MergeOptions::default().min_component_size;
+        let bridges = add_bridging_two_view_stars(&mut set, graph, TWO_VIEW_STARS_PER_BRIDGE, min_part);
+        if bridges > 0 {
+            tracing::info!(
+                "{bridges} two-view star(s) from verified relative poses between parts of the view graph that no local reconstruction joins"
+            );
+        }
         let ma = &cfg.motion_averaging;
         let overlap_filter = (ma.min_overlap > 0.0).then(|| set.filter_low_overlap_edges(ma.min_overlap));
         if let Some(f) = &overlap_filter {
@@ -1325,6 +1332,87 @@ fn add_two_view_stars(set: &mut StarSet, graph: &CorrespondenceGraph, per_image:
     added
 }
 
+/// Two-view stars per pair of star-graph components ([`add_bridging_two_view_stars`]).
+const TWO_VIEW_STARS_PER_BRIDGE: usize = 10;
+
+/// Adds, between every two parts of the view graph that no star of `set` joins (components of
+/// the graph whose edges are the stars' centre–member links) but verified pairs do, each part
+/// with at least `min_part` images, the `per_bridge` highest-scoring of those pairs as two-view
+/// stars (unit baseline, own scale: a baseline direction each). A walk whose stars register few
+/// members (opensfm_lund: 0–5 of 4–16, the star graph in two parts at images 21/22 while the view
+/// graph is one) otherwise leaves motion averaging two models with no relative pose; two
+/// directions between different cameras already fix the relative translation and scale. Smaller
+/// parts (below motion averaging's minimum component) are left to the registration against the
+/// refined model, which places a view from its 2D–3D matches rather than from a direction (on
+/// dtu_robot_vase bridging them cost 11.5 AUC@3). Run after [`add_two_view_stars`]. Returns the
+/// number added.
+fn add_bridging_two_view_stars(
+    set: &mut StarSet,
+    graph: &CorrespondenceGraph,
+    per_bridge: usize,
+    min_part: usize,
+) -> usize {
+    use gluemap_core::estimators::star::StarView;
+    use gluemap_core::scene::Rigid3;
+    use std::collections::BTreeMap;
+    fn root(parent: &mut BTreeMap<u32, u32>, x: u32) -> u32 {
+        let mut r = x;
+        while let Some(&p) = parent.get(&r).filter(|&&p| p != r) {
+            r = p;
+        }
+        parent.insert(x, r);
+        r
+    }
+    let mut parent: BTreeMap<u32, u32> = graph.images.keys().map(|&id| (id, id)).collect();
+    for star in &set.stars {
+        let Some(centre) = star.views.first() else { continue };
+        for v in &star.views[1..] {
+            let (a, b) = (root(&mut parent, centre.image_id), root(&mut parent, v.image_id));
+            if a != b {
+                parent.insert(a.max(b), a.min(b));
+            }
+        }
+    }
+    // Pairs whose images lie in different parts, by (part, part); only parts some star holds
+    // (an image in no star at all has no two-view star either: it has no verified relative pose).
+    let in_star: BTreeSet<u32> =
+        set.stars.iter().filter(|s| s.views.len() >= 2).flat_map(|s| s.views.iter().map(|v| v.image_id)).collect();
+    let mut part_size: BTreeMap<u32, usize> = BTreeMap::new();
+    for &id in &in_star {
+        *part_size.entry(root(&mut parent, id)).or_default() += 1;
+    }
+    let mut bridges: BTreeMap<(u32, u32), Vec<(f64, u32, u32)>> = BTreeMap::new();
+    for (p, g) in &graph.pairs {
+        if g.cam2_from_cam1.is_none() || !in_star.contains(&p.first) || !in_star.contains(&p.second) {
+            continue;
+        }
+        let (a, b) = (root(&mut parent, p.first), root(&mut parent, p.second));
+        if a != b && part_size[&a] >= min_part && part_size[&b] >= min_part {
+            bridges.entry((a.min(b), a.max(b))).or_default().push((g.score, p.first, p.second));
+        }
+    }
+    let mut added = 0;
+    for mut pairs in bridges.into_values() {
+        pairs.sort_by(|x, y| y.0.total_cmp(&x.0).then((x.1, x.2).cmp(&(y.1, y.2))));
+        for &(score, centre, other) in pairs.iter().take(per_bridge) {
+            let Some(pose) = graph.relative_pose(centre, other) else { continue };
+            let view = |image_id, cam_from_star, overlap| StarView {
+                image_id,
+                cam_from_star,
+                overlap,
+                intrinsics: None,
+                triangulation_angle_deg: None,
+            };
+            set.stars.push(LocalStar {
+                views: vec![view(centre, Rigid3::identity(), 1.0), view(other, pose, score.max(1e-3))],
+                points: Vec::new(),
+            });
+            added += 1;
+        }
+    }
+    added
+}
+
 /// Models `dir/0`, `dir/1`, … in index order.
 fn read_components(dir: &Path) -> Result<Vec<Reconstruction>, PipelineError> {
     let mut out = Vec::new();
@@ -1409,6 +1497,41 @@ mod tests {
         assert_eq!(set.stars[3].views[1].cam_from_star, rel);
         // Nothing more to add once every image is held.
         assert_eq!(add_two_view_stars(&mut set, &graph, 2), 0);
+    }
+
+    #[test]
+    fn parts_of_the_view_graph_no_star_joins_get_two_view_stars_from_their_best_bridging_pairs() {
+        let mut graph = CorrespondenceGraph::default();
+        graph.cameras.insert(1, Camera::new(1, CameraModelId::SimplePinhole, 100.0, 64, 48));
+        for id in 1..=5 {
+            graph
+                .images
+                .insert(id, GraphImage { image_id: id, name: format!("{id}"), camera_id: 1, keypoints: vec![] });
+        }
+        for (a, b, score) in [(1, 2, 0.9), (3, 4, 0.9), (2, 3, 0.4), (1, 4, 0.3), (2, 4, 0.6), (4, 5, 0.8)] {
+            graph.pairs.insert(ImagePair::new(a, b), pair(score));
+        }
+        let view = |image_id| StarView {
+            image_id,
+            cam_from_star: Rigid3::identity(),
+            overlap: 1.0,
+            intrinsics: None,
+            triangulation_angle_deg: None,
+        };
+        let mut set = StarSet::default();
+        set.stars.push(LocalStar { views: vec![view(1), view(2)], points: Vec::new() });
+        set.stars.push(LocalStar { views: vec![view(3), view(4)], points: Vec::new() });
+        // Parts {1, 2} and {3, 4}: their 2 best bridges (2-4 at 0.6, 2-3 at 0.4), not 1-4; image 5
+        // is in no star (add_two_view_stars' job), so 4-5 is no bridge.
+        // Parts of 2 images are below a minimum of 3.
+        assert_eq!(add_bridging_two_view_stars(&mut set, &graph, 2, 3), 0);
+        assert_eq!(add_bridging_two_view_stars(&mut set, &graph, 2, 2), 2);
+        let added: Vec<(u32, u32)> =
+            set.stars[2..].iter().map(|s| (s.views[0].image_id, s.views[1].image_id)).collect();
+        assert_eq!(added, vec![(2, 4), (2, 3)]);
+        assert_eq!(set.stars[2].views[1].cam_from_star, graph.relative_pose(2, 4).unwrap());
+        // One part now: nothing more to bridge.
+        assert_eq!(add_bridging_two_view_stars(&mut set, &graph, 2, 2), 0);
     }
 }
 
