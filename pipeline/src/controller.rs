@@ -1293,8 +1293,6 @@ const TWO_VIEW_STARS_PER_IMAGE: usize = 5;
 /// the baseline direction only). The neighbours are the pairs with the highest scores. Without
 /// them the image would have no edge in motion averaging and be left out. Returns the number added.
 fn add_two_view_stars(set: &mut StarSet, graph: &CorrespondenceGraph, per_image: usize) -> usize {
-    use gluemap_core::estimators::star::StarView;
-    use gluemap_core::scene::Rigid3;
     let mut covered: BTreeSet<u32> = BTreeSet::new();
     for star in &set.stars {
         if star.views.len() >= 2 {
@@ -1314,22 +1312,33 @@ fn add_two_view_stars(set: &mut StarSet, graph: &CorrespondenceGraph, per_image:
             .collect();
         pairs.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
         for &(score, other) in pairs.iter().take(per_image) {
-            let Some(pose) = graph.relative_pose(id, other) else { continue };
-            let view = |image_id, cam_from_star, overlap| StarView {
-                image_id,
-                cam_from_star,
-                overlap,
-                intrinsics: None,
-                triangulation_angle_deg: None,
-            };
-            set.stars.push(LocalStar {
-                views: vec![view(id, Rigid3::identity(), 1.0), view(other, pose, score.max(1e-3))],
-                points: Vec::new(),
-            });
-            added += 1;
+            if let Some(star) = two_view_star(graph, id, other, score) {
+                set.stars.push(star);
+                added += 1;
+            }
         }
     }
     added
+}
+
+/// The two-view star of the verified pair (`centre`, `other`): `centre` at the identity, `other`
+/// at the pair's relative pose `cam_other_from_cam_centre` (unit baseline) with the pair's score
+/// as its overlap. None when the pair has no relative pose.
+fn two_view_star(graph: &CorrespondenceGraph, centre: u32, other: u32, score: f64) -> Option<LocalStar> {
+    use gluemap_core::estimators::star::StarView;
+    use gluemap_core::scene::Rigid3;
+    let pose = graph.relative_pose(centre, other)?;
+    let view = |image_id, cam_from_star, overlap| StarView {
+        image_id,
+        cam_from_star,
+        overlap,
+        intrinsics: None,
+        triangulation_angle_deg: None,
+    };
+    Some(LocalStar {
+        views: vec![view(centre, Rigid3::identity(), 1.0), view(other, pose, score.max(1e-3))],
+        points: Vec::new(),
+    })
 }
 
 /// Two-view stars per pair of star-graph components ([`add_bridging_two_view_stars`]).
@@ -1352,8 +1361,6 @@ fn add_bridging_two_view_stars(
     per_bridge: usize,
     min_part: usize,
 ) -> usize {
-    use gluemap_core::estimators::star::StarView;
-    use gluemap_core::scene::Rigid3;
     use std::collections::BTreeMap;
     fn root(parent: &mut BTreeMap<u32, u32>, x: u32) -> u32 {
         let mut r = x;
@@ -1395,19 +1402,10 @@ fn add_bridging_two_view_stars(
     for mut pairs in bridges.into_values() {
         pairs.sort_by(|x, y| y.0.total_cmp(&x.0).then((x.1, x.2).cmp(&(y.1, y.2))));
         for &(score, centre, other) in pairs.iter().take(per_bridge) {
-            let Some(pose) = graph.relative_pose(centre, other) else { continue };
-            let view = |image_id, cam_from_star, overlap| StarView {
-                image_id,
-                cam_from_star,
-                overlap,
-                intrinsics: None,
-                triangulation_angle_deg: None,
-            };
-            set.stars.push(LocalStar {
-                views: vec![view(centre, Rigid3::identity(), 1.0), view(other, pose, score.max(1e-3))],
-                points: Vec::new(),
-            });
-            added += 1;
+            if let Some(star) = two_view_star(graph, centre, other, score) {
+                set.stars.push(star);
+                added += 1;
+            }
         }
     }
     added
