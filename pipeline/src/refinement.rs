@@ -712,6 +712,26 @@ mod tests {
     }
 
     #[test]
+    fn the_rms_over_every_observation_counts_each_observation_once() {
+        use gluemap_core::scene::{Image, Point2D, Point3D, Rigid3, TrackElement};
+        let mut rec = Reconstruction::new();
+        rec.cameras.insert(1, camera(1, 800.0, 500.0, 400.0));
+        // (0, 0, 5) projects to the principal point (500, 400) in both identity cameras; the
+        // observations are 3 px and 4 px away: RMS √((9 + 16) / 2).
+        for (id, xy) in [(1u32, [503.0, 400.0]), (2, [500.0, 404.0])] {
+            let points2d = vec![Point2D { xy: nalgebra::Vector2::new(xy[0], xy[1]), point3d_id: Some(1) }];
+            let image = Image { image_id: id, name: format!("{id}.png"), camera_id: 1, frame_id: 0, points2d };
+            rec.add_image_with_trivial_frame(image, Some(Rigid3::identity()));
+        }
+        let track = vec![TrackElement { image_id: 1, point2d_idx: 0 }, TrackElement { image_id: 2, point2d_idx: 0 }];
+        rec.points3d
+            .insert(1, Point3D { xyz: nalgebra::Vector3::new(0.0, 0.0, 5.0), color: [0; 3], error: -1.0, track });
+        assert!((observation_rms_px(&rec) - 12.5f64.sqrt()).abs() < 1e-9, "{}", observation_rms_px(&rec));
+        rec.points3d.clear();
+        assert!(observation_rms_px(&rec).is_nan(), "no observation: NaN, which no acceptance passes");
+    }
+
+    #[test]
     fn cameras_refined_to_bogus_intrinsics_are_found_unless_held_constant() {
         let mut rec = Reconstruction::new();
         rec.cameras.insert(1, camera(1, 800.0, 500.0, 400.0));
